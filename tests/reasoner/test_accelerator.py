@@ -37,7 +37,7 @@ def _pair(k: int, seed: int):
 
 def _ops(c, py, tags, rng, steps: int = 150):
     for _ in range(steps):
-        op = rng.choice(["mult", "add", "negate", "many", "rule", "mult"])
+        op = rng.choice(["mult", "add", "negate", "many", "rule", "mult", "minus"])
         a, b = rng.choice(tags), rng.choice(tags)
         if op == "mult":
             x, y = c.mult(a, b), P.TopKProofsProvenance.mult(py, a, b)
@@ -45,6 +45,8 @@ def _ops(c, py, tags, rng, steps: int = 150):
             x, y = c.add(a, b), P.TopKProofsProvenance.add(py, a, b)
         elif op == "negate":
             x, y = c.negate(a), P.TopKProofsProvenance.negate(py, a)
+        elif op == "minus":
+            x, y = c.minus(a, b), P.Provenance.minus(py, a, b)
         elif op == "rule":
             rid = rng.randrange(5)
             x, y = c.with_rule(a, rid), P.TopKProofsProvenance.with_rule(py, a, rid)
@@ -54,7 +56,7 @@ def _ops(c, py, tags, rng, steps: int = 150):
             x, y = c.add_many_rules(ts, rids), P.TopKProofsProvenance.add_many_rules(py, ts, rids)
         assert x == y, (op, a, b, x, y)
         assert type(x) is type(y) or (len(x) == 1 and not x[0][1] and not x[0][2])
-        assert c.recover(x) == pytest.approx(P.TopKProofsProvenance.recover(py, x), abs=1e-12)
+        assert c.recover(x) == P.TopKProofsProvenance.recover(py, x)  # bit-identical WMC
         if x and len(tags) < 60:
             tags.append(x)
 
@@ -80,3 +82,26 @@ def test_conformance_vectors_with_the_accelerator(monkeypatch):
             for rel, rows in e["output"].items():
                 got = {d.tuple: d.prob for d in res.relation(rel, with_proofs=False)}
                 assert got == pytest.approx({tuple(r["tuple"]): r["prob"] for r in rows}, abs=1e-9)
+
+
+@pytest.mark.parametrize("k", [1, 3, 10])
+def test_landing_rules_same_assessment_with_and_without_the_accelerator(monkeypatch, k):
+    """The shipped rules on synthetic PSSGs: the accelerated and the pure-Python paths give the same
+    verdicts, bit for bit (probabilities, proof order, proof probabilities, rules and facts)."""
+    from nsl_reasoner.bridge import Reasoner
+    from nsl_reasoner.synthetic import synthetic_graph
+
+    for n, seed in [(10, 0), (40, 3), (150, 7), (300, 11)]:
+        graph = synthetic_graph(n, seed=seed)
+        monkeypatch.setenv("NSL_REASONER_PURE", "1")
+        pure = Reasoner(k=k).assess(graph)
+        monkeypatch.delenv("NSL_REASONER_PURE")
+        fast_reasoner = Reasoner(k=k)
+        assert fast_reasoner.evaluate(graph).db.provenance.accelerated
+        fast = fast_reasoner.assess(graph)
+        assert len(pure.verdicts) == n
+        assert any(v.hazard_proofs for v in pure.verdicts) and any(v.safe_proofs for v in pure.verdicts)
+        for a, b in zip(pure.verdicts, fast.verdicts, strict=True):
+            assert a == b, (n, seed, a.id)
+            for pa, pb in zip(a.hazard_proofs + a.safe_proofs, b.hazard_proofs + b.safe_proofs, strict=True):
+                assert pa.prob.hex() == pb.prob.hex()

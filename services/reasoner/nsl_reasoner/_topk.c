@@ -736,6 +736,18 @@ fail:
     return result;
 }
 
+/* minus(k, probs, groups, a, b) = mult(a, negate(b)): Provenance.minus (topkproofs never drops) */
+static PyObject *py_minus(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) { PyErr_SetString(PyExc_TypeError, "minus(k, probs, groups, a, b)"); return NULL; }
+    PyObject *nargv[4] = {args[0], args[1], args[2], args[4]};
+    PyObject *nb = py_negate(self, nargv, 4);
+    if (!nb) return NULL;
+    PyObject *margv[5] = {args[0], args[1], args[2], args[3], nb};
+    PyObject *res = py_mult(self, margv, 5);
+    Py_DECREF(nb);
+    return res;
+}
+
 /* ------------------------------------------------------------------ weighted model counting */
 
 typedef unsigned long long u64;
@@ -748,6 +760,28 @@ static double conj_prob(u64 pm, u64 nm, const double *pr) {
     return p;
 }
 
+static int cmp_bclause(const void *a, const void *b) {
+    const BClause *x = a, *y = b;
+    if (x->p != y->p) return x->p < y->p ? -1 : 1;
+    return (x->n > y->n) - (x->n < y->n);
+}
+
+/* Sorted, deduplicated copy of cl[0..n) into out; returns the new count (Python: tuple(sorted(set))). */
+static int sort_unique(BClause *cl, int n) {
+    qsort(cl, (size_t)n, sizeof(BClause), cmp_bclause);
+    int m = 0;
+    for (int i = 0; i < n; i++) {
+        if (m && cl[m - 1].p == cl[i].p && cl[m - 1].n == cl[i].n) continue;
+        cl[m++] = cl[i];
+    }
+    return m;
+}
+
+/*
+ * provenance._shannon, operation for operation (same clause order, same pivot, same sums), so the
+ * result is bit-identical to the Python reference: cl is sorted and deduplicated; the pivot is the
+ * most frequent fact, the first one met (clauses in order, bits low to high) among equals.
+ */
 static double shannon(const BClause *cl, int n, const double *pr, int depth) {
     if (n == 0) return 0.0;
     if (n == 1) return conj_prob(cl[0].p, cl[0].n, pr);
@@ -764,29 +798,34 @@ static double shannon(const BClause *cl, int n, const double *pr, int depth) {
         return total;
     }
     int counts[64] = {0};
+    int order[64], norder = 0;
     for (int i = 0; i < n; i++) {
         u64 m = cl[i].p | cl[i].n;
-        while (m) { counts[__builtin_ctzll(m)]++; m &= m - 1; }
+        while (m) {
+            int b = __builtin_ctzll(m);
+            if (counts[b]++ == 0) order[norder++] = b;
+            m &= m - 1;
+        }
     }
-    int v = 0;
-    for (int i = 1; i < 64; i++) if (counts[i] > counts[v]) v = i;
+    int v = order[0];
+    for (int i = 1; i < norder; i++) if (counts[order[i]] > counts[v]) v = order[i];
     u64 b = 1ULL << v;
     BClause hi[64], lo[64];
     int nh = 0, nl = 0, hi_true = 0, lo_true = 0;
     for (int i = 0; i < n; i++) {
         if (cl[i].p & b) {
             u64 p2 = cl[i].p & ~b;
-            if (!p2 && !cl[i].n) hi_true = 1; else { hi[nh].p = p2; hi[nh].n = cl[i].n; nh++; }
+            if (!p2 && !cl[i].n) hi_true = 1; else if (!hi_true) { hi[nh].p = p2; hi[nh].n = cl[i].n; nh++; }
         } else if (cl[i].n & b) {
             u64 n2 = cl[i].n & ~b;
-            if (!cl[i].p && !n2) lo_true = 1; else { lo[nl].p = cl[i].p; lo[nl].n = n2; nl++; }
+            if (!cl[i].p && !n2) lo_true = 1; else if (!lo_true) { lo[nl].p = cl[i].p; lo[nl].n = n2; nl++; }
         } else {
-            hi[nh++] = cl[i];
-            lo[nl++] = cl[i];
+            if (!hi_true) hi[nh++] = cl[i];
+            if (!lo_true) lo[nl++] = cl[i];
         }
     }
-    double wh = hi_true ? 1.0 : shannon(hi, nh, pr, depth + 1);
-    double wl = lo_true ? 1.0 : shannon(lo, nl, pr, depth + 1);
+    double wh = hi_true ? 1.0 : (nh ? shannon(hi, sort_unique(hi, nh), pr, depth + 1) : 0.0);
+    double wl = lo_true ? 1.0 : (nl ? shannon(lo, sort_unique(lo, nl), pr, depth + 1) : 0.0);
     return pr[v] * wh + (1.0 - pr[v]) * wl;
 }
 
@@ -803,9 +842,31 @@ static PyObject *py_recover(PyObject *self, PyObject *const *args, Py_ssize_t na
         return PyFloat_FromDouble(p);
     }
     if (n > 60) Py_RETURN_NONE;
+    /* facts are numbered by ascending fact id (as provenance.wmc does), so the result depends on the
+       tag's value only, not on the iteration order of its sets */
     Py_ssize_t ids[64];
     double pr[64];
     int nid = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *c = PyTuple_GET_ITEM(t, i);
+        for (int s = 0; s < 2; s++) {
+            PyObject *set = s == 0 ? C_POS(c) : C_NEG(c);
+            Py_ssize_t pos = 0;
+            PyObject *key;
+            Py_hash_t hash;
+            while (_PySet_NextEntry(set, &pos, &key, &hash)) {
+                Py_ssize_t f = PyLong_AsSsize_t(key);
+                int j;
+                for (j = 0; j < nid; j++) if (ids[j] == f) break;
+                if (j == nid) {
+                    if (nid == 64) Py_RETURN_NONE;
+                    ids[nid++] = f;
+                }
+            }
+        }
+    }
+    qsort(ids, (size_t)nid, sizeof(Py_ssize_t), cmp_ssize);
+    for (int j = 0; j < nid; j++) pr[j] = fact_prob(probs, ids[j]);
     BClause cl[64];
     int m = 0;
     for (Py_ssize_t i = 0; i < n; i++) {
@@ -818,27 +879,17 @@ static PyObject *py_recover(PyObject *self, PyObject *const *args, Py_ssize_t na
             Py_hash_t hash;
             while (_PySet_NextEntry(set, &pos, &key, &hash)) {
                 Py_ssize_t f = PyLong_AsSsize_t(key);
-                int j;
-                for (j = 0; j < nid; j++) if (ids[j] == f) break;
-                if (j == nid) {
-                    if (nid == 64) Py_RETURN_NONE;
-                    ids[nid] = f;
-                    pr[nid] = fact_prob(probs, f);
-                    nid++;
-                }
-                if (s == 0) pm |= 1ULL << j; else nm |= 1ULL << j;
+                int lo = 0, hi = nid - 1;
+                while (lo < hi) { int mid = (lo + hi) / 2; if (ids[mid] < f) lo = mid + 1; else hi = mid; }
+                if (s == 0) pm |= 1ULL << lo; else nm |= 1ULL << lo;
             }
         }
         if (pm & nm) continue;
         if (!pm && !nm) return PyFloat_FromDouble(1.0);
-        int dup = 0;
-        for (int j = 0; j < m; j++) if (cl[j].p == pm && cl[j].n == nm) { dup = 1; break; }
-        if (!dup) { cl[m].p = pm; cl[m].n = nm; m++; }
+        cl[m].p = pm; cl[m].n = nm; m++;
     }
-    double r = shannon(cl, m, pr, 0);
-    if (r < 0.0) r = 0.0;
-    if (r > 1.0) r = 1.0;
-    return PyFloat_FromDouble(r);
+    m = sort_unique(cl, m);
+    return PyFloat_FromDouble(shannon(cl, m, pr, 0));
 }
 
 /*
@@ -971,6 +1022,95 @@ static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nar
     return out;
 }
 
+/*
+ * proofs(tag, fpos, fneg, make_fact, rule_cache, make_rules, proof_cls, kwnames) -> [Proof]:
+ * bridge._ProofBuilder.proofs. For each clause (in order) a proof_cls(prob=, rules=, facts=) with
+ * facts = the clause's facts by ascending fact id (a fact in neg is `negated`), each message taken
+ * from fpos / fneg (lists indexed by fact id, None = not built yet: make_fact(fid, negated) builds it
+ * and it is stored there, so one message is shared by every proof using that literal), and rules =
+ * rule_cache[chain], built once by make_rules(chain) (which stores it in rule_cache).
+ */
+static PyObject *py_proofs(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 8) { PyErr_SetString(PyExc_TypeError, "proofs(tag, fpos, fneg, make_fact, rule_cache, make_rules, proof_cls, kwnames)"); return NULL; }
+    PyObject *t = args[0], *fpos = args[1], *fneg = args[2], *make_fact = args[3];
+    PyObject *rcache = args[4], *make_rules = args[5], *cls = args[6], *kwnames = args[7];
+    if (!PyTuple_Check(t) || !PyList_CheckExact(fpos) || !PyList_CheckExact(fneg) || !PyDict_CheckExact(rcache)) {
+        PyErr_SetString(PyExc_TypeError, "proofs: bad argument types");
+        return NULL;
+    }
+    Py_ssize_t n = PyTuple_GET_SIZE(t);
+    PyObject *out = PyList_New(n);
+    if (!out) return NULL;
+    Py_ssize_t stack_buf[64];
+    Py_ssize_t *codes = stack_buf, cap = 64;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *c = PyTuple_GET_ITEM(t, i);
+        PyObject *pos = C_POS(c), *neg = C_NEG(c);
+        Py_ssize_t total = PySet_GET_SIZE(pos) + PySet_GET_SIZE(neg);
+        if (total > cap) {
+            Py_ssize_t *nb = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)total);
+            if (!nb) { PyErr_NoMemory(); goto fail; }
+            if (codes != stack_buf) PyMem_Free(codes);
+            codes = nb; cap = total;
+        }
+        Py_ssize_t m = 0, spos = 0;
+        PyObject *key;
+        Py_hash_t hash;
+        while (_PySet_NextEntry(pos, &spos, &key, &hash)) codes[m++] = 2 * PyLong_AsSsize_t(key);
+        spos = 0;
+        while (_PySet_NextEntry(neg, &spos, &key, &hash)) codes[m++] = 2 * PyLong_AsSsize_t(key) + 1;
+        if (PyErr_Occurred()) goto fail;
+        qsort(codes, (size_t)m, sizeof(Py_ssize_t), cmp_ssize);
+        /* sorted(pos | neg), negated = f in neg: a fact in both (never built) appears once, negated */
+        Py_ssize_t nf = 0;
+        for (Py_ssize_t j = 0; j < m; j++) {
+            if (j + 1 < m && (codes[j + 1] >> 1) == (codes[j] >> 1)) continue;
+            codes[nf++] = codes[j];
+        }
+        PyObject *facts = PyList_New(nf);
+        if (!facts) goto fail;
+        for (Py_ssize_t j = 0; j < nf; j++) {
+            Py_ssize_t f = codes[j] >> 1;
+            int negated = (int)(codes[j] & 1);
+            PyObject *cache = negated ? fneg : fpos;
+            if (f < 0 || f >= PyList_GET_SIZE(cache)) { Py_DECREF(facts); PyErr_SetString(PyExc_IndexError, "proofs: fact id"); goto fail; }
+            PyObject *msg = PyList_GET_ITEM(cache, f);
+            if (msg == Py_None) {
+                PyObject *fo = PyLong_FromSsize_t(f);
+                msg = fo ? PyObject_CallFunctionObjArgs(make_fact, fo, negated ? Py_True : Py_False, NULL) : NULL;
+                Py_XDECREF(fo);
+                if (!msg) { Py_DECREF(facts); goto fail; }
+                Py_INCREF(msg);
+                PyList_SetItem(cache, f, msg); /* steals one reference, releases the None */
+            } else {
+                Py_INCREF(msg);
+            }
+            PyList_SET_ITEM(facts, j, msg);
+        }
+        PyObject *ch = C_R(c);
+        PyObject *rules = PyDict_GetItemWithError(rcache, ch);
+        if (rules) {
+            Py_INCREF(rules);
+        } else {
+            if (PyErr_Occurred()) { Py_DECREF(facts); goto fail; }
+            rules = PyObject_CallOneArg(make_rules, ch);
+            if (!rules) { Py_DECREF(facts); goto fail; }
+        }
+        PyObject *argv[3] = {PyTuple_GET_ITEM(c, 0), rules, facts};
+        PyObject *proof = PyObject_Vectorcall(cls, argv, 0, kwnames);
+        Py_DECREF(rules);
+        Py_DECREF(facts);
+        if (!proof) goto fail;
+        PyList_SET_ITEM(out, i, proof);
+    }
+    if (codes != stack_buf) PyMem_Free(codes);
+    return out;
+fail:
+    if (codes != stack_buf) PyMem_Free(codes);
+    Py_DECREF(out);
+    return NULL;
+}
+
 /* init(certain_type, empty_frozenset) */
 static PyObject *py_init(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 2 || !PyType_Check(args[0]) || !PyFrozenSet_CheckExact(args[1])) {
@@ -993,6 +1133,8 @@ static PyMethodDef methods[] = {
     {"add_many_rules", (PyCFunction)(void (*)(void))py_add_many_rules, METH_FASTCALL, "add_many_rules(k, probs, tags, rids)"},
     {"with_rule", (PyCFunction)(void (*)(void))py_with_rule, METH_FASTCALL, "with_rule(t, rid)"},
     {"negate", (PyCFunction)(void (*)(void))py_negate, METH_FASTCALL, "negate(k, probs, groups, t)"},
+    {"proofs", (PyCFunction)(void (*)(void))py_proofs, METH_FASTCALL, "proofs(tag, fpos, fneg, make_fact, rule_cache, make_rules, proof_cls, kwnames)"},
+    {"minus", (PyCFunction)(void (*)(void))py_minus, METH_FASTCALL, "minus(k, probs, groups, a, b)"},
     {"recover", (PyCFunction)(void (*)(void))py_recover, METH_FASTCALL, "recover(probs, t)"},
     {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, buckets)"},
     {"ingest", (PyCFunction)(void (*)(void))py_ingest, METH_FASTCALL, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values)"},

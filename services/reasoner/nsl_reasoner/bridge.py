@@ -35,7 +35,7 @@ from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
 from .compiler import BNeg, CompiledProgram
 from .engine import Fact, Result, compile_program, run
 from .errors import ReasonerError
-from .provenance import flatten_rules
+from .provenance import _topk, flatten_rules
 
 __all__ = [
     "DEFAULT_RULES",
@@ -52,6 +52,7 @@ __all__ = [
 DEFAULT_RULES = "landing.scl"
 UNKNOWN_ATTRIBUTE_PROB = 0.5
 _LANDABLE_IDS = tuple(sorted(LANDABLE))
+_PROOF_KW = ("prob", "rules", "facts")
 
 
 def load_rules(path: str | Path | None = None) -> tuple[str, str]:
@@ -211,6 +212,12 @@ class _ProofBuilder:
         self.probs = db.provenance.fact_probs
         self.facts: dict[tuple[int, bool], FactMsg] = {}
         self.rules: dict[tuple, list[str]] = {}
+        # C accelerator: the same messages, built from per-literal caches indexed by fact id
+        self._c = _topk if db.provenance.accelerated else None
+        if self._c is not None:
+            n = len(self.probs)
+            self._fpos: list = [None] * n
+            self._fneg: list = [None] * n
 
     def fact(self, fid: int, negated: bool) -> FactMsg:
         key = (fid, negated)
@@ -230,6 +237,9 @@ class _ProofBuilder:
         return hit
 
     def proofs(self, tag) -> list[ProofMsg]:
+        if self._c is not None:
+            return self._c.proofs(tag, self._fpos, self._fneg, self.fact, self.rules, self.rule_names, ProofMsg,
+                                  _PROOF_KW)
         out = []
         for p, pos, neg, _g, chain in tag:
             facts = [self.fact(f, f in neg) for f in sorted(pos | neg)] if neg else [self.fact(f, False)
@@ -331,10 +341,14 @@ class Reasoner:
         try:
             result = self.evaluate(graph)
             verdicts = verdicts_from_result(graph, result)
+            # Free the evaluation's tuples and tags while the collector is still off: alive when it is
+            # switched back on, the first allocation would make it scan all of them (~15 % of the time).
+            del result
+            ms = (time.perf_counter() - t0) * 1e3
+            out = Assessment(vehicle=graph.vehicle, frame_id=graph.frame_id, stamp_ns=graph.stamp_ns,
+                             verdicts=verdicts, graph=graph, provenance=self.provenance, k=self.k,
+                             rules=self.rules_id, reason_ms=ms)
         finally:
             if gc_was_enabled:
                 gc.enable()
-        ms = (time.perf_counter() - t0) * 1e3
-        return Assessment(vehicle=graph.vehicle, frame_id=graph.frame_id, stamp_ns=graph.stamp_ns,
-                          verdicts=verdicts, graph=graph, provenance=self.provenance, k=self.k,
-                          rules=self.rules_id, reason_ms=ms)
+        return out

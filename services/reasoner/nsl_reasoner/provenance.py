@@ -458,6 +458,7 @@ class TopKProofsProvenance(Provenance):
             self.add_many_rules = partial(_topk.add_many_rules, k, probs)
             self.with_rule = _topk.with_rule
             self.negate = partial(_topk.negate, k, probs, groups)
+            self.minus = partial(_topk.minus, k, probs, groups)
             self._c_recover = partial(_topk.recover, probs)
             self.finalize = partial(_topk.finalize, k, probs)
             self._c_ingest = partial(_topk.ingest, probs, groups)
@@ -794,21 +795,21 @@ def wmc(clauses: list[tuple[frozenset, frozenset]], probs: Sequence[float]) -> f
     clauses: [(positive fact ids, negative fact ids)]; probs[f] = P(fact f). The facts are renumbered
     0..m-1 so that clauses become pairs of bit masks; then Shannon expansion on the most frequent
     fact with memoised sub-formulas, and inclusion-exclusion once three or fewer clauses remain.
+    The C accelerator's `recover` performs the same floating-point operations in the same order.
     """
-    ids: dict[int, int] = {}
+    # facts numbered by ascending id: the result depends on the clauses only, not on set iteration order
+    fids: set[int] = set()
+    for pos, neg in clauses:
+        fids.update(pos)
+        fids.update(neg)
+    ids = {f: i for i, f in enumerate(sorted(fids))}
     cl = set()
     for pos, neg in clauses:
         pm = nm = 0
         for f in pos:
-            i = ids.get(f)
-            if i is None:
-                i = ids[f] = len(ids)
-            pm |= 1 << i
+            pm |= 1 << ids[f]
         for f in neg:
-            i = ids.get(f)
-            if i is None:
-                i = ids[f] = len(ids)
-            nm |= 1 << i
+            nm |= 1 << ids[f]
         if pm & nm:
             continue
         if not pm and not nm:
