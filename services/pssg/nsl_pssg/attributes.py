@@ -12,7 +12,7 @@ is_regular_shape  = sigma((q - 0.8) / 0.06),  q = 0.5 solidity + 0.3 rectangular
                     (axis-aligned square 0.93, disk 0.88, a fat L 0.17, a comb 0.001).
 is_flat_surface   = flat(pi) * s,   s = sigma((10 - slope_deg) / 2) when a height map is given,
                     else s = sqrt(t) (texture factor t below); descriptor `flatness`.
-is_stable_surface = stable(pi)   (paved 1.0, grass / gravel 0.9, dirt 0.85, roof 0.7, water 0, ...).
+is_stable_surface = stable(pi)   (the landing surfaces 1.0, roof 0.7, rocks 0.4, water 0, ...).
 is_moving         = P_dyn(pi) * sigma((v - 0.8) / 0.2),  v = tracked speed (m/s) after ego-motion
                     compensation: net displacement over the track's motion history (up to the
                     smoothing window) minus 1 work px of jitter, over the elapsed time; without a

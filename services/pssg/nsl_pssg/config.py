@@ -37,18 +37,27 @@ IS_DYNAMIC = _lut(DYNAMIC)
 # support: things can stand on it (the `on` relation's lower side).
 # object:  it is a thing standing on a surface rather than a surface (the `on` relation's upper side).
 # Classes not named get 0.0.
+#
+# The landing surfaces (taxonomy.LANDABLE: paved_area, dirt, grass, gravel) are 1.0 in stable / flat /
+# smooth: the class says what the ground is; whether this patch of it is rough or sloping is image
+# evidence (texture, slope), which the attribute formulas multiply in. A prior below 1 here charged
+# every dirt or gravel region a fixed hazard whatever the image showed (dirt 0.6 smooth made
+# r_hazard_rough alone 0.4 > the safe mission's 0.3 gate, so no construction site was ever landable),
+# and since the rules take stable, flat and smooth as independent facts, the class doubt was counted
+# three times over on top of landable(x). Measured on val 0-44 (run 0, shipped model): 24 -> 31 of 44
+# safe; ground-truth perception unchanged (38).
 DEFAULT_PRIORS: dict[str, dict[str, float]] = {
     "stable": {
-        "unlabeled": 0.3, "paved_area": 1.0, "dirt": 0.85, "grass": 0.9, "gravel": 0.9, "rocks": 0.4,
+        "unlabeled": 0.3, "paved_area": 1.0, "dirt": 1.0, "grass": 1.0, "gravel": 1.0, "rocks": 0.4,
         "vegetation": 0.2, "roof": 0.7, "wall": 0.3, "window": 0.1, "door": 0.2, "car": 0.2, "obstacle": 0.2,
     },
     "flat": {
-        "unlabeled": 0.4, "paved_area": 0.95, "dirt": 0.8, "grass": 0.85, "gravel": 0.85, "water": 0.9,
+        "unlabeled": 0.4, "paved_area": 1.0, "dirt": 1.0, "grass": 1.0, "gravel": 1.0, "water": 0.9,
         "rocks": 0.2, "pool": 0.95, "vegetation": 0.3, "roof": 0.6, "wall": 0.3, "window": 0.5, "door": 0.5,
         "fence": 0.1, "person": 0.1, "dog": 0.1, "car": 0.4, "bicycle": 0.1, "tree": 0.05, "obstacle": 0.2,
     },
     "smooth": {
-        "unlabeled": 0.4, "paved_area": 0.95, "dirt": 0.6, "grass": 0.75, "gravel": 0.4, "water": 0.9,
+        "unlabeled": 0.4, "paved_area": 1.0, "dirt": 1.0, "grass": 1.0, "gravel": 1.0, "water": 0.9,
         "rocks": 0.1, "pool": 0.95, "vegetation": 0.2, "roof": 0.7, "wall": 0.5, "window": 0.8, "door": 0.6,
         "fence": 0.1, "person": 0.3, "dog": 0.3, "car": 0.7, "bicycle": 0.2, "tree": 0.1, "obstacle": 0.3,
     },
