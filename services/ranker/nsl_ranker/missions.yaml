@@ -18,7 +18,9 @@ jitter:                 # per consecutive pair of window frames the region appea
 
 features:               # normalisation of Eq. 2's features b_k(v) to [0, 1]
   area_ref_m2: 200.0    # area: min(1, A / area_ref)
-  clearance_ref_m: 6.0  # clearance: min(1, r / clearance_ref), r = largest inscribed disk radius
+  clearance_ref_m: 20.0 # clearance: min(1, r / clearance_ref), r = clear disk radius at the touchdown point
+                        # (20 m: the safe mission keeps paying for margin well past the 2 m disk, which is
+                        # what survives a hazard the segmenter missed)
   distance_ref_m: 15.0  # centre / rescue: exp(-d / distance_ref)
   manoeuvre_ref_m: 30.0 # manoeuvre: exp(-d / manoeuvre_ref), d = ground distance from the nadir point
 
@@ -53,13 +55,15 @@ default_mission: safe
 # Per mission: gate thresholds and the weights w_k of Eq. 2 (normalised to sum 1 when used).
 # Weight keys: area, clearance, safety, centre, rescue, manoeuvre.
 missions:
-  safe:                 # maximise the margin: large, clear, certainly safe
+  safe:                 # maximise the margin: clear first, then certainly safe
     hazard_threshold: 0.3   # P(hazard) >= this in any window frame rejects the region
     min_safe: 0.5           # P(safe) below this in the current frame rejects the region
     min_landable: 0.5       # P(landable) below this in the current frame rejects the region
     min_clearance_m: 2.0    # the touchdown disk must fit (DESIGN §6 uses 2.0 m)
     clearance_cap_m: null   # touchdown: maximise clearance (null = no cap)
-    weights: {area: 0.25, clearance: 0.35, safety: 0.30, centre: 0.0, rescue: 0.0, manoeuvre: 0.10}
+    # Tuned on val 0-44 (not sil), run 0, shipped model: 31 -> 35 of 44 safe (gt 38 -> 39, MOD 80 -> 91 px)
+    # against {area .25, clearance .35, safety .30, manoeuvre .10} with clearance_ref_m 6.
+    weights: {area: 0.10, clearance: 0.60, safety: 0.25, centre: 0.0, rescue: 0.0, manoeuvre: 0.05}
   emergency:            # land soon and near the mission centre; slightly looser gate
     hazard_threshold: 0.45
     min_safe: 0.4
