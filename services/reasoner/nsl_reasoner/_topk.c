@@ -49,6 +49,16 @@ static int cmp_ssize(const void *a, const void *b) {
     return (x > y) - (x < y);
 }
 
+/* ascending sort of a short array of ints (insertion sort; qsort for long ones) */
+static void sort_codes(Py_ssize_t *a, Py_ssize_t n) {
+    if (n > 24) { qsort(a, (size_t)n, sizeof(Py_ssize_t), cmp_ssize); return; }
+    for (Py_ssize_t i = 1; i < n; i++) {
+        Py_ssize_t x = a[i], j = i - 1;
+        while (j >= 0 && a[j] > x) { a[j + 1] = a[j]; j--; }
+        a[j + 1] = x;
+    }
+}
+
 /* Scallop's clause_probability: fold over literals sorted by fact id. -1 on error. */
 static double clause_prob(PyObject *pos, PyObject *neg, PyObject *probs) {
     Py_ssize_t np = PySet_GET_SIZE(pos), nn = PySet_GET_SIZE(neg);
@@ -66,7 +76,7 @@ static double clause_prob(PyObject *pos, PyObject *neg, PyObject *probs) {
     if (n1 < 0 || n2 < 0) { if (ids != stack_buf) PyMem_Free(ids); PyErr_SetString(PyExc_RuntimeError, "set size"); return -1.0; }
     for (Py_ssize_t i = 0; i < n1; i++) codes[i] = 2 * ids[i];
     for (Py_ssize_t i = 0; i < n2; i++) codes[n1 + i] = 2 * ids[n1 + i] + 1;
-    qsort(codes, (size_t)total, sizeof(Py_ssize_t), cmp_ssize);
+    sort_codes(codes, total);
     double p = 1.0;
     for (Py_ssize_t i = 0; i < total; i++) {
         Py_ssize_t f = codes[i] >> 1;
@@ -488,7 +498,7 @@ static int make_elem(Cnf *cnf, const Py_ssize_t *indices, Elem *e) {
         Lit *l = &cnf->cnf[j][ij];
         e->codes[j] = 2 * l->f + (l->sign ? 0 : 1);
     }
-    qsort(e->codes, (size_t)n, sizeof(Py_ssize_t), cmp_ssize);
+    sort_codes(e->codes, n);
     Py_ssize_t m = 0;
     for (Py_ssize_t j = 0; j < n; j++) {
         if (m && e->codes[m - 1] == e->codes[j]) continue;
@@ -768,7 +778,12 @@ static int cmp_bclause(const void *a, const void *b) {
 
 /* Sorted, deduplicated copy of cl[0..n) into out; returns the new count (Python: tuple(sorted(set))). */
 static int sort_unique(BClause *cl, int n) {
-    qsort(cl, (size_t)n, sizeof(BClause), cmp_bclause);
+    for (int i = 1; i < n; i++) { /* insertion sort: a handful of clauses */
+        BClause x = cl[i];
+        int j = i - 1;
+        while (j >= 0 && cmp_bclause(&cl[j], &x) > 0) { cl[j + 1] = cl[j]; j--; }
+        cl[j + 1] = x;
+    }
     int m = 0;
     for (int i = 0; i < n; i++) {
         if (m && cl[m - 1].p == cl[i].p && cl[m - 1].n == cl[i].n) continue;
@@ -865,7 +880,7 @@ static PyObject *py_recover(PyObject *self, PyObject *const *args, Py_ssize_t na
             }
         }
     }
-    qsort(ids, (size_t)nid, sizeof(Py_ssize_t), cmp_ssize);
+    sort_codes(ids, nid);
     for (int j = 0; j < nid; j++) pr[j] = fact_prob(probs, ids[j]);
     BClause cl[64];
     int m = 0;
@@ -1023,18 +1038,41 @@ static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nar
 }
 
 /*
- * proofs(tag, fpos, fneg, make_fact, rule_cache, make_rules, proof_cls, kwnames) -> [Proof]:
- * bridge._ProofBuilder.proofs. For each clause (in order) a proof_cls(prob=, rules=, facts=) with
- * facts = the clause's facts by ascending fact id (a fact in neg is `negated`), each message taken
- * from fpos / fneg (lists indexed by fact id, None = not built yet: make_fact(fid, negated) builds it
- * and it is stored there, so one message is shared by every proof using that literal), and rules =
- * rule_cache[chain], built once by make_rules(chain) (which stores it in rule_cache).
+ * A message object cls(**dict(zip(names, values))). fast: cls is a plain (non-frozen, no
+ * __post_init__) dataclass whose fields are exactly `names`; the instance is then made by
+ * object.__new__ and its attributes set in field order, which is all its __init__ would do.
+ */
+static PyObject *new_message(PyObject *cls, PyObject *names, PyObject *const *values, int fast) {
+    if (!fast) return PyObject_Vectorcall(cls, values, 0, names);
+    PyTypeObject *tp = (PyTypeObject *)cls;
+    PyObject *obj = tp->tp_new(tp, EMPTY_TUPLE, NULL);
+    if (!obj) return NULL;
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(names); i++) {
+        if (PyObject_GenericSetAttr(obj, PyTuple_GET_ITEM(names, i), values[i]) < 0) { Py_DECREF(obj); return NULL; }
+    }
+    return obj;
+}
+
+/*
+ * proofs(tag, fpos, fneg, fact_rel, fact_values, probs, rule_cache, make_rules, proof_cls,
+ *        proof_names, fact_cls, fact_names, fast) -> [Proof]: bridge._ProofBuilder.proofs.
+ * For each clause (in order) a Proof(prob=, rules=, facts=) with facts = the clause's facts by
+ * ascending fact id, each Fact(pred=fact_rel[f], args=list(fact_values[f]), p=probs[f],
+ * negated=f in neg) built once and kept in fpos / fneg (lists indexed by fact id, None = not built
+ * yet), so one message is shared by every proof using that literal; rules = rule_cache[chain],
+ * built once by make_rules(chain) (which stores it in rule_cache).
  */
 static PyObject *py_proofs(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 8) { PyErr_SetString(PyExc_TypeError, "proofs(tag, fpos, fneg, make_fact, rule_cache, make_rules, proof_cls, kwnames)"); return NULL; }
-    PyObject *t = args[0], *fpos = args[1], *fneg = args[2], *make_fact = args[3];
-    PyObject *rcache = args[4], *make_rules = args[5], *cls = args[6], *kwnames = args[7];
-    if (!PyTuple_Check(t) || !PyList_CheckExact(fpos) || !PyList_CheckExact(fneg) || !PyDict_CheckExact(rcache)) {
+    if (nargs != 13) { PyErr_SetString(PyExc_TypeError, "proofs(tag, fpos, fneg, fact_rel, fact_values, probs, rule_cache, make_rules, proof_cls, proof_names, fact_cls, fact_names, fast)"); return NULL; }
+    PyObject *t = args[0], *fpos = args[1], *fneg = args[2], *frel = args[3], *fvals = args[4], *probs = args[5];
+    PyObject *rcache = args[6], *make_rules = args[7], *pcls = args[8], *pnames = args[9];
+    PyObject *fcls = args[10], *fnames = args[11];
+    int fast = PyObject_IsTrue(args[12]);
+    if (fast < 0) return NULL;
+    if (!PyTuple_Check(t) || !PyList_CheckExact(fpos) || !PyList_CheckExact(fneg) || !PyList_CheckExact(frel)
+        || !PyList_CheckExact(fvals) || !PyList_CheckExact(probs) || !PyDict_CheckExact(rcache)
+        || !PyTuple_CheckExact(pnames) || PyTuple_GET_SIZE(pnames) != 3 || !PyTuple_CheckExact(fnames)
+        || PyTuple_GET_SIZE(fnames) != 4) {
         PyErr_SetString(PyExc_TypeError, "proofs: bad argument types");
         return NULL;
     }
@@ -1060,7 +1098,7 @@ static PyObject *py_proofs(PyObject *self, PyObject *const *args, Py_ssize_t nar
         spos = 0;
         while (_PySet_NextEntry(neg, &spos, &key, &hash)) codes[m++] = 2 * PyLong_AsSsize_t(key) + 1;
         if (PyErr_Occurred()) goto fail;
-        qsort(codes, (size_t)m, sizeof(Py_ssize_t), cmp_ssize);
+        sort_codes(codes, m);
         /* sorted(pos | neg), negated = f in neg: a fact in both (never built) appears once, negated */
         Py_ssize_t nf = 0;
         for (Py_ssize_t j = 0; j < m; j++) {
@@ -1073,12 +1111,17 @@ static PyObject *py_proofs(PyObject *self, PyObject *const *args, Py_ssize_t nar
             Py_ssize_t f = codes[j] >> 1;
             int negated = (int)(codes[j] & 1);
             PyObject *cache = negated ? fneg : fpos;
-            if (f < 0 || f >= PyList_GET_SIZE(cache)) { Py_DECREF(facts); PyErr_SetString(PyExc_IndexError, "proofs: fact id"); goto fail; }
+            if (f < 0 || f >= PyList_GET_SIZE(cache) || f >= PyList_GET_SIZE(frel) || f >= PyList_GET_SIZE(fvals)
+                || f >= PyList_GET_SIZE(probs)) {
+                Py_DECREF(facts); PyErr_SetString(PyExc_IndexError, "proofs: fact id"); goto fail;
+            }
             PyObject *msg = PyList_GET_ITEM(cache, f);
             if (msg == Py_None) {
-                PyObject *fo = PyLong_FromSsize_t(f);
-                msg = fo ? PyObject_CallFunctionObjArgs(make_fact, fo, negated ? Py_True : Py_False, NULL) : NULL;
-                Py_XDECREF(fo);
+                PyObject *argl = PySequence_List(PyList_GET_ITEM(fvals, f));
+                if (!argl) { Py_DECREF(facts); goto fail; }
+                PyObject *fv[4] = {PyList_GET_ITEM(frel, f), argl, PyList_GET_ITEM(probs, f), negated ? Py_True : Py_False};
+                msg = new_message(fcls, fnames, fv, fast);
+                Py_DECREF(argl);
                 if (!msg) { Py_DECREF(facts); goto fail; }
                 Py_INCREF(msg);
                 PyList_SetItem(cache, f, msg); /* steals one reference, releases the None */
@@ -1096,8 +1139,8 @@ static PyObject *py_proofs(PyObject *self, PyObject *const *args, Py_ssize_t nar
             rules = PyObject_CallOneArg(make_rules, ch);
             if (!rules) { Py_DECREF(facts); goto fail; }
         }
-        PyObject *argv[3] = {PyTuple_GET_ITEM(c, 0), rules, facts};
-        PyObject *proof = PyObject_Vectorcall(cls, argv, 0, kwnames);
+        PyObject *pv[3] = {PyTuple_GET_ITEM(c, 0), rules, facts};
+        PyObject *proof = new_message(pcls, pnames, pv, fast);
         Py_DECREF(rules);
         Py_DECREF(facts);
         if (!proof) goto fail;
@@ -1109,6 +1152,204 @@ fail:
     if (codes != stack_buf) PyMem_Free(codes);
     Py_DECREF(out);
     return NULL;
+}
+
+/* ------------------------------------------------------------------ rule executor */
+
+/*
+ * run_rule(k, probs, groups, spec, S, N, B, one, rid): one rule of a non-recursive stratum under
+ * topkproofs, the loop runtime._codegen generates for family "topk" (attach_rule=False), in C:
+ * the same iteration order, the same tag operations in the same order, the same bucket updates.
+ * spec = (n_slots, steps, head) from runtime._c_spec; S[i] is the i-th atom's source (a dict
+ * key -> [(tuple, tag)] for a join, an iterable of (tuple, tag) for a scan), N[i] the i-th negated
+ * relation's {tuple: tag}; B the head bucket: head tuple -> (tag, rid) or a list of such pairs.
+ */
+typedef struct {
+    PyObject *k, *probs, *groups, *one, *rid, *B;
+    PyObject **steps;      /* borrowed step tuples */
+    Py_ssize_t nsteps;
+    PyObject *head;        /* ((is_slot, v), ...) */
+    PyObject **slots;      /* borrowed values */
+    PyObject **S, **N;     /* per step: source / negated relation (borrowed) */
+} RuleCtx;
+
+/* key from ((is_slot, v), ...): a scalar when as_tuple is 0 and there is one part. New reference. */
+static PyObject *build_key(RuleCtx *x, PyObject *terms, int as_tuple) {
+    Py_ssize_t n = PyTuple_GET_SIZE(terms);
+    if (n == 1 && !as_tuple) {
+        PyObject *term = PyTuple_GET_ITEM(terms, 0);
+        PyObject *v = PyTuple_GET_ITEM(term, 1);
+        PyObject *r = PyTuple_GET_ITEM(term, 0) == Py_True ? x->slots[PyLong_AsSsize_t(v)] : v;
+        Py_INCREF(r);
+        return r;
+    }
+    PyObject *t = PyTuple_New(n);
+    if (!t) return NULL;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *term = PyTuple_GET_ITEM(terms, i);
+        PyObject *v = PyTuple_GET_ITEM(term, 1);
+        PyObject *r = PyTuple_GET_ITEM(term, 0) == Py_True ? x->slots[PyLong_AsSsize_t(v)] : v;
+        Py_INCREF(r);
+        PyTuple_SET_ITEM(t, i, r);
+    }
+    return t;
+}
+
+static int tag_mult(RuleCtx *x, PyObject *acc, PyObject *g, PyObject **out) {
+    /* codegen: g if acc is Certain else (acc if g is Certain else mult(acc, g)); acc NULL = no atom yet */
+    if (!acc) { Py_INCREF(g); *out = g; return 0; }
+    if (Py_TYPE(acc) == CERTAIN) { Py_INCREF(g); *out = g; return 0; }
+    if (Py_TYPE(g) == CERTAIN) { Py_INCREF(acc); *out = acc; return 0; }
+    PyObject *argv[5] = {x->k, x->probs, x->groups, acc, g};
+    *out = py_mult(NULL, argv, 5);
+    return *out ? 0 : -1;
+}
+
+static int emit(RuleCtx *x, PyObject *acc) {
+    PyObject *tag = acc ? acc : x->one;
+    if (PyTuple_GET_SIZE(tag) == 0) return 0; /* `if not tag` */
+    PyObject *h = build_key(x, x->head, 1);
+    if (!h) return -1;
+    PyObject *pair = PyTuple_Pack(2, tag, x->rid);
+    if (!pair) { Py_DECREF(h); return -1; }
+    PyObject *o = PyDict_GetItemWithError(x->B, h);
+    int rc;
+    if (!o) {
+        rc = PyErr_Occurred() ? -1 : PyDict_SetItem(x->B, h, pair);
+    } else if (PyList_CheckExact(o)) {
+        rc = PyList_Append(o, pair);
+    } else {
+        PyObject *lst = PyList_New(2);
+        if (!lst) { rc = -1; }
+        else {
+            Py_INCREF(o);
+            PyList_SET_ITEM(lst, 0, o);
+            Py_INCREF(pair);
+            PyList_SET_ITEM(lst, 1, pair);
+            rc = PyDict_SetItem(x->B, h, lst);
+            Py_DECREF(lst);
+        }
+    }
+    Py_DECREF(pair);
+    Py_DECREF(h);
+    return rc;
+}
+
+static int run_step(RuleCtx *x, Py_ssize_t si, PyObject *acc);
+
+/* one (tuple, tag) item of atom step si */
+static int atom_item(RuleCtx *x, Py_ssize_t si, PyObject *step, PyObject *item, PyObject *acc) {
+    PyObject *t = PyTuple_GET_ITEM(item, 0), *g = PyTuple_GET_ITEM(item, 1);
+    PyObject *eqs = PyTuple_GET_ITEM(step, 3), *loads = PyTuple_GET_ITEM(step, 4);
+    for (Py_ssize_t e = 0; e < PyTuple_GET_SIZE(eqs); e++) {
+        PyObject *pr = PyTuple_GET_ITEM(eqs, e);
+        /* `t[a] != t[b]` exactly (no identity shortcut: nan != nan) */
+        PyObject *ne = PyObject_RichCompare(PyTuple_GET_ITEM(t, PyLong_AsSsize_t(PyTuple_GET_ITEM(pr, 0))),
+                                            PyTuple_GET_ITEM(t, PyLong_AsSsize_t(PyTuple_GET_ITEM(pr, 1))), Py_NE);
+        if (!ne) return -1;
+        int differ = PyObject_IsTrue(ne);
+        Py_DECREF(ne);
+        if (differ < 0) return -1;
+        if (differ) return 0;
+    }
+    for (Py_ssize_t l = 0; l < PyTuple_GET_SIZE(loads); l++) {
+        PyObject *ld = PyTuple_GET_ITEM(loads, l);
+        x->slots[PyLong_AsSsize_t(PyTuple_GET_ITEM(ld, 0))] = PyTuple_GET_ITEM(t, PyLong_AsSsize_t(PyTuple_GET_ITEM(ld, 1)));
+    }
+    PyObject *na;
+    if (tag_mult(x, acc, g, &na) < 0) return -1;
+    int rc = run_step(x, si + 1, na);
+    Py_DECREF(na);
+    return rc;
+}
+
+static int run_step(RuleCtx *x, Py_ssize_t si, PyObject *acc) {
+    if (si == x->nsteps) return emit(x, acc);
+    PyObject *step = x->steps[si];
+    long kind = PyLong_AsLong(PyTuple_GET_ITEM(step, 0));
+    if (kind == 1) { /* negation */
+        PyObject *key = build_key(x, PyTuple_GET_ITEM(step, 1), 1);
+        if (!key) return -1;
+        PyObject *n = PyDict_GetItemWithError(x->N[si], key);
+        Py_DECREF(key);
+        if (!n) {
+            if (PyErr_Occurred()) return -1;
+            return run_step(x, si + 1, acc ? acc : x->one);
+        }
+        PyObject *argv[5] = {x->k, x->probs, x->groups, acc ? acc : x->one, n};
+        PyObject *na = py_minus(NULL, argv, 5);
+        if (!na) return -1;
+        int rc = run_step(x, si + 1, na);
+        Py_DECREF(na);
+        return rc;
+    }
+    PyObject *src = x->S[si];
+    if (PyTuple_GET_ITEM(step, 1) == Py_True) { /* join: S[i].get(key, ()) */
+        PyObject *key = build_key(x, PyTuple_GET_ITEM(step, 2), 0);
+        if (!key) return -1;
+        PyObject *lst = PyDict_GetItemWithError(src, key);
+        Py_DECREF(key);
+        if (!lst) return PyErr_Occurred() ? -1 : 0;
+        Py_INCREF(lst);
+        int rc = 0;
+        for (Py_ssize_t i = 0; i < PyList_GET_SIZE(lst) && rc == 0; i++)
+            rc = atom_item(x, si, step, PyList_GET_ITEM(lst, i), acc);
+        Py_DECREF(lst);
+        return rc;
+    }
+    PyObject *it = PyObject_GetIter(src);
+    if (!it) return -1;
+    PyObject *item;
+    int rc = 0;
+    while (rc == 0 && (item = PyIter_Next(it)) != NULL) {
+        rc = atom_item(x, si, step, item, acc);
+        Py_DECREF(item);
+    }
+    Py_DECREF(it);
+    if (rc == 0 && PyErr_Occurred()) rc = -1;
+    return rc;
+}
+
+static PyObject *py_run_rule(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 9) { PyErr_SetString(PyExc_TypeError, "run_rule(k, probs, groups, spec, S, N, B, one, rid)"); return NULL; }
+    PyObject *spec = args[3], *S = args[4], *N = args[5];
+    if (!PyTuple_CheckExact(spec) || PyTuple_GET_SIZE(spec) != 3 || !PyList_CheckExact(S) || !PyList_CheckExact(N)
+        || !PyDict_CheckExact(args[6])) {
+        PyErr_SetString(PyExc_TypeError, "run_rule: bad arguments");
+        return NULL;
+    }
+    RuleCtx x;
+    x.k = args[0]; x.probs = args[1]; x.groups = args[2]; x.B = args[6]; x.one = args[7]; x.rid = args[8];
+    Py_ssize_t nslots = PyLong_AsSsize_t(PyTuple_GET_ITEM(spec, 0));
+    PyObject *steps = PyTuple_GET_ITEM(spec, 1);
+    x.head = PyTuple_GET_ITEM(spec, 2);
+    x.nsteps = PyTuple_GET_SIZE(steps);
+    x.steps = &PyTuple_GET_ITEM(steps, 0);
+    PyObject **mem = PyMem_Calloc((size_t)(nslots + 2 * x.nsteps + 1), sizeof(PyObject *));
+    if (!mem) return PyErr_NoMemory();
+    x.slots = mem;
+    x.S = mem + nslots;
+    x.N = x.S + x.nsteps;
+    Py_ssize_t ai = 0, ni = 0;
+    for (Py_ssize_t i = 0; i < x.nsteps; i++) {
+        PyObject *st = x.steps[i];
+        if (PyLong_AsLong(PyTuple_GET_ITEM(st, 0)) == 0) {
+            if (ai >= PyList_GET_SIZE(S)) { PyMem_Free(mem); PyErr_SetString(PyExc_ValueError, "run_rule: sources"); return NULL; }
+            x.S[i] = PyList_GET_ITEM(S, ai++);
+            if (PyTuple_GET_ITEM(st, 1) == Py_True && !PyDict_CheckExact(x.S[i])) {
+                PyMem_Free(mem); PyErr_SetString(PyExc_TypeError, "run_rule: a join source must be a dict"); return NULL;
+            }
+        } else {
+            if (ni >= PyList_GET_SIZE(N) || !PyDict_CheckExact(PyList_GET_ITEM(N, ni))) {
+                PyMem_Free(mem); PyErr_SetString(PyExc_ValueError, "run_rule: negations"); return NULL;
+            }
+            x.N[i] = PyList_GET_ITEM(N, ni++);
+        }
+    }
+    int rc = run_step(&x, 0, NULL);
+    PyMem_Free(mem);
+    if (rc < 0) return NULL;
+    Py_RETURN_NONE;
 }
 
 /* init(certain_type, empty_frozenset) */
@@ -1133,7 +1374,8 @@ static PyMethodDef methods[] = {
     {"add_many_rules", (PyCFunction)(void (*)(void))py_add_many_rules, METH_FASTCALL, "add_many_rules(k, probs, tags, rids)"},
     {"with_rule", (PyCFunction)(void (*)(void))py_with_rule, METH_FASTCALL, "with_rule(t, rid)"},
     {"negate", (PyCFunction)(void (*)(void))py_negate, METH_FASTCALL, "negate(k, probs, groups, t)"},
-    {"proofs", (PyCFunction)(void (*)(void))py_proofs, METH_FASTCALL, "proofs(tag, fpos, fneg, make_fact, rule_cache, make_rules, proof_cls, kwnames)"},
+    {"proofs", (PyCFunction)(void (*)(void))py_proofs, METH_FASTCALL, "proofs(tag, fpos, fneg, fact_rel, fact_values, probs, rule_cache, make_rules, proof_cls, proof_names, fact_cls, fact_names, fast)"},
+    {"run_rule", (PyCFunction)(void (*)(void))py_run_rule, METH_FASTCALL, "run_rule(k, probs, groups, spec, S, N, B, one, rid)"},
     {"minus", (PyCFunction)(void (*)(void))py_minus, METH_FASTCALL, "minus(k, probs, groups, a, b)"},
     {"recover", (PyCFunction)(void (*)(void))py_recover, METH_FASTCALL, "recover(probs, t)"},
     {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, buckets)"},

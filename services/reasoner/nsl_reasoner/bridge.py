@@ -18,6 +18,7 @@ P(safe), P(landable) and the top-k proofs of hazard and safe (rule names + input
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import hashlib
 import math
@@ -52,7 +53,18 @@ __all__ = [
 DEFAULT_RULES = "landing.scl"
 UNKNOWN_ATTRIBUTE_PROB = 0.5
 _LANDABLE_IDS = tuple(sorted(LANDABLE))
-_PROOF_KW = ("prob", "rules", "facts")
+_PROOF_FIELDS = ("prob", "rules", "facts")
+_FACT_FIELDS = ("pred", "args", "p", "negated")
+
+
+def _plain_dataclass(cls: type, names: tuple[str, ...]) -> bool:
+    """True when building `cls` is only setting `names` in order (what the C accelerator may do directly)."""
+    return (dataclasses.is_dataclass(cls) and tuple(f.name for f in dataclasses.fields(cls)) == names
+            and not hasattr(cls, "__post_init__") and "__slots__" not in vars(cls)
+            and cls.__new__ is object.__new__ and cls.__setattr__ is object.__setattr__)
+
+
+_PLAIN_MESSAGES = _plain_dataclass(ProofMsg, _PROOF_FIELDS) and _plain_dataclass(FactMsg, _FACT_FIELDS)
 
 
 def load_rules(path: str | Path | None = None) -> tuple[str, str]:
@@ -238,8 +250,9 @@ class _ProofBuilder:
 
     def proofs(self, tag) -> list[ProofMsg]:
         if self._c is not None:
-            return self._c.proofs(tag, self._fpos, self._fneg, self.fact, self.rules, self.rule_names, ProofMsg,
-                                  _PROOF_KW)
+            db = self.db
+            return self._c.proofs(tag, self._fpos, self._fneg, db.fact_rel, db.fact_values, self.probs, self.rules,
+                                  self.rule_names, ProofMsg, _PROOF_FIELDS, FactMsg, _FACT_FIELDS, _PLAIN_MESSAGES)
         out = []
         for p, pos, neg, _g, chain in tag:
             facts = [self.fact(f, f in neg) for f in sorted(pos | neg)] if neg else [self.fact(f, False)

@@ -36,7 +36,7 @@ from .compiler import (
     _expr_vars,
 )
 from .errors import EvaluationError, IterationLimitError
-from .provenance import Certain, Provenance
+from .provenance import Certain, Provenance, _topk
 
 __all__ = ["Database", "evaluate", "DEFAULT_ITER_LIMIT"]
 
@@ -225,6 +225,7 @@ class _AtomStep:
     key_src: str  # key expression over bound variables
     eq_checks: tuple  # ((pos_a, pos_b), ...) for variables repeated within the atom
     loads: tuple  # ((slot, pos), ...) new variables
+    key_terms: tuple = ()  # the key as ((is_slot, slot or constant), ...), for the C executor
 
 
 @dataclass(slots=True)
@@ -233,6 +234,7 @@ class _OtherStep:
     src: str  # expression source; for neg: the tuple expression
     slot: int = -1
     rel: str = ""
+    key_terms: tuple = ()  # neg: the tuple as ((is_slot, slot or constant), ...), for the C executor
 
 
 @dataclass
@@ -243,6 +245,9 @@ class _Plan:
     atoms: list[_AtomStep] = field(default_factory=list)
     negs: list[str] = field(default_factory=list)
     fns: dict = field(default_factory=dict)  # provenance family -> compiled function
+    # the plan as plain data for the C executor of topkproofs (None: it has filters / assignments /
+    # head expressions, which only the generated Python evaluates)
+    c_spec: tuple | None = None
 
     def function(self, family: str, attach_rule: bool = False):
         """The compiled rule; `attach_rule` makes it tag each derivation with the rule id (topkproofs)."""
@@ -284,7 +289,9 @@ def _plan_rule(rule: BRule) -> _Plan:
                     if not all(t[1] in slots for t in lit.terms if t[0] == "v"):
                         continue
                     parts = [f"v{slots[t[1]]}" if t[0] == "v" else repr(t[1]) for t in lit.terms]
-                    steps.append(_OtherStep("neg", "(" + "".join(p + ", " for p in parts) + ")", rel=lit.rel))
+                    terms = tuple((True, slots[t[1]]) if t[0] == "v" else (False, t[1]) for t in lit.terms)
+                    steps.append(_OtherStep("neg", "(" + "".join(p + ", " for p in parts) + ")", rel=lit.rel,
+                                            key_terms=terms))
                     plan.negs.append(lit.rel)
                 pending.remove(lit)
                 progress = True
@@ -301,15 +308,17 @@ def _plan_rule(rule: BRule) -> _Plan:
         if choice is None:
             choice = remaining[0]
         remaining.remove(choice)
-        key_pos, key_parts, eq_checks, loads = [], [], [], []
+        key_pos, key_parts, eq_checks, loads, key_terms = [], [], [], [], []
         first_new: dict[str, int] = {}
         for p, t in enumerate(choice.terms):
             if t[0] == "c":
                 key_pos.append(p)
                 key_parts.append(repr(t[1]))
+                key_terms.append((False, t[1]))
             elif t[1] in slots:
                 key_pos.append(p)
                 key_parts.append(f"v{slots[t[1]]}")
+                key_terms.append((True, slots[t[1]]))
             elif t[1] in first_new:
                 eq_checks.append((first_new[t[1]], p))
             else:
@@ -318,7 +327,8 @@ def _plan_rule(rule: BRule) -> _Plan:
                 loads.append((slots[t[1]], p))
         if key_pos:
             key_src = key_parts[0] if len(key_parts) == 1 else "(" + "".join(k + ", " for k in key_parts) + ")"
-            step = _AtomStep("join", choice.rel, tuple(key_pos), key_src, tuple(eq_checks), tuple(loads))
+            step = _AtomStep("join", choice.rel, tuple(key_pos), key_src, tuple(eq_checks), tuple(loads),
+                             tuple(key_terms))
         else:
             first = not plan.atoms and not any(isinstance(s, _OtherStep) and s.kind == "assign" for s in steps)
             step = _AtomStep("scan" if first else "product", choice.rel, (), "", tuple(eq_checks), tuple(loads))
@@ -328,7 +338,30 @@ def _plan_rule(rule: BRule) -> _Plan:
     if pending:
         raise EvaluationError(f"internal: a literal of rule `{rule.head}` can never be evaluated")
     plan.head_src = "(" + "".join(_expr_src(e, slots) + ", " for e in rule.head_args) + ")"
+    plan.c_spec = _c_spec(plan, rule, slots)
     return plan
+
+
+def _c_spec(plan: _Plan, rule: BRule, slots: dict[str, int]) -> tuple | None:
+    """(n_slots, steps, head) for `_topk.run_rule`: steps are (0, is_join, key, eq_checks, loads) for
+    atoms and (1, key) for negations, keys and head as ((is_slot, slot or constant), ...)."""
+    steps = []
+    for step in plan.steps:
+        if isinstance(step, _AtomStep):
+            steps.append((0, step.kind == "join", step.key_terms, step.eq_checks, step.loads))
+        elif step.kind == "neg":
+            steps.append((1, step.key_terms))
+        else:
+            return None
+    head = []
+    for e in rule.head_args:
+        if isinstance(e, A.Var):
+            head.append((True, slots[e.name]))
+        elif isinstance(e, A.Const):
+            head.append((False, e.value))
+        else:
+            return None
+    return (len(slots), tuple(steps), tuple(head))
 
 
 def _codegen(plan: _Plan, family: str, attach_rule: bool = False):
@@ -669,8 +702,14 @@ def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict
     """A non-recursive stratum: one pass, then facts `add` derivations (Scallop's result, exactly)."""
     mult, minus, one, with_rule = prov.mult, prov.minus, prov.one(), prov.with_rule
     buckets: dict[str, dict] = {name: {} for name in stratum.relations}
+    c_rule = _topk.run_rule if family == "topk" and getattr(prov, "accelerated", False) else None
     for plan in plans:
         S, N = _sources(plan, rels)
+        if c_rule is not None and plan.c_spec is not None:
+            # the same loop as the generated function, in the C accelerator
+            c_rule(prov.k, prov.fact_probs, prov.fact_group, plan.c_spec, S, N, buckets[plan.rule.head], one,
+                   _rid(plan, track_rules))
+            continue
         plan.function(family)(S, N, buckets[plan.rule.head], mult, minus, one, with_rule, _rid(plan, track_rules))
     if stratum.aggs:
         discard = prov.discard
