@@ -62,7 +62,7 @@ def bench(frames: int = 30, work_scale: int | None = None, sim: int = 0) -> dict
     results = {}
     for name, lab, k, gsd in _scenes(sim):
         post = from_labels(lab)
-        b = PssgBuilder(cfg)
+        b = PssgBuilder(cfg, cpu_timings=True)
         wall, cpu, stages = [], [], defaultdict(list)
         g = None
         for i in range(frames + 3):

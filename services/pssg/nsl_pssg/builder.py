@@ -85,15 +85,22 @@ class FrameResult:
         self.ids = ids
 
 
+def _no_clock() -> float:
+    return 0.0
+
+
 class PssgBuilder:
     """Builds PSSG graphs frame after frame; keeps a RegionTracker so ids persist across calls."""
 
-    def __init__(self, config: PssgConfig | None = None) -> None:
+    def __init__(self, config: PssgConfig | None = None, *, cpu_timings: bool = False) -> None:
+        """cpu_timings: also record thread CPU ms per stage (`cpu_timings`), for benchmarks. Off by
+        default: reading the thread clock costs ~65 us per call on a KVM guest (8 reads per build)."""
         self.config = config or PssgConfig()
+        self._cpu_clock = time.thread_time if cpu_timings else _no_clock
         self.tracker = RegionTracker(self.config.tracker, jitter_px=self.config.jitter_px)
         self.last: FrameResult | None = None
         self.timings: dict[str, float] = {}  # wall ms per stage of the last build (check, regions, ..., message)
-        self.cpu_timings: dict[str, float] = {}  # the same in thread CPU ms (steadier on a shared machine)
+        self.cpu_timings: dict[str, float] = {}  # the same in thread CPU ms, with cpu_timings=True
         self._anchor_gsd_w: float | None = None  # metres per work px at the tracker's anchor frame
 
     def reset(self) -> None:
@@ -134,7 +141,7 @@ class PssgBuilder:
                 raise ValueError(f"{name} must be an array of shape ({H}, {W}, ...), got "
                                  f"{getattr(arr, 'shape', type(arr).__name__)}")
 
-        marks = [("check", time.perf_counter(), time.thread_time())]
+        marks = [("check", time.perf_counter(), self._cpu_clock())]
         lab_w = downsample_labels(labels, cfg.work_scale, cfg.downsample)
         g_centre = gsd_centre * cfg.work_scale
         if cfg.track:
@@ -145,9 +152,9 @@ class PssgBuilder:
         else:
             grid = TileGrid(np.eye(3), math.sqrt(cfg.tile_area_m2) / g_centre)
         rs = extract_regions(labels, gsd, cfg, labels_w=lab_w, grid=grid)
-        marks.append(("regions", time.perf_counter(), time.thread_time()))
+        marks.append(("regions", time.perf_counter(), self._cpu_clock()))
         post = region_posteriors(rs, posteriors)
-        marks.append(("posteriors", time.perf_counter(), time.thread_time()))
+        marks.append(("posteriors", time.perf_counter(), self._cpu_clock()))
         desc = shape_descriptors(rs, cfg)
         desc["inscribed_radius_m"] = inscribed_radius(rs)
         desc["border_fraction"] = rs.border_edges / np.maximum(rs.perimeter_edges, 1)
@@ -156,11 +163,11 @@ class PssgBuilder:
             desc.update(texture_stats(rs, rgb))
         if height_m is not None:
             desc.update(slope_stats(rs, height_m, gsd))
-        marks.append(("descriptors", time.perf_counter(), time.thread_time()))
+        marks.append(("descriptors", time.perf_counter(), self._cpu_clock()))
         nf = neighbour_features(rs)
         enclosed = enclosure_pairs(rs.n, rs.pairs, rs.border_edges > 0)
         attrs = static_attributes(rs, post, desc, nf, enclosed, cfg)
-        marks.append(("attributes", time.perf_counter(), time.thread_time()))
+        marks.append(("attributes", time.perf_counter(), self._cpu_clock()))
 
         if cfg.track:
             tr = self.tracker.update(rs.rmap, rs.cls, rs.area_px, rs.centroid_w, rs.border_edges > 0, rs.gsd_w,
@@ -176,18 +183,19 @@ class PssgBuilder:
         attrs[:, ATTR_INDEX["is_moving"]] = moving_probability(post, speed, known, cfg)
         desc["speed_mps"] = speed
         desc["displacement_m"] = disp
-        marks.append(("tracking", time.perf_counter(), time.thread_time()))
+        marks.append(("tracking", time.perf_counter(), self._cpu_clock()))
 
         rel = compute_relations(rs, post, nf, enclosed, cfg)
-        marks.append(("relations", time.perf_counter(), time.thread_time()))
+        marks.append(("relations", time.perf_counter(), self._cpu_clock()))
         self.last = FrameResult(rs, post, attrs, desc, rel, ids)
         regions = _make_regions(rs, post, attrs, desc, ids, age)
         relations = _make_relations(rel, ids)
         region_map = rs.region_map_frame()
-        marks.append(("message", time.perf_counter(), time.thread_time()))
+        marks.append(("message", time.perf_counter(), self._cpu_clock()))
         self.timings = {name: (t - marks[k][1]) * 1e3 for k, (name, t, _) in enumerate(marks[1:])}
         self.timings["check"] = (marks[0][1] - t0) * 1e3
-        self.cpu_timings = {name: (c - marks[k][2]) * 1e3 for k, (name, _, c) in enumerate(marks[1:])}
+        if self._cpu_clock is not _no_clock:
+            self.cpu_timings = {name: (c - marks[k][2]) * 1e3 for k, (name, _, c) in enumerate(marks[1:])}
         return PssgGraph(
             vehicle=vehicle, frame_id=int(frame_id), stamp_ns=int(stamp_ns), regions=regions, relations=relations,
             region_map=region_map, intrinsics=intrinsics, gsd_m=gsd_centre,

@@ -8,6 +8,7 @@ and raises `ConfigError` naming the file and the dotted key that is wrong.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from dataclasses import dataclass, field
 from importlib import resources
@@ -248,6 +249,13 @@ def _read_yaml(path: Path, what: str) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read mission config {what}: {exc.strerror or exc}") from None
+    # A deep copy of the parsed text: the pure-Python YAML parser takes ~150 ms for missions.yaml,
+    # and the evaluation harness builds a ranker for every scenario run.
+    return copy.deepcopy(_parse_yaml(text, what))
+
+
+@functools.lru_cache(maxsize=16)
+def _parse_yaml(text: str, what: str) -> dict[str, Any]:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
