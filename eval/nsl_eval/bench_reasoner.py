@@ -4,7 +4,7 @@
 
 Times `nsl_reasoner.bridge.Reasoner.assess` end to end (graph -> facts -> evaluation -> Assessment
 with proofs) under topkproofs for every k, plus the DetFOL variant (unit provenance, thresholded
-facts). Prints median, p95 and min wall-clock ms, median and min CPU ms of this process (less
+facts). Prints median, p95 and min wall-clock ms, median, p95 and min CPU ms of this process (less
 sensitive to other load on the machine), the number of input facts and the median CPU microseconds
 per fact (flat when cost grows linearly). Says whether the optional C accelerator of topkproofs is
 built; `NSL_REASONER_PURE=1` measures the pure-Python path. Never asserts timings.
@@ -43,7 +43,7 @@ def bench_one(reasoner, graph, runs: int, warmup: int = 2) -> dict:
     n_facts = len(reasoner.facts(graph))
     med = statistics.median(wall)
     return {"median_ms": med, "p95_ms": _p95(wall), "min_ms": min(wall), "cpu_median_ms": statistics.median(cpu),
-            "cpu_min_ms": min(cpu), "facts": n_facts,
+            "cpu_p95_ms": _p95(cpu), "cpu_min_ms": min(cpu), "facts": n_facts,
             "us_per_fact": 1e3 * statistics.median(cpu) / max(1, n_facts), "runs": runs}
 
 
@@ -82,8 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception:
         accel = False
     print(f"topkproofs C accelerator: {'on' if accel else 'off (pure Python)'}")
-    print(f"{'regions':>7} {'setting':>14} {'median_ms':>10} {'p95_ms':>8} {'min_ms':>8} {'cpu_ms':>8} {'cpu_min':>8}"
-          f" {'facts':>7} {'us/fact':>8}")
+    print(f"{'regions':>7} {'setting':>14} {'median_ms':>10} {'p95_ms':>8} {'min_ms':>8} {'cpu_ms':>8} {'cpu_p95':>8}"
+          f" {'cpu_min':>8} {'facts':>7} {'us/fact':>8}")
     rows = []
     settings = [("topkproofs", k, False) for k in ks] + ([] if args.no_detfol else [("unit", 1, True)])
     for n in sizes:
@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
             r.update({"regions": n, "provenance": prov, "k": k, "deterministic": det})
             rows.append(r)
             print(f"{n:>7} {label:>14} {r['median_ms']:>10.1f} {r['p95_ms']:>8.1f} {r['min_ms']:>8.1f} "
-                  f"{r['cpu_median_ms']:>8.1f} {r['cpu_min_ms']:>8.1f} {r['facts']:>7} {r['us_per_fact']:>8.2f}",
+                  f"{r['cpu_median_ms']:>8.1f} {r['cpu_p95_ms']:>8.1f} {r['cpu_min_ms']:>8.1f} {r['facts']:>7}"
+                  f" {r['us_per_fact']:>8.2f}",
                   flush=True)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

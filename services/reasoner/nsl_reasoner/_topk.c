@@ -6,7 +6,10 @@
  * implements the same operations with the same results, orderings and tie-breaking as the Python
  * code it replaces (which stays the reference and the fallback when this module is not built):
  * merge / mult / add / add_many_rules / with_rule / negate (cnf2dnf_k with Rust's BinaryHeap
- * order) / recover (weighted model count).
+ * order) / minus / recover (weighted model count, the same floating-point operations in the same
+ * order as provenance.wmc, so bit-identical). Beyond the algebra it runs the measured hot loops:
+ * run_rule (the join loop runtime._codegen generates for a rule of a non-recursive stratum) and
+ * proofs (bridge._ProofBuilder: top-k clauses -> Proof / Fact messages).
  *
  * Build: setuptools compiles it as an optional extension (setup.py); without a C compiler the
  * package still installs and uses the pure-Python code.
