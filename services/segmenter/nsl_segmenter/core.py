@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import time
+from importlib import resources
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
@@ -24,7 +25,15 @@ from .preprocess import SegmenterError, as_rgb_uint8, to_input_tensor
 
 __all__ = ["Segmenter", "Segmentation", "SegmenterError", "DEFAULT_MODEL_PATH", "softmax_posteriors"]
 
-DEFAULT_MODEL_PATH: Final[Path] = Path(__file__).resolve().parent.parent / "models" / "segformer_b0_int8.onnx"
+def _shipped_model() -> Path:
+    """The INT8 model shipped as package data (`nsl_segmenter.models`; `services/segmenter/models/`)."""
+    try:
+        return Path(str(resources.files("nsl_segmenter.models").joinpath("segformer_b0_int8.onnx")))
+    except ModuleNotFoundError:  # a source tree on sys.path without an install
+        return Path(__file__).resolve().parent.parent / "models" / "segformer_b0_int8.onnx"
+
+
+DEFAULT_MODEL_PATH: Final[Path] = _shipped_model()
 MODEL_ENV: Final[str] = "NSL_SEGMENTER_MODEL"  # overrides the default model path
 
 
