@@ -105,3 +105,38 @@ def test_landing_rules_same_assessment_with_and_without_the_accelerator(monkeypa
             assert a == b, (n, seed, a.id)
             for pa, pb in zip(a.hazard_proofs + a.safe_proofs, b.hazard_proofs + b.safe_proofs, strict=True):
                 assert pa.prob.hex() == pb.prob.hex()
+
+
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_graph_facts_same_with_and_without_the_accelerator(monkeypatch, deterministic):
+    """PSSG -> facts in C appends the same tuples (same values, same types, same order) as the Python
+    loop, also for numpy scalars, missing attributes, integer areas and a relation listed twice."""
+    import numpy as np
+    from nsl_reasoner import bridge as B
+    from nsl_reasoner.synthetic import synthetic_graph
+
+    graph = synthetic_graph(60, seed=5)
+    for i, reg in enumerate(graph.regions):
+        reg.posterior = list(np.asarray(reg.posterior, dtype=np.float32 if i % 2 else np.float64))
+        reg.id = np.int64(reg.id)
+        reg.area_m2 = np.float32(reg.area_m2) if i % 3 else int(reg.area_m2)
+        if i % 4 == 0:
+            reg.attributes.pop("is_moving", None)
+            reg.attributes.pop("is_flat_surface", None)
+    for rel in graph.relations[::3]:
+        rel.p, rel.a = np.float32(rel.p), np.int32(rel.a)
+    graph.relations.append(graph.relations[0])
+    reasoner = B.Reasoner(provenance="unit" if deterministic else "topkproofs", deterministic=deterministic)
+
+    def facts():
+        return B.grouped_facts(graph, reasoner.program, deterministic=deterministic, info=reasoner._info)
+
+    monkeypatch.setenv("NSL_REASONER_PURE", "1")
+    pure = facts()
+    monkeypatch.delenv("NSL_REASONER_PURE")
+    fast = facts()
+    assert list(pure) == list(fast)
+    for name in pure:
+        assert repr(pure[name]) == repr(fast[name]), name
+        assert [[type(v) for v in f[1]] + [type(f[2])] for f in pure[name]] == \
+            [[type(v) for v in f[1]] + [type(f[2])] for f in fast[name]], name

@@ -1355,6 +1355,224 @@ static PyObject *py_run_rule(PyObject *self, PyObject *const *args, Py_ssize_t n
     Py_RETURN_NONE;
 }
 
+/* ------------------------------------------------------------------ PSSG -> facts */
+
+/* x as float(x) would give it: a new reference to an exact float, NULL on error */
+static inline PyObject *as_float(PyObject *x) {
+    if (PyFloat_CheckExact(x)) { Py_INCREF(x); return x; }
+    return PyNumber_Float(x);
+}
+
+/* append (name, values, p, group) to lst; steals nothing */
+static inline int append_fact(PyObject *lst, PyObject *name, PyObject *values, PyObject *p, PyObject *group) {
+    PyObject *f = PyTuple_Pack(4, name, values, p, group);
+    if (!f) return -1;
+    int r = PyList_Append(lst, f);
+    Py_DECREF(f);
+    return r;
+}
+
+/*
+ * grouped_facts(regions, relations, det, floor, threshold, region_l, area_l, pct_l, class_l,
+ *               attr_l, rel_lists, negated, unknown, landable_ids, sum, round, floor_fn) -> None:
+ * the loops of bridge.grouped_facts (which sets up the buckets and passes them here), appending
+ * the same fact tuples in the same order. region_l / area_l / pct_l: list or None; class_l:
+ * [(cid, name, list, negated)]; attr_l: [(name, list, negated)]; rel_lists: {name: list};
+ * sum / round / floor_fn: the builtins sum and round and math.floor, so that landable_pct and
+ * area_m2 are computed by exactly the Python operations.
+ */
+static PyObject *py_grouped_facts(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 17) { PyErr_SetString(PyExc_TypeError, "grouped_facts: 17 arguments"); return NULL; }
+    PyObject *regions = args[0], *relations = args[1];
+    int det = PyObject_IsTrue(args[2]);
+    double floor_p = PyFloat_AsDouble(args[3]);
+    double thr = PyFloat_AsDouble(args[4]);
+    if (det < 0 || PyErr_Occurred()) return NULL;
+    PyObject *region_l = args[5] == Py_None ? NULL : args[5];
+    PyObject *area_l = args[6] == Py_None ? NULL : args[6];
+    PyObject *pct_l = args[7] == Py_None ? NULL : args[7];
+    PyObject *class_l = args[8], *attr_l = args[9], *rel_lists = args[10], *negated = args[11];
+    PyObject *unknown = args[12], *landable_ids = args[13], *sum_fn = args[14], *round_fn = args[15];
+    PyObject *floor_fn = args[16];
+    if (!PyList_CheckExact(class_l) || !PyList_CheckExact(attr_l) || !PyDict_CheckExact(rel_lists)
+        || !PyTuple_CheckExact(landable_ids)) {
+        PyErr_SetString(PyExc_TypeError, "grouped_facts: bad bucket arguments");
+        return NULL;
+    }
+    static PyObject *s_id, *s_post, *s_area, *s_attrs, *s_name, *s_a, *s_b, *s_p, *s_region, *s_area_m2,
+        *s_pct, *s_class, *s_get, *hundred;
+    if (!s_id) {
+        s_id = PyUnicode_InternFromString("id"); s_post = PyUnicode_InternFromString("posterior");
+        s_area = PyUnicode_InternFromString("area_m2"); s_attrs = PyUnicode_InternFromString("attributes");
+        s_name = PyUnicode_InternFromString("name"); s_a = PyUnicode_InternFromString("a");
+        s_b = PyUnicode_InternFromString("b"); s_p = PyUnicode_InternFromString("p");
+        s_region = PyUnicode_InternFromString("region"); s_area_m2 = PyUnicode_InternFromString("area_m2");
+        s_pct = PyUnicode_InternFromString("landable_pct"); s_class = PyUnicode_InternFromString("class");
+        s_get = PyUnicode_InternFromString("get"); hundred = PyFloat_FromDouble(100.0);
+        if (!s_id || !s_post || !s_area || !s_attrs || !s_name || !s_a || !s_b || !s_p || !s_region
+            || !s_area_m2 || !s_pct || !s_class || !s_get || !hundred) return NULL;
+    }
+    Py_ssize_t ncls = PyList_GET_SIZE(class_l), nattr = PyList_GET_SIZE(attr_l);
+    Py_ssize_t nland = PyTuple_GET_SIZE(landable_ids);
+    PyObject *rseq = PySequence_Fast(regions, "regions must be a sequence");
+    if (!rseq) return NULL;
+    PyObject *result = NULL, *seen = NULL, *lseq = NULL;
+    Py_ssize_t nreg = PySequence_Fast_GET_SIZE(rseq);
+    for (Py_ssize_t i = 0; i < nreg; i++) {
+        PyObject *reg = PySequence_Fast_GET_ITEM(rseq, i);
+        PyObject *rid = NULL, *key = NULL, *post = NULL, *pseq = NULL, *attrs = NULL, *group = NULL, *tmp = NULL;
+        int ok = 0;
+        tmp = PyObject_GetAttr(reg, s_id);
+        if (!tmp) goto reg_done;
+        rid = PyNumber_Long(tmp);
+        Py_CLEAR(tmp);
+        if (!rid) goto reg_done;
+        key = PyTuple_Pack(1, rid);
+        post = key ? PyObject_GetAttr(reg, s_post) : NULL;
+        pseq = post ? PySequence_Fast(post, "posterior must be a sequence") : NULL;
+        if (!pseq) goto reg_done;
+        if (region_l && append_fact(region_l, s_region, key, Py_None, Py_None) < 0) goto reg_done;
+        if (area_l) {
+            PyObject *a = PyObject_GetAttr(reg, s_area);
+            PyObject *fl = a ? PyObject_CallOneArg(floor_fn, a) : NULL;
+            Py_XDECREF(a);
+            PyObject *fi = fl ? PyNumber_Long(fl) : NULL;
+            Py_XDECREF(fl);
+            PyObject *v = fi ? PyTuple_Pack(2, rid, fi) : NULL;
+            Py_XDECREF(fi);
+            if (!v) goto reg_done;
+            int r = append_fact(area_l, s_area_m2, v, Py_None, Py_None);
+            Py_DECREF(v);
+            if (r < 0) goto reg_done;
+        }
+        if (pct_l) {
+            PyObject *items = PyTuple_New(nland);
+            if (!items) goto reg_done;
+            for (Py_ssize_t j = 0; j < nland; j++) {
+                PyObject *c = PySequence_GetItem(pseq, PyLong_AsSsize_t(PyTuple_GET_ITEM(landable_ids, j)));
+                if (!c) { Py_DECREF(items); goto reg_done; }
+                PyTuple_SET_ITEM(items, j, c);
+            }
+            PyObject *s = PyObject_CallOneArg(sum_fn, items);
+            Py_DECREF(items);
+            PyObject *m = s ? PyNumber_Multiply(hundred, s) : NULL;
+            Py_XDECREF(s);
+            PyObject *rd = m ? PyObject_CallOneArg(round_fn, m) : NULL;
+            Py_XDECREF(m);
+            PyObject *ri = rd ? PyNumber_Long(rd) : NULL;
+            Py_XDECREF(rd);
+            PyObject *v = ri ? PyTuple_Pack(2, rid, ri) : NULL;
+            Py_XDECREF(ri);
+            if (!v) goto reg_done;
+            int r = append_fact(pct_l, s_pct, v, Py_None, Py_None);
+            Py_DECREF(v);
+            if (r < 0) goto reg_done;
+        }
+        if (!det) {
+            group = PyTuple_Pack(2, s_class, rid);
+            if (!group) goto reg_done;
+        }
+        for (Py_ssize_t j = 0; j < ncls; j++) {
+            PyObject *spec = PyList_GET_ITEM(class_l, j);
+            Py_ssize_t cid = PyLong_AsSsize_t(PyTuple_GET_ITEM(spec, 0));
+            PyObject *name = PyTuple_GET_ITEM(spec, 1), *lst = PyTuple_GET_ITEM(spec, 2);
+            int neg = PyTuple_GET_ITEM(spec, 3) == Py_True;
+            PyObject *raw = PySequence_GetItem(pseq, cid);
+            if (!raw) goto reg_done;
+            if (det) {
+                int ge = PyObject_RichCompareBool(raw, args[4], Py_GE);
+                Py_DECREF(raw);
+                if (ge < 0) goto reg_done;
+                if (ge && append_fact(lst, name, key, Py_None, Py_None) < 0) goto reg_done;
+            } else {
+                PyObject *p = as_float(raw);
+                Py_DECREF(raw);
+                if (!p) goto reg_done;
+                if ((PyFloat_AS_DOUBLE(p) >= floor_p || neg) && append_fact(lst, name, key, p, group) < 0) {
+                    Py_DECREF(p); goto reg_done;
+                }
+                Py_DECREF(p);
+            }
+        }
+        attrs = PyObject_GetAttr(reg, s_attrs);
+        if (!attrs) goto reg_done;
+        for (Py_ssize_t j = 0; j < nattr; j++) {
+            PyObject *spec = PyList_GET_ITEM(attr_l, j);
+            PyObject *name = PyTuple_GET_ITEM(spec, 0), *lst = PyTuple_GET_ITEM(spec, 1);
+            int neg = PyTuple_GET_ITEM(spec, 2) == Py_True;
+            PyObject *raw;
+            if (PyDict_CheckExact(attrs)) {
+                raw = PyDict_GetItemWithError(attrs, name);
+                if (!raw) { if (PyErr_Occurred()) goto reg_done; raw = unknown; }
+                Py_INCREF(raw);
+            } else {
+                raw = PyObject_CallMethodObjArgs(attrs, s_get, name, unknown, NULL);
+                if (!raw) goto reg_done;
+            }
+            PyObject *p = as_float(raw);
+            Py_DECREF(raw);
+            if (!p) goto reg_done;
+            double pv = PyFloat_AS_DOUBLE(p);
+            int r = 0;
+            if (det) { if (pv >= thr) r = append_fact(lst, name, key, Py_None, Py_None); }
+            else if (pv >= floor_p || neg) r = append_fact(lst, name, key, p, Py_None);
+            Py_DECREF(p);
+            if (r < 0) goto reg_done;
+        }
+        ok = 1;
+    reg_done:
+        Py_XDECREF(rid); Py_XDECREF(key); Py_XDECREF(post); Py_XDECREF(pseq); Py_XDECREF(attrs);
+        Py_XDECREF(group);
+        if (!ok) goto fail;
+    }
+    seen = PySet_New(NULL);
+    lseq = seen ? PySequence_Fast(relations, "relations must be a sequence") : NULL;
+    if (!lseq) goto fail;
+    for (Py_ssize_t i = 0; i < PySequence_Fast_GET_SIZE(lseq); i++) {
+        PyObject *rel = PySequence_Fast_GET_ITEM(lseq, i);
+        PyObject *name = PyObject_GetAttr(rel, s_name);
+        if (!name) goto fail;
+        PyObject *lst = PyDict_GetItemWithError(rel_lists, name);
+        if (!lst) { Py_DECREF(name); if (PyErr_Occurred()) goto fail; continue; }
+        PyObject *ta = PyObject_GetAttr(rel, s_a);
+        PyObject *a = ta ? PyNumber_Long(ta) : NULL;
+        Py_XDECREF(ta);
+        PyObject *tb = a ? PyObject_GetAttr(rel, s_b) : NULL;
+        PyObject *b = tb ? PyNumber_Long(tb) : NULL;
+        Py_XDECREF(tb);
+        PyObject *skey = b ? PyTuple_Pack(3, name, a, b) : NULL;
+        if (!skey) { Py_DECREF(name); Py_XDECREF(a); Py_XDECREF(b); goto fail; }
+        int dup = PySet_Contains(seen, skey);
+        if (dup == 0) dup = PySet_Add(seen, skey);  /* 0 or -1 */
+        Py_DECREF(skey);
+        if (dup != 0) {
+            Py_DECREF(a); Py_DECREF(b); Py_DECREF(name);
+            if (dup < 0) goto fail;
+            continue;  /* a graph listing a pair twice keeps the first */
+        }
+        PyObject *pair = PyTuple_Pack(2, a, b);
+        Py_DECREF(a); Py_DECREF(b);
+        PyObject *tp = pair ? PyObject_GetAttr(rel, s_p) : NULL;
+        PyObject *p = tp ? as_float(tp) : NULL;
+        Py_XDECREF(tp);
+        if (!p) { Py_XDECREF(pair); Py_DECREF(name); goto fail; }
+        double pv = PyFloat_AS_DOUBLE(p);
+        int r = 0;
+        if (det) { if (pv >= thr) r = append_fact(lst, name, pair, Py_None, Py_None); }
+        else {
+            int neg = 0;
+            if (!(pv >= floor_p)) { neg = PySet_Contains(negated, name); if (neg < 0) r = -1; }
+            if (r == 0 && (pv >= floor_p || neg)) r = append_fact(lst, name, pair, p, Py_None);
+        }
+        Py_DECREF(p); Py_DECREF(pair); Py_DECREF(name);
+        if (r < 0) goto fail;
+    }
+    result = Py_None; Py_INCREF(result);
+fail:
+    Py_XDECREF(seen); Py_XDECREF(lseq); Py_DECREF(rseq);
+    return result;
+}
+
 /* init(certain_type, empty_frozenset) */
 static PyObject *py_init(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 2 || !PyType_Check(args[0]) || !PyFrozenSet_CheckExact(args[1])) {
@@ -1382,6 +1600,7 @@ static PyMethodDef methods[] = {
     {"minus", (PyCFunction)(void (*)(void))py_minus, METH_FASTCALL, "minus(k, probs, groups, a, b)"},
     {"recover", (PyCFunction)(void (*)(void))py_recover, METH_FASTCALL, "recover(probs, t)"},
     {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, buckets)"},
+    {"grouped_facts", (PyCFunction)(void (*)(void))py_grouped_facts, METH_FASTCALL, "grouped_facts(regions, relations, det, floor, threshold, region_l, area_l, pct_l, class_l, attr_l, rel_lists, negated, unknown, landable_ids, sum, round, floor_fn)"},
     {"ingest", (PyCFunction)(void (*)(void))py_ingest, METH_FASTCALL, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values)"},
     {NULL, NULL, 0, NULL},
 };

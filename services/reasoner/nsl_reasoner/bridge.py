@@ -22,6 +22,7 @@ import dataclasses
 import gc
 import hashlib
 import math
+import os
 import time
 from dataclasses import dataclass
 from importlib import resources
@@ -165,6 +166,13 @@ def grouped_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: 
     class_l = [(cid, name, bucket(name), name in info.negated) for cid, name in info.classes]
     attr_l = [(name, bucket(name), name in info.negated) for name in info.attributes]
     landable_ids = _LANDABLE_IDS
+    if _topk is not None and not os.environ.get("NSL_REASONER_PURE"):
+        # the same loops in the C accelerator, appending the same tuples to the same buckets
+        rel_lists = {r: bucket(r) for r in info.relations}
+        _topk.grouped_facts(graph.regions, graph.relations, deterministic, floor, threshold, region_l, area_l,
+                            pct_l, class_l, attr_l, rel_lists, info.negated, UNKNOWN_ATTRIBUTE_PROB, landable_ids,
+                            sum, round, math.floor)
+        return out
     for reg in graph.regions:
         rid = int(reg.id)
         post = reg.posterior
