@@ -474,6 +474,7 @@ typedef struct {
     int valid;
     Py_ssize_t nlit;
     Py_ssize_t *codes; /* deduplicated sorted literal codes 2f (+1 if negative) */
+    Py_ssize_t *ms;    /* the n chosen literal codes, sorted, with repeats (successors update it in O(n)) */
 } Elem;
 
 typedef struct {
@@ -488,24 +489,14 @@ static int cmp_lit_f(const void *a, const void *b) {
     return (x > y) - (x < y);
 }
 
-/* make(indices) -> 1 ok, 0 out of range, -1 error */
-static int make_elem(Cnf *cnf, const Py_ssize_t *indices, Elem *e) {
-    Py_ssize_t n = cnf->n;
-    e->idx = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(2 * n));
-    if (!e->idx) { PyErr_NoMemory(); return -1; }
-    e->codes = e->idx + n;
+static inline Py_ssize_t lit_code(const Lit *l) { return 2 * l->f + (l->sign ? 0 : 1); }
+
+/* codes / nlit / valid / p of e from its sorted multiset ms (the fold make() does in provenance.py) */
+static void elem_finish(Cnf *cnf, Elem *e) {
+    Py_ssize_t n = cnf->n, m = 0;
     for (Py_ssize_t j = 0; j < n; j++) {
-        Py_ssize_t ij = indices[j];
-        if (ij >= cnf->lens[j]) { PyMem_Free(e->idx); e->idx = NULL; return 0; }
-        e->idx[j] = ij;
-        Lit *l = &cnf->cnf[j][ij];
-        e->codes[j] = 2 * l->f + (l->sign ? 0 : 1);
-    }
-    sort_codes(e->codes, n);
-    Py_ssize_t m = 0;
-    for (Py_ssize_t j = 0; j < n; j++) {
-        if (m && e->codes[m - 1] == e->codes[j]) continue;
-        e->codes[m++] = e->codes[j];
+        if (m && e->codes[m - 1] == e->ms[j]) continue;
+        e->codes[m++] = e->ms[j];
     }
     e->nlit = m;
     e->valid = 1;
@@ -517,6 +508,47 @@ static int make_elem(Cnf *cnf, const Py_ssize_t *indices, Elem *e) {
         if (j && (e->codes[j - 1] >> 1) == f) e->valid = 0;
     }
     e->p = p;
+}
+
+/* make(indices) -> 1 ok, 0 out of range, -1 error */
+static int make_elem(Cnf *cnf, const Py_ssize_t *indices, Elem *e) {
+    Py_ssize_t n = cnf->n;
+    e->idx = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(3 * n));
+    if (!e->idx) { PyErr_NoMemory(); return -1; }
+    e->codes = e->idx + n;
+    e->ms = e->codes + n;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        Py_ssize_t ij = indices[j];
+        if (ij >= cnf->lens[j]) { PyMem_Free(e->idx); e->idx = NULL; return 0; }
+        e->idx[j] = ij;
+        e->ms[j] = lit_code(&cnf->cnf[j][ij]);
+    }
+    sort_codes(e->ms, n);
+    elem_finish(cnf, e);
+    return 1;
+}
+
+/* make(cur.indices with index i advanced by one): the same element make_elem would build, its
+ * sorted codes updated from cur's (one code out, one in) instead of sorted again */
+static int succ_elem(Cnf *cnf, const Elem *cur, Py_ssize_t i, Elem *e) {
+    Py_ssize_t n = cnf->n, ij = cur->idx[i] + 1;
+    if (ij >= cnf->lens[i]) return 0;
+    e->idx = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(3 * n));
+    if (!e->idx) { PyErr_NoMemory(); return -1; }
+    e->codes = e->idx + n;
+    e->ms = e->codes + n;
+    memcpy(e->idx, cur->idx, sizeof(Py_ssize_t) * (size_t)n);
+    e->idx[i] = ij;
+    Py_ssize_t old = lit_code(&cnf->cnf[i][ij - 1]), nw = lit_code(&cnf->cnf[i][ij]), w = 0;
+    int removed = 0, inserted = 0;
+    for (Py_ssize_t r = 0; r < n; r++) {
+        Py_ssize_t c = cur->ms[r];
+        if (!removed && c == old) { removed = 1; continue; }
+        if (!inserted && nw <= c) { e->ms[w++] = nw; inserted = 1; }
+        e->ms[w++] = c;
+    }
+    if (!inserted) e->ms[w++] = nw;
+    elem_finish(cnf, e);
     return 1;
 }
 
@@ -726,10 +758,8 @@ static PyObject *py_negate(PyObject *self, PyObject *const *args, Py_ssize_t nar
                 Py_DECREF(c);
             }
             for (Py_ssize_t i = 0; i < n; i++) {
-                memcpy(nxt, cur.idx, sizeof(Py_ssize_t) * (size_t)n);
-                nxt[i] += 1;
                 Elem ne;
-                int rr = make_elem(&cnf, nxt, &ne);
+                int rr = succ_elem(&cnf, &cur, i, &ne);
                 if (rr < 0) { PyMem_Free(cur.idx); PyMem_Free(nxt); goto fail; }
                 if (rr == 1 && heap_push(&heap, ne) < 0) { PyMem_Free(ne.idx); PyMem_Free(cur.idx); PyMem_Free(nxt); goto fail; }
             }
