@@ -302,17 +302,27 @@ class Ranker:
         A boundary between two regions that both passed (two tiles of one plaza) is no obstacle,
         so the disk may reach into a passing neighbour; the touchdown itself stays in its region.
         """
+        h, w = rmap.shape
+        # Only the bounding box of the passing regions (+1 px) is transformed: every pixel outside
+        # it is impassable, so the 1 px ring inside the crop already holds the nearest boundary in
+        # that direction and the distances equal the whole-image transform's. Usually a fraction
+        # of the image (most regions fail the gate), and the map is at frame resolution.
+        boxes = np.asarray([self._graph_regions[i].bbox_px for i in gated], dtype=np.int64)
+        x0, y0 = max(0, int(boxes[:, 0].min()) - 1), max(0, int(boxes[:, 1].min()) - 1)
+        x1, y1 = min(w, int(boxes[:, 2].max()) + 1), min(h, int(boxes[:, 3].max()) + 1)
         lut = np.zeros(len(self._graph_regions) + 1, bool)
         lut[np.asarray(gated) + 1] = True
-        passable = lut[rmap]
+        passable = lut[rmap[y0:y1, x0:x1]]
         if keep_off is not None:
-            passable &= ~keep_off
-        h, w = rmap.shape
-        pad = 1 if self.config.border_is_boundary else 0
-        src = cv2.copyMakeBorder(passable.astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
-        dist = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_5)[pad:pad + h, pad:pad + w]
+            passable &= ~keep_off[y0:y1, x0:x1]
+        # Pixels outside the image count as "far" for OpenCV; pad with zeros where the edge is a boundary.
+        edge = self.config.border_is_boundary
+        pad = (int(edge and y0 == 0), int(edge and y1 == h), int(edge and x0 == 0), int(edge and x1 == w))
+        src = cv2.copyMakeBorder(passable.astype(np.uint8), *pad, cv2.BORDER_CONSTANT, value=0)
+        dist = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_5)
+        dist = dist[pad[0]:dist.shape[0] - pad[1], pad[2]:dist.shape[1] - pad[3]]
         np.minimum(dist, float(math.hypot(h, w)), out=dist)
-        return Clearance(dist, 0, 0)
+        return Clearance(dist, x0, y0)
 
     def _predicted_touchdown(self, nadir: tuple[float, float], gsd: float) -> tuple[float, float] | None:
         """Where the previous frame's touchdown point is now (ground-fixed, camera motion removed)."""
