@@ -596,12 +596,39 @@ static int heap_pop(Heap *h, Elem *out) {
     return 1;
 }
 
+/* Fact and group ids as int objects, shared across calls (ints are immutable, so sharing is invisible;
+ * it saves allocating and freeing one int per literal of every clause negate builds). */
+#define INT_CACHE_MAX (1 << 17)
+static PyObject **int_cache = NULL;
+static Py_ssize_t int_cache_n = 0;
+
+static PyObject *cached_int(Py_ssize_t v) {
+    if (v < 0 || v >= INT_CACHE_MAX) return PyLong_FromSsize_t(v);
+    if (v >= int_cache_n) {
+        Py_ssize_t ncap = int_cache_n ? int_cache_n : 1024;
+        while (ncap <= v) ncap *= 2;
+        PyObject **nc = PyMem_Realloc(int_cache, sizeof(PyObject *) * (size_t)ncap);
+        if (!nc) { PyErr_NoMemory(); return NULL; }
+        memset(nc + int_cache_n, 0, sizeof(PyObject *) * (size_t)(ncap - int_cache_n));
+        int_cache = nc;
+        int_cache_n = ncap;
+    }
+    PyObject *o = int_cache[v];
+    if (!o) {
+        o = PyLong_FromSsize_t(v);
+        if (!o) return NULL;
+        int_cache[v] = o;
+    }
+    Py_INCREF(o);
+    return o;
+}
+
 static PyObject *frozenset_of(const Py_ssize_t *ids, Py_ssize_t n) {
     if (n == 0) { Py_INCREF(EMPTY); return EMPTY; }
     PyObject *s = PyFrozenSet_New(NULL);
     if (!s) return NULL;
     for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *v = PyLong_FromSsize_t(ids[i]);
+        PyObject *v = cached_int(ids[i]);
         if (!v || PySet_Add(s, v) < 0) { Py_XDECREF(v); Py_DECREF(s); return NULL; }
         Py_DECREF(v);
     }
@@ -891,10 +918,12 @@ static PyObject *py_recover(PyObject *self, PyObject *const *args, Py_ssize_t na
     }
     if (n > 60) Py_RETURN_NONE;
     /* facts are numbered by ascending fact id (as provenance.wmc does), so the result depends on the
-       tag's value only, not on the iteration order of its sets */
-    Py_ssize_t ids[64];
-    double pr[64];
-    int nid = 0;
+       tag's value only, not on the iteration order of its sets. One pass over the sets collects the
+       literals; their ids, sorted and deduplicated, give the numbering. */
+    Py_ssize_t lit_buf[512], *lits = lit_buf, nl = 0, cap = 512;
+    Py_ssize_t *ends = NULL, ends_buf[128];  /* ends[2i], ends[2i+1]: end of clause i's positive / negative literals */
+    ends = ends_buf;
+    PyObject *res = NULL;
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *c = PyTuple_GET_ITEM(t, i);
         for (int s = 0; s < 2; s++) {
@@ -902,42 +931,54 @@ static PyObject *py_recover(PyObject *self, PyObject *const *args, Py_ssize_t na
             Py_ssize_t pos = 0;
             PyObject *key;
             Py_hash_t hash;
-            while (_PySet_NextEntry(set, &pos, &key, &hash)) {
-                Py_ssize_t f = PyLong_AsSsize_t(key);
-                int j;
-                for (j = 0; j < nid; j++) if (ids[j] == f) break;
-                if (j == nid) {
-                    if (nid == 64) Py_RETURN_NONE;
-                    ids[nid++] = f;
-                }
+            if (nl + PySet_GET_SIZE(set) > cap) {
+                Py_ssize_t ncap = 2 * (nl + PySet_GET_SIZE(set));
+                Py_ssize_t *nb = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)ncap);
+                if (!nb) { PyErr_NoMemory(); goto done; }
+                memcpy(nb, lits, sizeof(Py_ssize_t) * (size_t)nl);
+                if (lits != lit_buf) PyMem_Free(lits);
+                lits = nb; cap = ncap;
             }
+            while (_PySet_NextEntry(set, &pos, &key, &hash)) lits[nl++] = PyLong_AsSsize_t(key);
+            ends[2 * i + s] = nl;
+        }
+    }
+    Py_ssize_t ids[64];
+    double pr[64];
+    int nid = 0;
+    for (Py_ssize_t j = 0; j < nl; j++) {
+        Py_ssize_t f = lits[j];
+        int q;
+        for (q = 0; q < nid; q++) if (ids[q] == f) break;
+        if (q == nid) {
+            if (nid == 64) { res = Py_None; Py_INCREF(res); goto done; }
+            ids[nid++] = f;
         }
     }
     sort_codes(ids, nid);
     for (int j = 0; j < nid; j++) pr[j] = fact_prob(probs, ids[j]);
     BClause cl[64];
     int m = 0;
+    Py_ssize_t at = 0;
     for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *c = PyTuple_GET_ITEM(t, i);
         u64 pm = 0, nm = 0;
         for (int s = 0; s < 2; s++) {
-            PyObject *set = s == 0 ? C_POS(c) : C_NEG(c);
-            Py_ssize_t pos = 0;
-            PyObject *key;
-            Py_hash_t hash;
-            while (_PySet_NextEntry(set, &pos, &key, &hash)) {
-                Py_ssize_t f = PyLong_AsSsize_t(key);
+            for (; at < ends[2 * i + s]; at++) {
+                Py_ssize_t f = lits[at];
                 int lo = 0, hi = nid - 1;
                 while (lo < hi) { int mid = (lo + hi) / 2; if (ids[mid] < f) lo = mid + 1; else hi = mid; }
                 if (s == 0) pm |= 1ULL << lo; else nm |= 1ULL << lo;
             }
         }
         if (pm & nm) continue;
-        if (!pm && !nm) return PyFloat_FromDouble(1.0);
+        if (!pm && !nm) { res = PyFloat_FromDouble(1.0); goto done; }
         cl[m].p = pm; cl[m].n = nm; m++;
     }
     m = sort_unique(cl, m);
-    return PyFloat_FromDouble(shannon(cl, m, pr, 0));
+    res = PyFloat_FromDouble(shannon(cl, m, pr, 0));
+done:
+    if (lits != lit_buf) PyMem_Free(lits);
+    return res;
 }
 
 /*
@@ -1005,6 +1046,9 @@ static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nar
     PyObject **fs = PySequence_Fast_ITEMS(seq);
     PyObject *out = PyList_New(n);
     if (!out) { Py_DECREF(seq); return NULL; }
+    /* the facts of one exclusive set are usually consecutive: they share one frozenset({gid})
+       (immutable, so sharing is invisible) */
+    PyObject *last_gid = NULL, *last_g = NULL;
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *f = fs[i];
         PyObject *values = PySequence_GetItem(f, 1);
@@ -1019,9 +1063,10 @@ static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nar
             if (PyBool_Check(prob)) p = prob == Py_True ? 1.0 : 0.0;
             else { p = PyFloat_AsDouble(prob); if (p == -1.0 && PyErr_Occurred()) goto err; }
             Py_ssize_t fid = PyList_GET_SIZE(probs);
-            PyObject *pf = PyFloat_FromDouble(p);
+            PyObject *pf;
+            if (PyFloat_CheckExact(prob)) { pf = prob; Py_INCREF(pf); } else pf = PyFloat_FromDouble(p);
             if (!pf || PyList_Append(probs, pf) < 0) { Py_XDECREF(pf); goto err; }
-            PyObject *fidobj = PyLong_FromSsize_t(fid);
+            PyObject *fidobj = cached_int(fid);
             PyObject *pos = fidobj ? PyFrozenSet_New(NULL) : NULL;
             if (!pos || PySet_Add(pos, fidobj) < 0) { Py_XDECREF(fidobj); Py_XDECREF(pos); Py_DECREF(pf); goto err; }
             Py_DECREF(fidobj);
@@ -1039,8 +1084,15 @@ static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nar
                 } else {
                     Py_INCREF(gid);
                 }
-                g = PyFrozenSet_New(NULL);
-                if (!g || PySet_Add(g, gid) < 0) { Py_XDECREF(g); Py_DECREF(gid); Py_DECREF(pos); Py_DECREF(pf); goto err; }
+                if (gid == last_gid) {
+                    g = last_g; Py_INCREF(g);
+                } else {
+                    g = PyFrozenSet_New(NULL);
+                    if (!g || PySet_Add(g, gid) < 0) { Py_XDECREF(g); Py_DECREF(gid); Py_DECREF(pos); Py_DECREF(pf); goto err; }
+                    Py_XDECREF(last_gid); Py_XDECREF(last_g);
+                    last_gid = gid; Py_INCREF(last_gid);
+                    last_g = g; Py_INCREF(last_g);
+                }
             }
             if (!gid || PyList_Append(groups, gid) < 0) { Py_XDECREF(gid); Py_DECREF(g); Py_DECREF(pos); Py_DECREF(pf); goto err; }
             Py_DECREF(gid);
@@ -1064,9 +1116,11 @@ static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nar
     err:
         Py_XDECREF(values); Py_XDECREF(prob); Py_XDECREF(group); Py_XDECREF(tag);
         Py_DECREF(out); Py_DECREF(seq);
+        Py_XDECREF(last_gid); Py_XDECREF(last_g);
         return NULL;
     }
     Py_DECREF(seq);
+    Py_XDECREF(last_gid); Py_XDECREF(last_g);
     return out;
 }
 
