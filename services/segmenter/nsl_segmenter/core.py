@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import os
 import time
-from importlib import resources
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Final
 
