@@ -158,3 +158,29 @@ def test_descriptors_are_floats_with_the_documented_names():
     person = region_at(g, 25, 25)
     assert person.descriptors["inscribed_radius_m"] == pytest.approx(0.5, abs=0.11)
     assert person.descriptors["solidity"] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("surface", ["paved_area", "dirt", "grass", "gravel"])
+def test_every_landing_surface_can_pass_the_safe_gate(surface):
+    """Roughness is image evidence, not the class: a smooth dirt or gravel field is not hazardous under
+    the shipped rules and the safe mission's threshold (dirt's old 0.6 smooth prior alone gave 0.4)."""
+    from nsl_ranker import RankerConfig
+    from nsl_ranker.validation import observe
+    from nsl_reasoner.bridge import Reasoner
+
+    lab = canvas(120, 240, surface)
+    rng = np.random.default_rng(1)
+    rgb = np.full((120, 240, 3), 120, np.uint8)
+    rgb[:, 120:] = rng.integers(0, 255, size=(120, 120, 3), dtype=np.uint8)  # the right half is rough
+    lab[:, 118:122] = C["fence"]
+    b = PssgBuilder(PssgConfig(work_scale=1))
+    g = b.build(lab, from_labels(lab), 0.25, default_intrinsics(120, 240), rgb=rgb)
+    assessment = Reasoner().assess(g)
+    cfg = RankerConfig.default()
+    obs = observe(assessment, cfg.hazard).regions  # own hazard: proximity proofs are checked by the ranker
+    smooth, rough = region_at(g, 60, 30), region_at(g, 60, 210)
+    limit = cfg.mission("safe").hazard_threshold
+    assert obs[smooth.id].hazard < limit
+    assert obs[rough.id].hazard >= limit
+    verdict = {v.id: v for v in assessment.verdicts}[rough.id]
+    assert "r_hazard_rough" in {r for p in verdict.hazard_proofs for r in p.rules}
