@@ -205,6 +205,22 @@ def _sample(img: np.ndarray, col: np.ndarray, row: np.ndarray, interp: int) -> n
     return cv2.remap(img, col, row, interp, borderMode=cv2.BORDER_REPLICATE)
 
 
+def _sample_points(img: np.ndarray, col: np.ndarray, row: np.ndarray, interp: int) -> np.ndarray:
+    """`_sample` at N scattered points (1-D col / row): (N,) or (N, channels).
+
+    cv2.remap needs both sides of its output below 32767 px, so the points are laid out in rows of
+    1024 rather than as one (1, N) row (which failed for scenes with many pixels under canopies).
+    """
+    n = col.shape[0]
+    width = 1024
+    rows_n = max(1, -(-n // width))
+    pad = rows_n * width - n
+    c = np.pad(col.astype(np.float32), (0, pad), mode="edge" if n else "constant").reshape(rows_n, width)
+    r = np.pad(row.astype(np.float32), (0, pad), mode="edge" if n else "constant").reshape(rows_n, width)
+    out = _sample(img, c, r, interp)
+    return out.reshape((rows_n * width,) + out.shape[2:])[:n]
+
+
 def _pool_max(img: np.ndarray, f: int) -> np.ndarray:
     """Max over f x f tiles (a rectangular dilation, then every f-th cell): shape (ceil(h/f), ceil(w/f))."""
     big = cv2.dilate(img, np.ones((f, f), np.uint8), anchor=(0, 0), borderType=cv2.BORDER_REPLICATE)
@@ -380,8 +396,8 @@ def shade_hits(maps: Maps, direct: np.ndarray, ao: np.ndarray, table: InstanceTa
     if under.any() and maps.gcls is not None:
         uy, ux = iy[under], ix[under]
         gc, gr = hit.gcol[uy, ux], hit.grow[uy, ux]
-        lab[under] = _sample(maps.gcls, gc[None], gr[None], cv2.INTER_NEAREST)[0]
-        out[under] = _sample(maps.galb, gc[None], gr[None], cv2.INTER_LINEAR)[0] * (0.1 * sun + 0.5 * sky)
+        lab[under] = _sample_points(maps.gcls, gc, gr, cv2.INTER_NEAREST)
+        out[under] = _sample_points(maps.galb, gc, gr, cv2.INTER_LINEAR) * (0.1 * sun + 0.5 * sky)
         hit.col[uy, ux], hit.row[uy, ux] = gc, gr
         newz = hit.gz[uy, ux]
         hit.rng[uy, ux] = (hit.rng[uy, ux] + (hit.z[uy, ux] - newz) / -hit.dz[uy, ux]).astype(np.float32)

@@ -174,3 +174,26 @@ def test_ray_cull_matches_full_march(index, monkeypatch):
     assert (np.abs(fast.z - full.z) > 0.15).mean() < 0.005
     assert ((np.abs(fast.col - full.col) > 0.5) | (np.abs(fast.row - full.row) > 0.5)).mean() < 0.005
     assert (fast.side != full.side).mean() < 0.005
+
+
+def test_point_sampling_matches_remap_and_takes_many_points():
+    """`_sample_points` = cv2.remap at each point, also past remap's 32767 px output limit."""
+    from nsl_sim.render import _sample, _sample_points
+
+    rng = np.random.default_rng(0)
+    img = rng.random((64, 80, 3), dtype=np.float32)
+    col = rng.uniform(-2, 82, 40_000).astype(np.float32)
+    row = rng.uniform(-2, 66, 40_000).astype(np.float32)
+    for interp in (cv2.INTER_NEAREST, cv2.INTER_LINEAR):
+        got = _sample_points(img, col, row, interp)
+        want = np.concatenate([_sample(img, col[None, i:i + 1000], row[None, i:i + 1000], interp)[0]
+                               for i in range(0, col.size, 1000)])
+        assert got.shape == (40_000, 3) and np.array_equal(got, want)
+    assert _sample_points(img[..., 0], col[:0], row[:0], cv2.INTER_NEAREST).shape == (0,)
+
+
+def test_val_28_renders():
+    """val#28 at 480 x 640 has more than 32767 pixels whose rays pass under a canopy (it crashed)."""
+    sc = render_scenario("val", 28, frames=1, size=(480, 640))
+    f = sc.frames[-1]
+    assert f.rgb.shape == (480, 640, 3) and f.labels.shape == (480, 640)
