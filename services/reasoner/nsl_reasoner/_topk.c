@@ -1456,6 +1456,18 @@ static inline int append_fact(PyObject *lst, PyObject *name, PyObject *values, P
     return r;
 }
 
+/* Appends the certain fact name(rid, int(num)); steals the reference to `num` (NULL: an error is set). */
+static int append_int_fact(PyObject *lst, PyObject *name, PyObject *rid, PyObject *num) {
+    PyObject *n = num ? PyNumber_Long(num) : NULL;
+    Py_XDECREF(num);
+    PyObject *v = n ? PyTuple_Pack(2, rid, n) : NULL;
+    Py_XDECREF(n);
+    if (!v) return -1;
+    int r = append_fact(lst, name, v, Py_None, Py_None);
+    Py_DECREF(v);
+    return r;
+}
+
 /*
  * grouped_facts(regions, relations, det, floor, threshold, region_l, area_l, pct_l, class_l,
  *               attr_l, rel_lists, negated, unknown, landable_ids, sum, round, floor_fn) -> None:
@@ -1520,14 +1532,7 @@ static PyObject *py_grouped_facts(PyObject *self, PyObject *const *args, Py_ssiz
             PyObject *a = PyObject_GetAttr(reg, s_area);
             PyObject *fl = a ? PyObject_CallOneArg(floor_fn, a) : NULL;
             Py_XDECREF(a);
-            PyObject *fi = fl ? PyNumber_Long(fl) : NULL;
-            Py_XDECREF(fl);
-            PyObject *v = fi ? PyTuple_Pack(2, rid, fi) : NULL;
-            Py_XDECREF(fi);
-            if (!v) goto reg_done;
-            int r = append_fact(area_l, s_area_m2, v, Py_None, Py_None);
-            Py_DECREF(v);
-            if (r < 0) goto reg_done;
+            if (append_int_fact(area_l, s_area_m2, rid, fl) < 0) goto reg_done;
         }
         if (pct_l) {
             PyObject *items = PyTuple_New(nland);
@@ -1543,14 +1548,7 @@ static PyObject *py_grouped_facts(PyObject *self, PyObject *const *args, Py_ssiz
             Py_XDECREF(s);
             PyObject *rd = m ? PyObject_CallOneArg(round_fn, m) : NULL;
             Py_XDECREF(m);
-            PyObject *ri = rd ? PyNumber_Long(rd) : NULL;
-            Py_XDECREF(rd);
-            PyObject *v = ri ? PyTuple_Pack(2, rid, ri) : NULL;
-            Py_XDECREF(ri);
-            if (!v) goto reg_done;
-            int r = append_fact(pct_l, s_pct, v, Py_None, Py_None);
-            Py_DECREF(v);
-            if (r < 0) goto reg_done;
+            if (append_int_fact(pct_l, s_pct, rid, rd) < 0) goto reg_done;
         }
         if (!det) {
             group = PyTuple_Pack(2, s_class, rid);
