@@ -61,7 +61,7 @@ missions:
     min_landable: 0.5       # P(landable) below this in the current frame rejects the region
     min_clearance_m: 2.0    # the touchdown disk must fit (DESIGN §6 uses 2.0 m)
     clearance_cap_m: null   # touchdown: maximise clearance (null = no cap)
-    # Tuned on val 0-44 (not sil), run 0, shipped model: 31 -> 35 of 44 safe (gt 38 -> 39, MOD 80 -> 91 px)
+    # Tuned on val 0-44 (not sil), run 0, the 917-step segmenter: 31 -> 35 of 44 safe (gt 38 -> 39, MOD 80 -> 91 px)
     # against {area .25, clearance .35, safety .30, manoeuvre .10} with clearance_ref_m 6.
     weights: {area: 0.10, clearance: 0.60, safety: 0.25, centre: 0.0, rescue: 0.0, manoeuvre: 0.05}
   emergency:            # land soon and near the mission centre; slightly looser gate

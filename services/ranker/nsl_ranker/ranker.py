@@ -305,8 +305,8 @@ class Ranker:
         h, w = rmap.shape
         # Only the bounding box of the passing regions (+1 px) is transformed: every pixel outside
         # it is impassable, so the 1 px ring inside the crop already holds the nearest boundary in
-        # that direction and the distances equal the whole-image transform's. Usually a fraction
-        # of the image (most regions fail the gate), and the map is at frame resolution.
+        # that direction and the distances equal the whole-image transform's (checked on 40 val
+        # frames). Cheaper when the passing regions cluster; the same cost when they span the frame.
         boxes = np.asarray([self._graph_regions[i].bbox_px for i in gated], dtype=np.int64)
         x0, y0 = max(0, int(boxes[:, 0].min()) - 1), max(0, int(boxes[:, 1].min()) - 1)
         x1, y1 = min(w, int(boxes[:, 2].max()) + 1), min(h, int(boxes[:, 3].max()) + 1)
