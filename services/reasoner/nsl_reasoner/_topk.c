@@ -1260,25 +1260,22 @@ typedef struct {
     PyObject **S, **N;     /* per step: source / negated relation (borrowed) */
 } RuleCtx;
 
+/* The value of term i of ((is_slot, slot or constant), ...): a bound slot or the constant. New reference. */
+static inline PyObject *term_value(RuleCtx *x, PyObject *terms, Py_ssize_t i) {
+    PyObject *term = PyTuple_GET_ITEM(terms, i);
+    PyObject *v = PyTuple_GET_ITEM(term, 1);
+    PyObject *r = PyTuple_GET_ITEM(term, 0) == Py_True ? x->slots[PyLong_AsSsize_t(v)] : v;
+    Py_INCREF(r);
+    return r;
+}
+
 /* key from ((is_slot, v), ...): a scalar when as_tuple is 0 and there is one part. New reference. */
 static PyObject *build_key(RuleCtx *x, PyObject *terms, int as_tuple) {
     Py_ssize_t n = PyTuple_GET_SIZE(terms);
-    if (n == 1 && !as_tuple) {
-        PyObject *term = PyTuple_GET_ITEM(terms, 0);
-        PyObject *v = PyTuple_GET_ITEM(term, 1);
-        PyObject *r = PyTuple_GET_ITEM(term, 0) == Py_True ? x->slots[PyLong_AsSsize_t(v)] : v;
-        Py_INCREF(r);
-        return r;
-    }
+    if (n == 1 && !as_tuple) return term_value(x, terms, 0);
     PyObject *t = PyTuple_New(n);
     if (!t) return NULL;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *term = PyTuple_GET_ITEM(terms, i);
-        PyObject *v = PyTuple_GET_ITEM(term, 1);
-        PyObject *r = PyTuple_GET_ITEM(term, 0) == Py_True ? x->slots[PyLong_AsSsize_t(v)] : v;
-        Py_INCREF(r);
-        PyTuple_SET_ITEM(t, i, r);
-    }
+    for (Py_ssize_t i = 0; i < n; i++) PyTuple_SET_ITEM(t, i, term_value(x, terms, i));
     return t;
 }
 

@@ -22,7 +22,6 @@ import dataclasses
 import gc
 import hashlib
 import math
-import os
 import time
 from dataclasses import dataclass
 from importlib import resources
@@ -37,7 +36,7 @@ from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
 from .compiler import BNeg, CompiledProgram
 from .engine import Fact, Result, compile_program, run
 from .errors import ReasonerError
-from .provenance import _topk, flatten_rules
+from .provenance import _topk, accelerator, flatten_rules
 
 __all__ = [
     "DEFAULT_RULES",
@@ -166,10 +165,11 @@ def grouped_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: 
     class_l = [(cid, name, bucket(name), name in info.negated) for cid, name in info.classes]
     attr_l = [(name, bucket(name), name in info.negated) for name in info.attributes]
     landable_ids = _LANDABLE_IDS
-    if _topk is not None and not os.environ.get("NSL_REASONER_PURE"):
+    c = accelerator()
+    if c is not None:
         # the same loops in the C accelerator, appending the same tuples to the same buckets
         rel_lists = {r: bucket(r) for r in info.relations}
-        _topk.grouped_facts(graph.regions, graph.relations, deterministic, floor, threshold, region_l, area_l,
+        c.grouped_facts(graph.regions, graph.relations, deterministic, floor, threshold, region_l, area_l,
                             pct_l, class_l, attr_l, rel_lists, info.negated, UNKNOWN_ATTRIBUTE_PROB, landable_ids,
                             sum, round, math.floor)
         return out

@@ -28,6 +28,7 @@ __all__ = [
     "AddMultProbProvenance",
     "TopKProofsProvenance",
     "make_provenance",
+    "accelerator",
     "PROVENANCES",
     "Clause",
 ]
@@ -446,7 +447,7 @@ class TopKProofsProvenance(Provenance):
         self._zero: tuple = ()
         self._one: tuple = Certain((_ONE_CLAUSE,))
         if accelerated is None:
-            accelerated = _topk is not None and not os.environ.get("NSL_REASONER_PURE")
+            accelerated = accelerator() is not None
         if accelerated and _topk is None:
             raise RuntimeError("the C accelerator nsl_reasoner._topk is not built")
         self.accelerated = bool(accelerated)
@@ -918,3 +919,11 @@ try:  # optional C accelerator (setup.py builds it when a compiler is available)
     _topk.init(Certain, _EMPTY)
 except ImportError:  # pragma: no cover - depends on the build
     _topk = None
+
+
+def accelerator():
+    """The C accelerator module when it is built and NSL_REASONER_PURE is unset, else None.
+
+    The one place that decides between the C and the pure-Python paths (read at each call, so a
+    test can switch it with the environment variable)."""
+    return _topk if _topk is not None and not os.environ.get("NSL_REASONER_PURE") else None
