@@ -154,8 +154,8 @@ class Region:
     cls: int  # argmax class id
     posterior: list[float]
     area_m2: float
-    centroid_px: tuple[float, float]  # (x, y)
-    bbox_px: tuple[int, int, int, int]  # (x0, y0, x1, y1), exclusive end
+    centroid_px: tuple[float, float]  # (x, y) image px (whatever the region map's grid)
+    bbox_px: tuple[int, int, int, int]  # (x0, y0, x1, y1) image px, exclusive end
     attributes: dict[str, float]  # attribute name (vocab.ATTRIBUTES) -> probability
     descriptors: dict[str, float] = field(default_factory=dict)  # solidity, rectangularity, ...
     age: int = 1  # frames this track has existed
@@ -180,7 +180,9 @@ class PssgGraph(Message):
 
     regions: list[Region]
     relations: list[Relation]
-    region_map: np.ndarray  # (H, W) uint16: 0 = no region, else index into `regions` + 1
+    # (h, w) uint16: 0 = no region, else index into `regions` + 1. The image grid or an integer
+    # fraction of it (the PSSG's work grid: h = height / s); scale = w / intrinsics.width.
+    region_map: np.ndarray
     intrinsics: Intrinsics
     gsd_m: float  # metres per pixel at the image centre
     altitude_m: float | None = None

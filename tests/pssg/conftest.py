@@ -23,9 +23,17 @@ def build(labels: np.ndarray, gsd: float | np.ndarray = 0.1, builder: PssgBuilde
     return g, b
 
 
+def frame_map(graph) -> np.ndarray:
+    """The graph's region map at frame resolution (the message may carry the coarser work grid)."""
+    rm = graph.region_map
+    s_y, s_x = graph.intrinsics.height // rm.shape[0], graph.intrinsics.width // rm.shape[1]
+    assert (rm.shape[0] * s_y, rm.shape[1] * s_x) == (graph.intrinsics.height, graph.intrinsics.width)
+    return rm.repeat(s_y, axis=0).repeat(s_x, axis=1)
+
+
 def region_at(graph, y: int, x: int):
     """The Region covering frame pixel (y, x)."""
-    k = int(graph.region_map[y, x])
+    k = int(frame_map(graph)[y, x])
     assert k > 0, f"no region at ({y}, {x})"
     return graph.regions[k - 1]
 

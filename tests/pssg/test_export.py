@@ -62,13 +62,14 @@ def test_scallop_facts():
 
 def test_overlay_colours_regions_and_draws_edges(demo_graph):
     img = render_overlay(demo_graph)
-    assert img.shape == (*demo_graph.region_map.shape, 3) and img.dtype == np.uint8
+    frame = (demo_graph.intrinsics.height, demo_graph.intrinsics.width)
+    assert img.shape == (*frame, 3) and img.dtype == np.uint8  # drawn at frame size, not on the work grid
     # Interior pixels away from text and edges keep their class colour.
     pool = region_at(demo_graph, 70, 175)
     assert tuple(img[70, 175]) == tuple(PALETTE[pool.cls])
     plain = render_overlay(demo_graph, relations=(), show_ids=False)
     assert (img != plain).any()  # edges and ids were drawn
-    rgb = np.full((*demo_graph.region_map.shape, 3), 128, np.uint8)
+    rgb = np.full((*frame, 3), 128, np.uint8)
     blended = render_overlay(demo_graph, rgb=rgb, relations=(), show_ids=False, alpha=0.5)
     expected = (0.5 * 128 + 0.5 * PALETTE[pool.cls].astype(float)).round()
     assert np.abs(blended[70, 175].astype(float) - expected).max() <= 1.0

@@ -10,7 +10,7 @@ from nsl_pssg.regions import connected_components, downsample_labels, extract_re
 from nsl_pssg.synthetic import default_intrinsics, grid_scene
 from nsl_schemas.taxonomy import CLASS_ID, NUM_CLASSES
 
-from .conftest import C, build, canvas, region_at
+from .conftest import C, build, canvas, frame_map, region_at
 
 
 @pytest.mark.parametrize("scale", [1, 2])
@@ -29,8 +29,22 @@ def test_two_rectangles_exact(scale):
     assert person.posterior[C["person"]] > 0.98
     assert grass.posterior[C["grass"]] > 0.98
     assert sum(person.posterior) == pytest.approx(1.0)
-    assert g.region_map.shape == lab.shape and g.region_map.dtype == np.uint16
+    # The message carries the work grid (the frame map would repeat each cell scale x scale times).
+    assert g.region_map.shape == (100 // scale, 100 // scale) and g.region_map.dtype == np.uint16
     assert set(np.unique(g.region_map).tolist()) == {1, 2}
+    assert np.array_equal(frame_map(g), np.where(lab == C["person"], 2, 1))
+
+
+def test_frame_map_resolution_on_request_and_when_the_grid_does_not_tile_the_frame():
+    lab = canvas(100, 100, "grass")
+    lab[40:50, 60:70] = C["person"]
+    g, _ = build(lab, 0.1, work_scale=2, map_resolution="frame")
+    assert g.region_map.shape == lab.shape
+    odd = canvas(101, 100, "grass")
+    g, _ = build(odd, 0.1, work_scale=2)
+    assert g.region_map.shape == odd.shape
+    with pytest.raises(ValueError, match="map_resolution"):
+        PssgConfig(map_resolution="half")
 
 
 def test_region_map_indexes_the_region_list():

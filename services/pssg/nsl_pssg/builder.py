@@ -21,8 +21,8 @@ Output: `PssgGraph` with one `Region` per region (id = track id, stable across t
 the same builder; cls = the region's class in `labels`; posterior = mean posterior over its cells,
 boundary-straddling cells down-weighted; area_m2, centroid_px, bbox_px in frame px; attributes of
 vocab.ATTRIBUTES; descriptors below) and `Relation`s between region ids (vocab.RELATIONS).
-`region_map` is (H, W) uint16: 0 = no region, k = regions[k - 1] (an index into the message's list,
-NOT a track id). `build_ms` is the wall time of the call. After a build, `builder.timings` holds
+`region_map` is uint16: 0 = no region, k = regions[k - 1] (an index into the message's list,
+NOT a track id), on the work grid (H/s, W/s) when s divides the frame (`map_resolution`), else (H, W). `build_ms` is the wall time of the call. After a build, `builder.timings` holds
 the ms per stage and `builder.last` the arrays behind the message (FrameResult).
 
 An empty class map (0 rows or columns) raises ValueError: there is no frame to describe (as do
@@ -190,7 +190,7 @@ class PssgBuilder:
         self.last = FrameResult(rs, post, attrs, desc, rel, ids)
         regions = _make_regions(rs, post, attrs, desc, ids, age)
         relations = _make_relations(rel, ids)
-        region_map = rs.region_map_frame()
+        region_map = rs.region_map_message(cfg.map_resolution)
         marks.append(("message", time.perf_counter(), self._cpu_clock()))
         self.timings = {name: (t - marks[k][1]) * 1e3 for k, (name, t, _) in enumerate(marks[1:])}
         self.timings["check"] = (marks[0][1] - t0) * 1e3

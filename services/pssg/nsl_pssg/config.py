@@ -115,6 +115,11 @@ class PssgConfig:
     # Frame px per work px: regions are built at (H/s, W/s). 4 = the segmenter's own resolution (its
     # posteriors are 1/4 of its input, its labels an upsampling of them); 1 or 2 for fine ground truth.
     work_scale: int = 4
+    # The region map in the message: "work" sends the work grid itself when it divides the frame
+    # exactly (the frame-size map only repeats each cell s x s times: 16x the bytes to publish,
+    # decode and distance-transform downstream); "frame" upsamples it to the frame. Centroids and
+    # bboxes are frame px either way.
+    map_resolution: Literal["work", "frame"] = "work"
     downsample: Literal["priority", "nearest"] = "priority"  # priority: hazards win a block (conservative)
     min_area_m2: float = 0.5  # smaller components are absorbed into a neighbour ...
     min_area_m2_hazard: float = 0.25  # ... except hazard classes, kept down to this ...
@@ -173,6 +178,8 @@ class PssgConfig:
             raise ValueError(f"work_scale must be a positive integer, got {self.work_scale}")
         if self.downsample not in ("priority", "nearest"):
             raise ValueError(f"downsample must be 'priority' or 'nearest', got {self.downsample!r}")
+        if self.map_resolution not in ("work", "frame"):
+            raise ValueError(f"map_resolution must be 'work' or 'frame', got {self.map_resolution!r}")
         if self.near_sources not in ("landable", "all"):
             raise ValueError(f"near_sources must be 'landable' or 'all', got {self.near_sources!r}")
         if self.relation_scope not in ("landable", "all"):

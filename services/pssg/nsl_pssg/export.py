@@ -159,6 +159,10 @@ def render_overlay(
     choose the relation names instead. A footer names the frame and counts.
     """
     rm = graph.region_map
+    fw, fh = graph.intrinsics.width, graph.intrinsics.height
+    if rm.shape != (fh, fw) and rm.shape[0] and fh % rm.shape[0] == 0 and fw % rm.shape[1] == 0:
+        # A work-grid map: draw at frame size, where centroids (frame px) and the rgb live.
+        rm = rm.repeat(fh // rm.shape[0], axis=0).repeat(fw // rm.shape[1], axis=1)
     H, W = rm.shape
     lut = np.zeros((len(graph.regions) + 1, 3), np.uint8)
     if graph.regions:

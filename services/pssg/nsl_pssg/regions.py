@@ -104,6 +104,15 @@ class RegionSet:
         b[:, 3] = np.minimum(b[:, 3], H)
         return b
 
+    def region_map_message(self, resolution: str) -> np.ndarray:
+        """The region map a message carries: the work grid when `resolution` is "work" and it tiles
+        the frame exactly (consumers scale by map width / image width), else the frame-size map."""
+        H, W = self.frame_shape
+        s = self.scale
+        if resolution == "work" and H % s == 0 and W % s == 0:
+            return self.rmap.copy()
+        return self.region_map_frame()
+
     def region_map_frame(self) -> np.ndarray:
         """(H, W) uint16 region map at frame resolution (nearest: each work px covers s x s frame px)."""
         H, W = self.frame_shape

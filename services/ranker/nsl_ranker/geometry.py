@@ -18,6 +18,9 @@ from nsl_schemas.messages import Attitude, Intrinsics, PssgGraph
 
 __all__ = [
     "map_frame",
+    "map_boxes",
+    "to_map",
+    "to_image",
     "nadir_px",
     "bearing",
     "ground_offset",
@@ -30,8 +33,9 @@ __all__ = [
 def map_frame(graph: PssgGraph) -> tuple[Intrinsics, float, float]:
     """Intrinsics and GSD (m/px) at the region map's resolution, and the map-px per image-px scale.
 
-    Region centroids, bboxes and the map share one pixel grid; the intrinsics may describe a
-    different resolution (e.g. a map at half size), so everything the ranker measures uses these.
+    The region map may be coarser than the image (the PSSG sends it on its work grid, 1/4 of the
+    image per axis by default: the finer map would only repeat each cell); region centroids and
+    bboxes are image px either way (`map_boxes`, `to_map` bring them onto the map's grid).
     """
     h, w = graph.region_map.shape
     intr = graph.intrinsics
@@ -39,6 +43,40 @@ def map_frame(graph: PssgGraph) -> tuple[Intrinsics, float, float]:
         return intr, graph.gsd_m, 1.0
     scale = w / intr.width
     return intr.scaled(w, h), graph.gsd_m / scale, scale
+
+
+def to_map(x: float, y: float, scale: float) -> tuple[float, float]:
+    """Image px -> region-map px (pixel centres map to pixel centres)."""
+    if scale == 1.0:
+        return x, y
+    return (x + 0.5) * scale - 0.5, (y + 0.5) * scale - 0.5
+
+
+def to_image(x: float, y: float, scale: float) -> tuple[float, float]:
+    """Region-map px -> image px: the centre of the image pixels a map pixel covers."""
+    if scale == 1.0:
+        return x, y
+    return (x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5
+
+
+def map_boxes(graph: PssgGraph, scale: float) -> np.ndarray:
+    """(N, 4) int64 region boxes (x0, y0, x1, y1, exclusive end) on the region map's grid.
+
+    The boxes are image px in the message; on a coarser map each grows to the map pixels it touches.
+    """
+    if not graph.regions:
+        return np.zeros((0, 4), np.int64)
+    b = np.asarray([r.bbox_px for r in graph.regions], dtype=np.float64).reshape(-1, 4)
+    if scale == 1.0:
+        return b.astype(np.int64)
+    h, w = graph.region_map.shape
+    out = np.empty(b.shape, np.int64)
+    # The epsilon keeps exact multiples (the PSSG's boxes are work-grid boxes times 1/scale) exact.
+    out[:, :2] = np.floor(b[:, :2] * scale + 1e-6)
+    out[:, 2:] = np.ceil(b[:, 2:] * scale - 1e-6)
+    np.clip(out[:, 0::2], 0, w, out=out[:, 0::2])
+    np.clip(out[:, 1::2], 0, h, out=out[:, 1::2])
+    return out
 
 
 def _level_from_body(att: Attitude | None) -> np.ndarray:

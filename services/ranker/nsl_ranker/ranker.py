@@ -30,7 +30,8 @@ from nsl_schemas.taxonomy import CLASS_NAMES, DYNAMIC, LANDABLE
 
 from .config import FEATURES, ConfigError, MissionConfig, RankerConfig
 from .explain import format_proof
-from .geometry import Clearance, bearing, disk_mask, ground_offset, map_frame, nadir_px, region_clearance
+from .geometry import (Clearance, bearing, disk_mask, ground_offset, map_boxes, map_frame, nadir_px, region_clearance,
+                       to_image, to_map)
 from .validation import KINDS, Failure, GateResult, Window, observe
 
 __all__ = ["Ranker", "RegionEvaluation", "Evaluation"]
@@ -148,10 +149,12 @@ class Ranker:
         rmap = graph.region_map
         intr_map, gsd, scale = map_frame(graph)
         self._rmap, self._gsd, self._graph_regions = rmap, gsd, graph.regions
+        self._boxes = map_boxes(graph, scale)
+        boxes = self._boxes.tolist()
         nadir = nadir_px(intr_map, graph.attitude)
         target = None
         if self._mission.target_px is not None:
-            target = (self._mission.target_px[0] * scale, self._mission.target_px[1] * scale)
+            target = to_map(self._mission.target_px[0], self._mission.target_px[1], scale)
         notes: list[str] = []
         if len(self.window) < self.config.window.frames:
             notes.append(f"validated over {len(self.window)} of {self.config.window.frames} window frames"
@@ -191,7 +194,7 @@ class Ranker:
         for index in gated:
             region = graph.regions[index]
             ev = evals[region.id]
-            x0, y0, x1, y1 = region.bbox_px
+            x0, y0, x1, y1 = box = boxes[index]
             if not across and (region.area_m2 < math.pi * mcfg.min_clearance_m**2
                                or min(x1 - x0, y1 - y0) * gsd < 2 * mcfg.min_clearance_m):
                 # Cannot hold the disk at all: no distance transform needed.
@@ -200,9 +203,9 @@ class Ranker:
                                            f"{region.area_m2:.1f} m2, too small for a {mcfg.min_clearance_m:.1f} m disk"))
                 continue
             if shared is not None:
-                clear = shared.within(rmap, index, region.bbox_px)
+                clear = shared.within(rmap, index, box)
             else:
-                clear = region_clearance(rmap, index, region.bbox_px, blocked=keep_off,
+                clear = region_clearance(rmap, index, box, blocked=keep_off,
                                          border_is_boundary=self.config.border_is_boundary)
             ev.max_clearance_m = clear.max_px * gsd
             if ev.max_clearance_m < mcfg.min_clearance_m:
@@ -249,7 +252,7 @@ class Ranker:
             return Proposal(**envelope, status="no_safe_site", mission=mcfg.name, valid_until_ns=valid_until,
                             reasons=self._no_site_reasons(evals, verdicts) + notes, candidates=candidates)
 
-        td_img = (chosen.touchdown_px[0] / scale, chosen.touchdown_px[1] / scale)
+        td_img = to_image(chosen.touchdown_px[0], chosen.touchdown_px[1], scale)
         intr = graph.intrinsics
         ax, ay = bearing(*td_img, intr)
         r_img_px = chosen.clearance_m / graph.gsd_m
@@ -307,7 +310,7 @@ class Ranker:
         # it is impassable, so the 1 px ring inside the crop already holds the nearest boundary in
         # that direction and the distances equal the whole-image transform's (checked on 40 val
         # frames). Cheaper when the passing regions cluster; the same cost when they span the frame.
-        boxes = np.asarray([self._graph_regions[i].bbox_px for i in gated], dtype=np.int64)
+        boxes = self._boxes[np.asarray(gated, dtype=np.int64)]
         x0, y0 = max(0, int(boxes[:, 0].min()) - 1), max(0, int(boxes[:, 1].min()) - 1)
         x1, y1 = min(w, int(boxes[:, 2].max()) + 1), min(h, int(boxes[:, 3].max()) + 1)
         lut = np.zeros(len(self._graph_regions) + 1, bool)
@@ -365,7 +368,7 @@ class Ranker:
             i = index_of.get(rid)
             if i is None:
                 continue
-            x0, y0, x1, y1 = graph.regions[i].bbox_px
+            x0, y0, x1, y1 = self._boxes[i].tolist()
             x0, y0, x1, y1 = max(0, x0 - r_px), max(0, y0 - r_px), min(w, x1 + r_px), min(h, y1 + r_px)
             m = (rmap[y0:y1, x0:x1] == i + 1).astype(np.uint8)
             near[y0:y1, x0:x1] |= cv2.dilate(m, kernel).astype(bool)
@@ -377,14 +380,15 @@ class Ranker:
         need = self._mcfg.min_clearance_m
         got = clear.max_px * gsd
         if keep_off is not None and footprint is not None and np.any(footprint[rmap == index + 1]):
-            free = region_clearance(rmap, index, region.bbox_px, border_is_boundary=self.config.border_is_boundary)
+            free = region_clearance(rmap, index, self._boxes[index].tolist(),
+                                    border_is_boundary=self.config.border_is_boundary)
             if free.max_px * gsd >= need:
                 return Failure("footprint", f"{label}: only {got:.1f} m clear outside the rescue target footprint"
                                             f" (need {need:.1f} m)")
         moving = ""
         if keep_off is not None and keep_off is not footprint:
             r = int(math.ceil(need / gsd)) + 1
-            x0, y0, x1, y1 = region.bbox_px
+            x0, y0, x1, y1 = self._boxes[index].tolist()
             if keep_off[max(0, y0 - r):y1 + r, max(0, x0 - r):x1 + r].any():
                 moving = f" (keeping {self.config.hazard.moving_margin_m:.1f} m more from moving things)"
         return Failure("too_small", f"{label}: largest clear disk {got:.1f} m < {need:.1f} m{moving}")
@@ -419,7 +423,7 @@ class Ranker:
             i = index_of.get(src.region_id)
             if i is None:
                 continue
-            x0, y0, x1, y1 = self._graph_regions[i].bbox_px
+            x0, y0, x1, y1 = self._boxes[i].tolist()
             ys, xs = np.nonzero(rmap[y0:y1, x0:x1] == i + 1)
             d = float(np.sqrt(((xs + x0 - x) ** 2 + (ys + y0 - y) ** 2).min())) * gsd if xs.size else float("nan")
             cls = _cls_name(self._graph_regions[i].cls)

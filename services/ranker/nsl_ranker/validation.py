@@ -22,7 +22,7 @@ from nsl_schemas.messages import Assessment
 from nsl_schemas.taxonomy import CLASS_NAMES
 
 from .config import HazardConfig, JitterConfig, MissionConfig, WindowConfig
-from .geometry import map_frame, nadir_px
+from .geometry import nadir_px
 from .hazard import HazardSource, localise
 
 __all__ = ["RegionObs", "FrameObs", "Failure", "GateResult", "Window", "observe"]
@@ -84,8 +84,9 @@ def observe(assessment: Assessment, hazard_cfg: HazardConfig | None = None) -> F
     """Reduce an Assessment to the per-region observations the window keeps."""
     hazard_cfg = hazard_cfg or HazardConfig(scope="region")
     graph = assessment.graph
-    h, w = graph.region_map.shape
-    intr, gsd, _ = map_frame(graph)
+    # Centroids and boxes are image px (whatever the region map's resolution).
+    intr, gsd = graph.intrinsics, graph.gsd_m
+    w, h = intr.width, intr.height
     nx, ny = nadir_px(intr, graph.attitude)
     verdicts = {v.id: v for v in assessment.verdicts}
     regions: dict[int, RegionObs] = {}
