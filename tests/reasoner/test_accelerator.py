@@ -140,3 +140,37 @@ def test_graph_facts_same_with_and_without_the_accelerator(monkeypatch, determin
         assert repr(pure[name]) == repr(fast[name]), name
         assert [[type(v) for v in f[1]] + [type(f[2])] for f in pure[name]] == \
             [[type(v) for v in f[1]] + [type(f[2])] for f in fast[name]], name
+
+
+def test_relation_index_same_in_c_and_python():
+    """runtime._Final.index in C builds the same dict (same keys, same items, same order) as the Python loop."""
+    from nsl_reasoner.runtime import _Final
+
+    rng = random.Random(3)
+    data = {(rng.randrange(5), rng.choice(["a", "b"]), rng.randrange(3)): rng.random() for _ in range(60)}
+    data[(1.0, "a", 0)] = 0.5  # 1.0 == 1: one key, as in a Python dict
+    for positions in [(0,), (1,), (2, 0), (0, 1, 2), (1, 1)]:
+        py = _Final(data).index(positions)
+        c = P._topk.index(data, positions)
+        assert list(py) == list(c) and [type(k) for k in py] == [type(k) for k in c], positions
+        assert py == c
+    assert P._topk.index({}, (0,)) == {}
+    with pytest.raises(IndexError):
+        P._topk.index({(1,): 0.5}, (1,))
+    with pytest.raises(TypeError):
+        P._topk.index({(1,): 0.5}, ())
+
+
+def test_recover_numbers_facts_by_id_across_tags():
+    """recover's scratch numbering table is clean between calls: the same tag gives the same bits
+    before and after tags over other (and many more) facts, and as the Python WMC."""
+    c = P.TopKProofsProvenance(10, accelerated=True)
+    py = P.TopKProofsProvenance(10, accelerated=False)
+    py.fact_probs, py.fact_group = c.fact_probs, c.fact_group
+    rng = random.Random(11)
+    facts = [c.tag_fact(rng.random(), None) for _ in range(4000)]
+    small = c.add_many_rules([c.mult(facts[i], facts[i + 1]) for i in range(0, 8, 2)], [-1] * 4)
+    before = c.recover(small)
+    big = c.add_many_rules([c.mult(facts[i], c.negate(facts[i + 1500])) for i in range(2000, 2020)], [-1] * 20)
+    assert c.recover(big) == P.TopKProofsProvenance.recover(py, big)
+    assert c.recover(small) == before == P.TopKProofsProvenance.recover(py, small)

@@ -904,6 +904,22 @@ static double shannon(const BClause *cl, int n, const double *pr, int depth) {
     return pr[v] * wh + (1.0 - pr[v]) * wl;
 }
 
+/* Scratch table fact id -> local number for recover, all -1 between calls (grown on demand). */
+static int *rank_of = NULL;
+static Py_ssize_t rank_cap = 0;
+
+static int rank_reserve(Py_ssize_t n) {
+    if (n <= rank_cap) return 0;
+    Py_ssize_t ncap = rank_cap ? rank_cap : 1024;
+    while (ncap < n) ncap *= 2;
+    int *nr = PyMem_Realloc(rank_of, sizeof(int) * (size_t)ncap);
+    if (!nr) { PyErr_NoMemory(); return -1; }
+    for (Py_ssize_t i = rank_cap; i < ncap; i++) nr[i] = -1;
+    rank_of = nr;
+    rank_cap = ncap;
+    return 0;
+}
+
 /* recover(probs, t) -> float, or None when there are too many distinct facts for the fast path */
 static PyObject *py_recover(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 2) { PyErr_SetString(PyExc_TypeError, "recover(probs, t)"); return NULL; }
@@ -946,36 +962,38 @@ static PyObject *py_recover(PyObject *self, PyObject *const *args, Py_ssize_t na
     Py_ssize_t ids[64];
     double pr[64];
     int nid = 0;
+    /* distinct fact ids through a scratch table indexed by fact id (rank_of: -1 = not seen), then
+       sorted: the same numbering as sorting the distinct ids, in O(literals) */
+    Py_ssize_t nfacts = PyList_GET_SIZE(probs);
+    if (rank_reserve(nfacts) < 0) goto done;
     for (Py_ssize_t j = 0; j < nl; j++) {
         Py_ssize_t f = lits[j];
-        int q;
-        for (q = 0; q < nid; q++) if (ids[q] == f) break;
-        if (q == nid) {
-            if (nid == 64) { res = Py_None; Py_INCREF(res); goto done; }
+        if (f < 0 || f >= nfacts) { PyErr_SetString(PyExc_IndexError, "recover: fact id"); goto reset; }
+        if (rank_of[f] < 0) {
+            if (nid == 64) { res = Py_None; Py_INCREF(res); goto reset; }
+            rank_of[f] = 0;
             ids[nid++] = f;
         }
     }
     sort_codes(ids, nid);
-    for (int j = 0; j < nid; j++) pr[j] = fact_prob(probs, ids[j]);
+    for (int j = 0; j < nid; j++) { pr[j] = fact_prob(probs, ids[j]); rank_of[ids[j]] = j; }
     BClause cl[64];
     int m = 0;
     Py_ssize_t at = 0;
     for (Py_ssize_t i = 0; i < n; i++) {
         u64 pm = 0, nm = 0;
-        for (int s = 0; s < 2; s++) {
-            for (; at < ends[2 * i + s]; at++) {
-                Py_ssize_t f = lits[at];
-                int lo = 0, hi = nid - 1;
-                while (lo < hi) { int mid = (lo + hi) / 2; if (ids[mid] < f) lo = mid + 1; else hi = mid; }
-                if (s == 0) pm |= 1ULL << lo; else nm |= 1ULL << lo;
-            }
-        }
+        for (; at < ends[2 * i]; at++) pm |= 1ULL << rank_of[lits[at]];
+        for (; at < ends[2 * i + 1]; at++) nm |= 1ULL << rank_of[lits[at]];
         if (pm & nm) continue;
-        if (!pm && !nm) { res = PyFloat_FromDouble(1.0); goto done; }
+        if (!pm && !nm) { res = PyFloat_FromDouble(1.0); goto reset; }
         cl[m].p = pm; cl[m].n = nm; m++;
     }
+    for (int j = 0; j < nid; j++) rank_of[ids[j]] = -1;
     m = sort_unique(cl, m);
     res = PyFloat_FromDouble(shannon(cl, m, pr, 0));
+    goto done;
+reset:
+    for (int j = 0; j < nid; j++) rank_of[ids[j]] = -1;
 done:
     if (lits != lit_buf) PyMem_Free(lits);
     return res;
@@ -1652,6 +1670,72 @@ fail:
     return result;
 }
 
+/*
+ * index(data, positions) -> {key: [(tuple, tag), ...]}: runtime._Final.index, the hash index of a
+ * relation {tuple: tag} on the argument positions (key = t[p] for one position, else the tuple of
+ * them), the items of each key in the dict's order.
+ */
+static PyObject *py_index(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 2 || !PyDict_Check(args[0]) || !PyTuple_CheckExact(args[1]) || PyTuple_GET_SIZE(args[1]) == 0) {
+        PyErr_SetString(PyExc_TypeError, "index(data: dict, positions: non-empty tuple)");
+        return NULL;
+    }
+    PyObject *data = args[0], *positions = args[1];
+    Py_ssize_t np = PyTuple_GET_SIZE(positions), pbuf[16];
+    if (np > 16) { PyErr_SetString(PyExc_ValueError, "index: too many positions"); return NULL; }
+    for (Py_ssize_t i = 0; i < np; i++) {
+        pbuf[i] = PyLong_AsSsize_t(PyTuple_GET_ITEM(positions, i));
+        if (pbuf[i] < 0) {
+            if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "index: negative position");
+            return NULL;
+        }
+    }
+    PyObject *idx = PyDict_New();
+    if (!idx) return NULL;
+    Py_ssize_t pos = 0;
+    PyObject *t, *tag;
+    while (PyDict_Next(data, &pos, &t, &tag)) {
+        if (!PyTuple_Check(t)) { PyErr_SetString(PyExc_TypeError, "index: tuples expected"); goto fail; }
+        Py_ssize_t n = PyTuple_GET_SIZE(t);
+        for (Py_ssize_t i = 0; i < np; i++)
+            if (pbuf[i] >= n) { PyErr_SetString(PyExc_IndexError, "tuple index out of range"); goto fail; }
+        PyObject *key;
+        if (np == 1) { key = PyTuple_GET_ITEM(t, pbuf[0]); Py_INCREF(key); }
+        else {
+            key = PyTuple_New(np);
+            if (!key) goto fail;
+            for (Py_ssize_t i = 0; i < np; i++) {
+                PyObject *v = PyTuple_GET_ITEM(t, pbuf[i]);
+                Py_INCREF(v);
+                PyTuple_SET_ITEM(key, i, v);
+            }
+        }
+        PyObject *item = PyTuple_Pack(2, t, tag);
+        if (!item) { Py_DECREF(key); goto fail; }
+        PyObject *lst = PyDict_GetItemWithError(idx, key);
+        int rc;
+        if (lst) rc = PyList_Append(lst, item);
+        else if (PyErr_Occurred()) rc = -1;
+        else {
+            lst = PyList_New(1);
+            if (!lst) rc = -1;
+            else {
+                Py_INCREF(item);
+                PyList_SET_ITEM(lst, 0, item);
+                rc = PyDict_SetItem(idx, key, lst);
+                Py_DECREF(lst);
+            }
+        }
+        Py_DECREF(item);
+        Py_DECREF(key);
+        if (rc < 0) goto fail;
+    }
+    return idx;
+fail:
+    Py_DECREF(idx);
+    return NULL;
+}
+
 /* init(certain_type, empty_frozenset) */
 static PyObject *py_init(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 2 || !PyType_Check(args[0]) || !PyFrozenSet_CheckExact(args[1])) {
@@ -1680,6 +1764,7 @@ static PyMethodDef methods[] = {
     {"recover", (PyCFunction)(void (*)(void))py_recover, METH_FASTCALL, "recover(probs, t)"},
     {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, buckets)"},
     {"grouped_facts", (PyCFunction)(void (*)(void))py_grouped_facts, METH_FASTCALL, "grouped_facts(regions, relations, det, floor, threshold, region_l, area_l, pct_l, class_l, attr_l, rel_lists, negated, unknown, landable_ids, sum, round, floor_fn)"},
+    {"index", (PyCFunction)(void (*)(void))py_index, METH_FASTCALL, "index(data, positions)"},
     {"ingest", (PyCFunction)(void (*)(void))py_ingest, METH_FASTCALL, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values)"},
     {NULL, NULL, 0, NULL},
 };
