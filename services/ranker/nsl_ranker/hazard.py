@@ -115,10 +115,10 @@ def localise(verdict: RegionVerdict, proximity_rules: frozenset[str], relations:
     """
     kept, discharged, sources = [], [], []
     for pr in verdict.hazard_proofs:
-        if any(r in geometric_rules for r in pr.rules):
+        if not geometric_rules.isdisjoint(pr.rules):
             discharged.append(pr)
             continue
-        y = _source(pr, verdict.id, relations) if any(r in proximity_rules for r in pr.rules) else None
+        y = None if proximity_rules.isdisjoint(pr.rules) else _source(pr, verdict.id, relations)
         if y is None:
             kept.append(pr)
             continue

@@ -182,8 +182,9 @@ class Ranker:
         verdicts = {v.id: v for v in assessment.verdicts}
         index_of = {r.id: i for i, r in enumerate(graph.regions)}
         keep_off = self._keep_off(rmap, index_of, graph, gsd, blocked)
+        gates = self.window.gate_all(mcfg)
         for region in graph.regions:
-            gate = self.window.gate(region.id, mcfg)
+            gate = gates[region.id]
             evals[region.id] = RegionEvaluation(region_id=region.id, cls=region.cls, gate=gate,
                                                 failures=list(gate.failures))
         gated = [i for i, r in enumerate(graph.regions) if evals[r.id].gate.passed]
@@ -348,8 +349,8 @@ class Ranker:
         """
         margin = self.config.hazard.moving_margin_m
         ids = {r.id for r in graph.regions if r.cls in DYNAMIC}
-        for obs in self.window.frames[-1].regions.values():
-            ids.update(s.region_id for s in obs.sources if s.moving)
+        for sources in self.window.frames[-1].sources.values():
+            ids.update(s.region_id for s in sources if s.moving)
         if not ids or margin <= 0:
             return blocked
         h, w = rmap.shape
@@ -441,8 +442,7 @@ class Ranker:
         m = self._mcfg
         g = chosen.gate
         label = f"region {chosen.region_id} ({_cls_name(chosen.cls)})"
-        obs_any_sources = any(chosen.region_id in f.regions and f.regions[chosen.region_id].localised
-                              for f in self.window.frames)
+        obs_any_sources = any(f.localised(chosen.region_id) for f in self.window.frames)
         reasons = [
             f"mission {m.name}: {label} chosen, score {chosen.score:.2f}; "
             f"{len(passed)} of {len(evals)} regions passed the {g.frames_window}-frame gate",
@@ -454,7 +454,7 @@ class Ranker:
             self._score_text(chosen, weights),
         ]
         v = verdicts.get(chosen.region_id)
-        obs = self.window.frames[-1].regions.get(chosen.region_id)
+        obs = self.window.frames[-1].get(chosen.region_id)
         if obs is not None and obs.localised:
             reasons.append(self._localised_text(chosen, obs, index_of))
         if v is not None and v.safe >= m.min_safe:
