@@ -30,8 +30,18 @@ from nsl_schemas.taxonomy import CLASS_NAMES, DYNAMIC, LANDABLE
 
 from .config import FEATURES, ConfigError, MissionConfig, RankerConfig
 from .explain import format_proof
-from .geometry import (Clearance, bearing, disk_mask, ground_offset, map_boxes, map_frame, nadir_px, region_clearance,
-                       to_image, to_map)
+from .geometry import (
+    Clearance,
+    bearing,
+    disk_mask,
+    ground_offset,
+    map_boxes,
+    map_frame,
+    nadir_px,
+    region_clearance,
+    to_image,
+    to_map,
+)
 from .validation import KINDS, Failure, GateResult, Window, observe
 
 __all__ = ["Ranker", "RegionEvaluation", "Evaluation"]
