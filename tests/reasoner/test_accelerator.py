@@ -174,3 +174,105 @@ def test_recover_numbers_facts_by_id_across_tags():
     big = c.add_many_rules([c.mult(facts[i], c.negate(facts[i + 1500])) for i in range(2000, 2020)], [-1] * 20)
     assert c.recover(big) == P.TopKProofsProvenance.recover(py, big)
     assert c.recover(small) == before == P.TopKProofsProvenance.recover(py, small)
+
+
+# Rules whose last product run_rule leaves to finalize (a Deferred) in every situation that makes it
+# special: products that are empty (two facts of one exclusive set, a fact and its own negation), so
+# the derivation is never emitted; fact-free clauses with rule chains on either side; one derivation
+# whose product is one fact-free clause (with_rule makes it a Certain); exact ties (0.5, 0.25); a
+# rule with a filter (generated Python, plain tags in the same bucket); an aggregate; negations.
+_DEFERRED_RULES = """
+type a(x: i32), b(x: i32), c(x: i32, y: i32), region(x: i32)
+rel m(x) = region(x)
+rel m(x) = b(x)
+rel pairs(x, y) = a(x), a(y)
+rel d(x) = b(x)
+rel nb(x) = b(x), not d(x)
+rel nb(x) = a(x), not d(x)
+rel q(x) = m(x), b(x)
+rel q(x) = b(x), m(x)
+rel mm(x) = m(x), m(x)
+rel h(x) = c(x, y), b(y)
+rel h(x) = c(x, y), a(y)
+rel h(x) = c(x, y), not b(y)
+rel h(x) = pairs(x, y), b(y)
+rel h(x) = a(x), x > 1, b(x)
+rel h(x) = mm(x), q(x)
+rel s(x) = m(x), not h(x)
+rel s(x) = q(x), not nb(x)
+rel nc(n) = n := count(x: b(x))
+rel t(x, n) = nc(n), a(x)
+query pairs
+query nb
+query q
+query mm
+query h
+query s
+query t
+"""
+
+
+def _deferred_facts(seed: int) -> list:
+    from nsl_reasoner import Fact
+
+    rng = random.Random(seed)
+    vals = [0.5, 0.25, 0.9, 0.1, 0.75]
+
+    def p() -> float:
+        return rng.choice(vals) if rng.random() < 0.6 else rng.random()
+
+    facts = [Fact("region", (x,)) for x in range(6) if rng.random() < 0.7]
+    facts += [Fact("a", (x,), p(), ("g", x % 2)) for x in range(6) if rng.random() < 0.8]
+    facts += [Fact("b", (x,), p()) for x in range(5) if rng.random() < 0.8]
+    facts += [Fact("c", (x, y), p()) for x in range(6) for y in range(6) if rng.random() < 0.3]
+    return facts
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 10])
+@pytest.mark.parametrize("seed", range(6))
+def test_deferred_products_same_relations_as_python(monkeypatch, k, seed):
+    """Every relation of the run, C vs pure Python: the same tuples in the same order (so empty
+    products were not emitted), equal tags of the same type (Certain or not), bit-identical clause
+    probabilities, also with only some rules (or none) tracked."""
+    from nsl_reasoner import compile_program, run
+
+    prog = compile_program(_DEFERRED_RULES)
+    facts = _deferred_facts(seed)
+    for track in (None, {0, 3, 5, 9, 12}, set()):
+        monkeypatch.setenv("NSL_REASONER_PURE", "1")
+        pure = run(prog, "topkproofs", k, facts=facts, track_rules=track)
+        monkeypatch.delenv("NSL_REASONER_PURE")
+        fast = run(prog, "topkproofs", k, facts=facts, track_rules=track)
+        assert fast.db.provenance.accelerated and not pure.db.provenance.accelerated
+        assert list(pure.db.relations) == list(fast.db.relations)
+        for name, rel in pure.db.relations.items():
+            other = fast.db.relations[name]
+            assert list(rel) == list(other), name
+            for tup, tag in rel.items():
+                got = other[tup]
+                assert tag == got and type(tag) is type(got), (name, tup, tag, got)
+                assert [c[0].hex() for c in tag] == [c[0].hex() for c in got]
+                assert pure.db.provenance.recover(tag) == fast.db.provenance.recover(got)
+
+
+def test_deferred_rules_cover_the_special_cases():
+    """The rule set above really produces what the test is meant to cover (checked on the pure path)."""
+    from nsl_reasoner import compile_program, run
+
+    prog = compile_program(_DEFERRED_RULES)
+    seen = set()
+    for seed in range(6):
+        facts = _deferred_facts(seed)
+        res = run(prog, "topkproofs", 1, facts=facts)
+        rels = res.db.relations
+        a = [f.values[0] for f in facts if f.relation == "a"]
+        if any((x, y) not in rels["pairs"] for x in a for y in a if x % 2 == y % 2 and x != y):
+            seen.add("exclusive-set conflict")
+        if not rels["nb"] or any(t not in rels["nb"] for t in rels["d"]):
+            seen.add("contradiction")
+        if any(isinstance(t, P.Certain) for t in rels["mm"].values()):
+            seen.add("certain")
+        if any(not isinstance(t, P.Certain) and (x,) in rels["q"] and any(not c[1] and not c[2] and c[4] for c in t)
+               for (x,), t in rels["m"].items()):
+            seen.add("fact-free clause with rules")  # q's products merge it with b's clauses
+    assert seen == {"exclusive-set conflict", "contradiction", "certain", "fact-free clause with rules"}

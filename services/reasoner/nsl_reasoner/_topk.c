@@ -999,54 +999,473 @@ done:
     return res;
 }
 
+/* ------------------------------------------------------------------ deferred products
+ *
+ * A derivation of a rule in a non-recursive stratum is a tag that finalize merges with the other
+ * derivations of the same head tuple and truncates to k: most of the product's clauses are thrown
+ * away there. run_rule therefore does not build the last product of a derivation (mult(acc, g), or
+ * mult(acc, negate(n)) for a final negation) as clause objects: it stores a Deferred(a, b) in the
+ * bucket, and finalize computes the product with the clauses as sorted fact-id arrays (MC below),
+ * in exactly py_mult's order, with its dedup, stable sort, tie recomputation and truncation, then
+ * merges the derivations as before and builds clause objects only for the k clauses it keeps.
+ * run_rule emits a Deferred only when py_mult's product would be non-empty (a derivation with an
+ * empty tag is never emitted), so a bucket holds the same keys in the same order as before.
+ */
+
+typedef struct {
+    PyObject_HEAD
+    PyObject *a, *b;  /* the two tags; the product is py_mult(a, b) */
+} Deferred;
+
+static void deferred_dealloc(Deferred *d) {
+    Py_XDECREF(d->a);
+    Py_XDECREF(d->b);
+    PyObject_Free(d);
+}
+
+static PyTypeObject DeferredType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "nsl_reasoner._topk.Deferred",
+    .tp_basicsize = sizeof(Deferred),
+    .tp_dealloc = (destructor)deferred_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "a derivation's product, computed by finalize (internal to run_rule / finalize)",
+};
+
+static PyObject *deferred_new(PyObject *a, PyObject *b) {
+    Deferred *d = PyObject_New(Deferred, &DeferredType);
+    if (!d) return NULL;
+    Py_INCREF(a); d->a = a;
+    Py_INCREF(b); d->b = b;
+    return (PyObject *)d;
+}
+
+/* merge(c1, c2) is not None: the same tests as merge, without building anything. 1 / 0 / -1 error */
+static int merge_ok(PyObject *c1, PyObject *c2, PyObject *groups) {
+    PyObject *pos1 = C_POS(c1), *neg1 = C_NEG(c1), *g1 = C_G(c1);
+    PyObject *pos2 = C_POS(c2), *neg2 = C_NEG(c2), *g2 = C_G(c2);
+    if (PySet_GET_SIZE(pos1) == 0 && PySet_GET_SIZE(neg1) == 0) return 1;
+    if (PySet_GET_SIZE(pos2) == 0 && PySet_GET_SIZE(neg2) == 0) return 1;
+    int d;
+    if (PySet_GET_SIZE(neg2)) { d = disjoint(pos1, neg2); if (d <= 0) return d; }
+    if (PySet_GET_SIZE(neg1)) { d = disjoint(pos2, neg1); if (d <= 0) return d; }
+    if (PySet_GET_SIZE(g1) && PySet_GET_SIZE(g2)) {
+        /* merge: |g1 | g2| < |g1| + |g2| - shared  <=>  |g1 & g2| > shared */
+        Py_ssize_t inter = 0, shared = 0, pos = 0;
+        PyObject *key;
+        Py_hash_t hash;
+        PyObject *small = PySet_GET_SIZE(g1) <= PySet_GET_SIZE(g2) ? g1 : g2, *big = small == g1 ? g2 : g1;
+        while (_PySet_NextEntry(small, &pos, &key, &hash)) {
+            int c = PySet_Contains(big, key);
+            if (c < 0) return -1;
+            inter += c;
+        }
+        if (inter) {
+            small = PySet_GET_SIZE(pos1) <= PySet_GET_SIZE(pos2) ? pos1 : pos2;
+            big = small == pos1 ? pos2 : pos1;
+            pos = 0;
+            while (_PySet_NextEntry(small, &pos, &key, &hash)) {
+                int c = PySet_Contains(big, key);
+                if (c < 0) return -1;
+                if (c && fact_group(groups, PyLong_AsSsize_t(key)) >= 0) shared++;
+            }
+            if (inter > shared) return 0;
+        }
+    }
+    return 1;
+}
+
+/* py_mult(a, b) is non-empty (a, b non-empty tags). 1 / 0 / -1 */
+static int product_nonempty(PyObject *a, PyObject *b, PyObject *groups) {
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(a); i++)
+        for (Py_ssize_t j = 0; j < PyTuple_GET_SIZE(b); j++) {
+            int r = merge_ok(PyTuple_GET_ITEM(a, i), PyTuple_GET_ITEM(b, j), groups);
+            if (r) return r;
+        }
+    return 0;
+}
+
+typedef struct { Py_ssize_t *v; Py_ssize_t n, cap; Py_ssize_t stack[512]; } Arena;
+
+static void arena_init(Arena *a) { a->v = a->stack; a->n = 0; a->cap = 512; }
+static void arena_free(Arena *a) { if (a->v != a->stack) PyMem_Free(a->v); }
+
+static int arena_reserve(Arena *a, Py_ssize_t extra) {
+    if (a->n + extra <= a->cap) return 0;
+    Py_ssize_t ncap = a->cap * 2;
+    while (ncap < a->n + extra) ncap *= 2;
+    Py_ssize_t *nv = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)ncap);
+    if (!nv) { PyErr_NoMemory(); return -1; }
+    memcpy(nv, a->v, sizeof(Py_ssize_t) * (size_t)a->n);
+    if (a->v != a->stack) PyMem_Free(a->v);
+    a->v = nv;
+    a->cap = ncap;
+    return 0;
+}
+
+/* a clause as fact-id arrays: npos sorted positive ids, then nneg sorted negative ids, at off */
+typedef struct { Py_ssize_t off, npos, nneg; } Lits;
+
+static int lits_of(Arena *ar, PyObject *c, Lits *out) {
+    PyObject *pos = C_POS(c), *neg = C_NEG(c);
+    Py_ssize_t np = PySet_GET_SIZE(pos), nn = PySet_GET_SIZE(neg);
+    if (arena_reserve(ar, np + nn) < 0) return -1;
+    Py_ssize_t *v = ar->v + ar->n, m = 0, spos = 0;
+    PyObject *key;
+    Py_hash_t hash;
+    while (_PySet_NextEntry(pos, &spos, &key, &hash)) v[m++] = PyLong_AsSsize_t(key);
+    sort_codes(v, m);
+    spos = 0;
+    while (_PySet_NextEntry(neg, &spos, &key, &hash)) v[m++] = PyLong_AsSsize_t(key);
+    sort_codes(v + np, m - np);
+    if (PyErr_Occurred()) return -1;
+    out->off = ar->n; out->npos = np; out->nneg = nn;
+    ar->n += np + nn;
+    return 0;
+}
+
+/* sorted union of two sorted id arrays into out; returns its length; *common = whether they meet */
+static Py_ssize_t union_sorted(const Py_ssize_t *a, Py_ssize_t na, const Py_ssize_t *b, Py_ssize_t nb,
+                               Py_ssize_t *out, int *common) {
+    Py_ssize_t i = 0, j = 0, m = 0;
+    while (i < na && j < nb) {
+        if (a[i] < b[j]) out[m++] = a[i++];
+        else if (b[j] < a[i]) out[m++] = b[j++];
+        else { out[m++] = a[i]; i++; j++; *common = 1; }
+    }
+    while (i < na) out[m++] = a[i++];
+    while (j < nb) out[m++] = b[j++];
+    return m;
+}
+
+/* clause_prob over the literal arrays: the fold over codes 2f (positive) / 2f + 1 (negative) in order */
+static double lits_prob(const Py_ssize_t *pos, Py_ssize_t np, const Py_ssize_t *neg, Py_ssize_t nn, PyObject *probs) {
+    Py_ssize_t i = 0, j = 0;
+    double p = 1.0;
+    while (i < np || j < nn) {
+        if (j >= nn || (i < np && 2 * pos[i] < 2 * neg[j] + 1)) p *= fact_prob(probs, pos[i++]);
+        else { p *= 1.0 - fact_prob(probs, neg[j]); j++; }
+    }
+    return p;
+}
+
 /*
- * finalize(k, probs, buckets): a non-recursive stratum's derivations, in place. Each value is a
- * (tag, rid) pair (one derivation) or a list of them; it becomes the merged tag, exactly as
- * runtime._run_flat does in Python (with_rule for one derivation, add_many_rules for several).
+ * A clause of a finalize: an existing clause object (kind 0), or a merge of two (kinds 1-3, built
+ * only if kept): kind 1 = c2's sets with chain(r1, r2) (c1 has no literals), 2 = c1's sets with
+ * chain(r1, r2) (c2 has no literals), 3 = the unions of both.
+ */
+typedef struct {
+    double p;
+    PyObject *c, *c1, *c2;  /* borrowed */
+    int kind, fresh;         /* fresh: p was recomputed exactly (a new clause object even for kind 0) */
+    Lits lits;
+    Py_hash_t h;
+    long rid;
+    Py_ssize_t idx;
+} MC;
+
+typedef struct { MC *v; Py_ssize_t n, cap; MC stack[16]; } MCVec;
+
+static void mcv_init(MCVec *m) { m->v = m->stack; m->n = 0; m->cap = 16; }
+static void mcv_free(MCVec *m) { if (m->v != m->stack) PyMem_Free(m->v); }
+
+static Py_hash_t lits_hash(const Arena *ar, const Lits *l) {
+    Py_uhash_t h = 1469598103934665603ULL ^ (Py_uhash_t)l->npos;
+    const Py_ssize_t *v = ar->v + l->off;
+    for (Py_ssize_t i = 0; i < l->npos + l->nneg; i++) h = (h ^ (Py_uhash_t)v[i]) * 1099511628211ULL;
+    return (Py_hash_t)h;
+}
+
+static int lits_equal(const Arena *ar, const Lits *a, const Lits *b) {
+    if (a->npos != b->npos || a->nneg != b->nneg) return 0;
+    return memcmp(ar->v + a->off, ar->v + b->off, sizeof(Py_ssize_t) * (size_t)(a->npos + a->nneg)) == 0;
+}
+
+/* append x unless a clause with the same (pos, neg) is already there (the first is kept). 0 / -1 */
+static int mcv_push(MCVec *m, const Arena *ar, MC *x) {
+    for (Py_ssize_t i = 0; i < m->n; i++)
+        if (m->v[i].h == x->h && lits_equal(ar, &m->v[i].lits, &x->lits)) return 0;
+    if (m->n == m->cap) {
+        Py_ssize_t ncap = m->cap * 2;
+        MC *nv = PyMem_Malloc(sizeof(MC) * (size_t)ncap);
+        if (!nv) { PyErr_NoMemory(); return -1; }
+        memcpy(nv, m->v, sizeof(MC) * (size_t)m->n);
+        if (m->v != m->stack) PyMem_Free(m->v);
+        m->v = nv;
+        m->cap = ncap;
+    }
+    x->idx = m->n;
+    m->v[m->n++] = *x;
+    return 0;
+}
+
+static void mcv_sort(MCVec *m) { /* stable insertion sort by descending p, as items_sort */
+    for (Py_ssize_t i = 1; i < m->n; i++) {
+        MC x = m->v[i];
+        Py_ssize_t j = i - 1;
+        while (j >= 0 && m->v[j].p < x.p) { m->v[j + 1] = m->v[j]; j--; }
+        m->v[j + 1] = x;
+    }
+}
+
+static int cmp_mc_idx(const void *a, const void *b) {
+    Py_ssize_t x = ((const MC *)a)->idx, y = ((const MC *)b)->idx;
+    return (x > y) - (x < y);
+}
+
+/* items_sort_exact on MCs: sort; on a near tie, every p exactly (clause_prob) and sort the original order again */
+static void mcv_sort_exact(MCVec *m, const Arena *ar, PyObject *probs) {
+    if (m->n <= 1) return;
+    mcv_sort(m);
+    int tie = 0;
+    for (Py_ssize_t i = 1; i < m->n; i++) {
+        double prev = m->v[i - 1].p, p = m->v[i].p;
+        if (prev - p <= TIE_RTOL * prev) { tie = 1; break; }
+    }
+    if (!tie) return;
+    qsort(m->v, (size_t)m->n, sizeof(MC), cmp_mc_idx);
+    for (Py_ssize_t i = 0; i < m->n; i++) {
+        MC *x = &m->v[i];
+        const Py_ssize_t *v = ar->v + x->lits.off;
+        x->p = lits_prob(v, x->lits.npos, v + x->lits.npos, x->lits.nneg, probs);
+        x->fresh = 1;
+    }
+    mcv_sort(m);
+}
+
+/* merge(c1, c2) as an MC (literals l1, l2 in the arena). 1 = a clause, 0 = None, -1 = error */
+static int mc_merge(Arena *ar, PyObject *c1, const Lits *l1, PyObject *c2, const Lits *l2, PyObject *probs,
+                    PyObject *groups, MC *out) {
+    out->fresh = 0; out->c = NULL; out->c1 = c1; out->c2 = c2; out->rid = -1;
+    if (l1->npos == 0 && l1->nneg == 0) {
+        out->p = C_P(c2); out->lits = *l2;
+        if (PyTuple_GET_SIZE(C_R(c1)) == 0) { out->kind = 0; out->c = c2; } else out->kind = 1;
+        out->h = lits_hash(ar, &out->lits);
+        return 1;
+    }
+    if (l2->npos == 0 && l2->nneg == 0) {
+        out->p = C_P(c1); out->lits = *l1;
+        if (PyTuple_GET_SIZE(C_R(c2)) == 0) { out->kind = 0; out->c = c1; } else out->kind = 2;
+        out->h = lits_hash(ar, &out->lits);
+        return 1;
+    }
+    int ok = merge_ok(c1, c2, groups);
+    if (ok <= 0) return ok;
+    Py_ssize_t tot = l1->npos + l1->nneg + l2->npos + l2->nneg;
+    if (arena_reserve(ar, tot) < 0) return -1;
+    const Py_ssize_t *v1 = ar->v + l1->off, *v2 = ar->v + l2->off;
+    Py_ssize_t *o = ar->v + ar->n;
+    int cp = 0, cn = 0;
+    Py_ssize_t np = union_sorted(v1, l1->npos, v2, l2->npos, o, &cp);
+    Py_ssize_t nn = union_sorted(v1 + l1->npos, l1->nneg, v2 + l2->npos, l2->nneg, o + np, &cn);
+    out->kind = 3;
+    out->lits.off = ar->n; out->lits.npos = np; out->lits.nneg = nn;
+    ar->n += np + nn;
+    /* merge: p1 * p2 when the positive and the negative literals are disjoint, else clause_prob */
+    out->p = (!cp && !cn) ? C_P(c1) * C_P(c2) : lits_prob(o, np, o + np, nn, probs);
+    out->h = lits_hash(ar, &out->lits);
+    return 1;
+}
+
+/* py_mult(a, b) as MCs into out (empty first): the same clauses in the same order */
+static int mc_product(Arena *ar, PyObject *a, PyObject *b, Py_ssize_t k, PyObject *probs, PyObject *groups,
+                      MCVec *out) {
+    Py_ssize_t na = PyTuple_GET_SIZE(a), nb = PyTuple_GET_SIZE(b);
+    Lits la[64], lb[64], *pa = la, *pb = lb;
+    int rc = -1;
+    if (na > 64 || nb > 64) {
+        pa = PyMem_Malloc(sizeof(Lits) * (size_t)(na + nb));
+        if (!pa) { PyErr_NoMemory(); return -1; }
+        pb = pa + na;
+    }
+    for (Py_ssize_t i = 0; i < na; i++) if (lits_of(ar, PyTuple_GET_ITEM(a, i), &pa[i]) < 0) goto done;
+    for (Py_ssize_t j = 0; j < nb; j++) if (lits_of(ar, PyTuple_GET_ITEM(b, j), &pb[j]) < 0) goto done;
+    for (Py_ssize_t i = 0; i < na; i++)
+        for (Py_ssize_t j = 0; j < nb; j++) {
+            MC x;
+            int r = mc_merge(ar, PyTuple_GET_ITEM(a, i), &pa[i], PyTuple_GET_ITEM(b, j), &pb[j], probs, groups, &x);
+            if (r < 0) goto done;
+            if (r && mcv_push(out, ar, &x) < 0) goto done;
+        }
+    if (!(na == 1 && nb == 1)) {
+        mcv_sort_exact(out, ar, probs);
+        if (out->n > k) out->n = k;
+    }
+    rc = 0;
+done:
+    if (pa != la) PyMem_Free(pa);
+    return rc;
+}
+
+/* the clause object of an MC; rid >= 0: with (rid, chain) as its chain. New reference. */
+static PyObject *mc_clause(const MC *x, PyObject *rid) {
+    if (x->kind == 0 && !x->fresh && !rid) { Py_INCREF(x->c); return x->c; }
+    PyObject *pos, *neg, *g, *ch;
+    if (x->kind == 0) {
+        pos = C_POS(x->c); neg = C_NEG(x->c); g = C_G(x->c); ch = C_R(x->c);
+        Py_INCREF(pos); Py_INCREF(neg); Py_INCREF(g); Py_INCREF(ch);
+    } else {
+        PyObject *c1 = x->c1, *c2 = x->c2;
+        ch = chain(C_R(c1), C_R(c2));
+        if (!ch) return NULL;
+        if (x->kind != 3) {
+            PyObject *c = x->kind == 1 ? c2 : c1;
+            pos = C_POS(c); neg = C_NEG(c); g = C_G(c);
+            Py_INCREF(pos); Py_INCREF(neg); Py_INCREF(g);
+        } else {
+            PyObject *g1 = C_G(c1), *g2 = C_G(c2);
+            pos = set_union(C_POS(c1), C_POS(c2));
+            neg = pos ? set_union(C_NEG(c1), C_NEG(c2)) : NULL;
+            g = NULL;
+            if (neg) {
+                if (PySet_GET_SIZE(g1) && PySet_GET_SIZE(g2)) g = PyNumber_Or(g1, g2);
+                else { g = PySet_GET_SIZE(g1) ? g1 : g2; Py_INCREF(g); }
+            }
+            if (!g) { Py_XDECREF(pos); Py_XDECREF(neg); Py_DECREF(ch); return NULL; }
+        }
+    }
+    if (rid) {
+        PyObject *nch = PyTuple_Pack(2, rid, ch);
+        Py_DECREF(ch);
+        ch = nch;
+    }
+    PyObject *res = ch ? make_clause(x->p, pos, neg, g, ch) : NULL;
+    Py_XDECREF(ch); Py_DECREF(pos); Py_DECREF(neg); Py_DECREF(g);
+    return res;
+}
+
+/* the tag py_mult(a, b) would return, from its MCs (na == nb == 1: one clause, else the kept ones) */
+static PyObject *mcv_tag(const MCVec *m, Py_ssize_t upto, PyObject *const *rids) {
+    PyObject *t = PyTuple_New(upto);
+    if (!t) return NULL;
+    for (Py_ssize_t i = 0; i < upto; i++) {
+        PyObject *c = mc_clause(&m->v[i], rids ? rids[i] : NULL);
+        if (!c) { Py_DECREF(t); return NULL; }
+        PyTuple_SET_ITEM(t, i, c);
+    }
+    return t;
+}
+
+/* one derivation's clauses (a tag or a Deferred) into out, each with rid; dedup against what is there */
+static int mc_push_derivation(Arena *ar, PyObject *t, long rid, Py_ssize_t k, PyObject *probs, PyObject *groups,
+                              MCVec *out) {
+    if (Py_TYPE(t) == &DeferredType) {
+        MCVec tmp;
+        mcv_init(&tmp);
+        int rc = mc_product(ar, ((Deferred *)t)->a, ((Deferred *)t)->b, k, probs, groups, &tmp);
+        for (Py_ssize_t i = 0; i < tmp.n && rc == 0; i++) {
+            MC x = tmp.v[i];
+            x.rid = rid;
+            rc = mcv_push(out, ar, &x);
+        }
+        mcv_free(&tmp);
+        return rc;
+    }
+    for (Py_ssize_t q = 0; q < PyTuple_GET_SIZE(t); q++) {
+        PyObject *c = PyTuple_GET_ITEM(t, q);
+        MC x;
+        x.c = c; x.c1 = x.c2 = NULL; x.kind = 0; x.fresh = 0; x.rid = rid; x.p = C_P(c);
+        if (lits_of(ar, c, &x.lits) < 0) return -1;
+        x.h = lits_hash(ar, &x.lits);
+        if (mcv_push(out, ar, &x) < 0) return -1;
+    }
+    return 0;
+}
+
+/* with_rule(py_mult(d.a, d.b), rid) (rid None: the product itself), built from the product's MCs */
+static PyObject *deferred_tag(Deferred *d, PyObject *rid, Py_ssize_t k, PyObject *probs, PyObject *groups) {
+    Arena ar;
+    MCVec m;
+    arena_init(&ar);
+    mcv_init(&m);
+    PyObject *res = NULL;
+    if (mc_product(&ar, d->a, d->b, k, probs, groups, &m) < 0) goto done;
+    if (rid && m.n == 1 && m.v[0].lits.npos == 0 && m.v[0].lits.nneg == 0) {
+        /* with_rule of one fact-free clause: a Certain */
+        PyObject *c = mc_clause(&m.v[0], rid);
+        PyObject *one = c ? make_clause(1.0, EMPTY, EMPTY, EMPTY, C_R(c)) : NULL;
+        Py_XDECREF(c);
+        PyObject *inner = one ? PyTuple_Pack(1, one) : NULL;
+        Py_XDECREF(one);
+        if (inner) res = PyObject_CallOneArg((PyObject *)CERTAIN, inner);
+        Py_XDECREF(inner);
+        goto done;
+    }
+    res = PyTuple_New(m.n);
+    if (!res) goto done;
+    for (Py_ssize_t i = 0; i < m.n; i++) {
+        PyObject *c = mc_clause(&m.v[i], rid);
+        if (!c) { Py_CLEAR(res); goto done; }
+        PyTuple_SET_ITEM(res, i, c);
+    }
+done:
+    mcv_free(&m);
+    arena_free(&ar);
+    return res;
+}
+
+/*
+ * finalize(k, probs, groups, buckets): a non-recursive stratum's derivations, in place. Each value
+ * is a (tag, rid) pair (one derivation) or a list of them; a tag may be a Deferred product. It
+ * becomes the merged tag, exactly as runtime._run_flat does in Python (with_rule for one
+ * derivation, add_many_rules for several).
  */
 static PyObject *py_finalize(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 3 || !PyDict_Check(args[2])) { PyErr_SetString(PyExc_TypeError, "finalize(k, probs, buckets)"); return NULL; }
-    PyObject *probs = args[1], *buckets = args[2];
+    if (nargs != 4 || !PyDict_Check(args[3])) { PyErr_SetString(PyExc_TypeError, "finalize(k, probs, groups, buckets)"); return NULL; }
+    PyObject *probs = args[1], *groups = args[2], *buckets = args[3];
     Py_ssize_t k = PyLong_AsSsize_t(args[0]);
-    Py_ssize_t pos = 0;
-    PyObject *key, *val;
+    if (k < 1) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "finalize: k >= 1"); return NULL; }
     PyObject *items = PyDict_Items(buckets);
     if (!items) return NULL;
     Py_ssize_t n = PyList_GET_SIZE(items);
+    Arena ar;
+    arena_init(&ar);
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *kv = PyList_GET_ITEM(items, i);
-        key = PyTuple_GET_ITEM(kv, 0);
-        val = PyTuple_GET_ITEM(kv, 1);
-        PyObject *tag;
+        PyObject *key = PyTuple_GET_ITEM(kv, 0), *val = PyTuple_GET_ITEM(kv, 1);
+        PyObject *tag = NULL;
         if (PyList_CheckExact(val)) {
-            Items it;
-            items_init(&it);
-            PyObject *exact = NULL;
-            tag = NULL;
-            Py_ssize_t m = PyList_GET_SIZE(val);
-            int bad = 0;
-            for (Py_ssize_t j = 0; j < m && !bad; j++) {
+            MCVec m;
+            mcv_init(&m);
+            ar.n = 0;
+            Py_ssize_t nd = PyList_GET_SIZE(val);
+            int rc = 0;
+            for (Py_ssize_t j = 0; j < nd && rc == 0; j++) {
                 PyObject *pair = PyList_GET_ITEM(val, j);
-                PyObject *t = PyTuple_GET_ITEM(pair, 0);
                 long rid = PyLong_AsLong(PyTuple_GET_ITEM(pair, 1));
-                for (Py_ssize_t q = 0; q < PyTuple_GET_SIZE(t); q++)
-                    if (items_push(&it, PyTuple_GET_ITEM(t, q), rid) < 0) { bad = 1; break; }
+                if (rid == -1 && PyErr_Occurred()) rc = -1;
+                else rc = mc_push_derivation(&ar, PyTuple_GET_ITEM(pair, 0), rid, k, probs, groups, &m);
             }
-            if (!bad && items_sort_exact(&it, probs, &exact) == 0) tag = items_to_tag(&it, k, 1);
-            items_free(&it);
-            Py_XDECREF(exact);
+            if (rc == 0) {
+                /* add_many_rules: stable sort (exact on a near tie), the first k, rule attached */
+                mcv_sort_exact(&m, &ar, probs);
+                Py_ssize_t keep = m.n < k ? m.n : k;
+                tag = PyTuple_New(keep);
+                for (Py_ssize_t q = 0; tag && q < keep; q++) {
+                    PyObject *rid = m.v[q].rid >= 0 ? cached_int(m.v[q].rid) : NULL;
+                    PyObject *c = (m.v[q].rid < 0 || rid) ? mc_clause(&m.v[q], rid) : NULL;
+                    Py_XDECREF(rid);
+                    if (!c) { Py_CLEAR(tag); break; }
+                    PyTuple_SET_ITEM(tag, q, c);
+                }
+            }
+            mcv_free(&m);
         } else {
             PyObject *t = PyTuple_GET_ITEM(val, 0);
             PyObject *rid = PyTuple_GET_ITEM(val, 1);
-            if (PyLong_AsLong(rid) < 0) { tag = t; Py_INCREF(tag); }
+            long r = PyLong_AsLong(rid);
+            if (r == -1 && PyErr_Occurred()) tag = NULL;
+            else if (Py_TYPE(t) == &DeferredType) tag = deferred_tag((Deferred *)t, r < 0 ? NULL : rid, k, probs, groups);
+            else if (r < 0) { tag = t; Py_INCREF(tag); }
             else tag = with_rule_impl(t, rid);
         }
-        if (!tag) { Py_DECREF(items); return NULL; }
-        if (PyDict_SetItem(buckets, key, tag) < 0) { Py_DECREF(tag); Py_DECREF(items); return NULL; }
+        if (!tag || PyDict_SetItem(buckets, key, tag) < 0) {
+            Py_XDECREF(tag); Py_DECREF(items); arena_free(&ar); return NULL;
+        }
         Py_DECREF(tag);
     }
-    (void)pos;
     Py_DECREF(items);
+    arena_free(&ar);
     Py_RETURN_NONE;
 }
 
@@ -1309,7 +1728,7 @@ static int tag_mult(RuleCtx *x, PyObject *acc, PyObject *g, PyObject **out) {
 
 static int emit(RuleCtx *x, PyObject *acc) {
     PyObject *tag = acc ? acc : x->one;
-    if (PyTuple_GET_SIZE(tag) == 0) return 0; /* `if not tag` */
+    if (Py_TYPE(tag) != &DeferredType && PyTuple_GET_SIZE(tag) == 0) return 0; /* `if not tag` */
     PyObject *h = build_key(x, x->head, 1);
     if (!h) return -1;
     PyObject *pair = PyTuple_Pack(2, tag, x->rid);
@@ -1359,7 +1778,14 @@ static int atom_item(RuleCtx *x, Py_ssize_t si, PyObject *step, PyObject *item, 
         x->slots[PyLong_AsSsize_t(PyTuple_GET_ITEM(ld, 0))] = PyTuple_GET_ITEM(t, PyLong_AsSsize_t(PyTuple_GET_ITEM(ld, 1)));
     }
     PyObject *na;
-    if (tag_mult(x, acc, g, &na) < 0) return -1;
+    if (si == x->nsteps - 1 && acc && Py_TYPE(acc) != CERTAIN && Py_TYPE(g) != CERTAIN) {
+        /* the derivation's last product: left to finalize (only when it is not empty, as emit would) */
+        if (PyTuple_GET_SIZE(acc) == 0 || PyTuple_GET_SIZE(g) == 0) return 0;
+        int ne = product_nonempty(acc, g, x->groups);
+        if (ne <= 0) return ne;
+        na = deferred_new(acc, g);
+        if (!na) return -1;
+    } else if (tag_mult(x, acc, g, &na) < 0) return -1;
     int rc = run_step(x, si + 1, na);
     Py_DECREF(na);
     return rc;
@@ -1378,9 +1804,22 @@ static int run_step(RuleCtx *x, Py_ssize_t si, PyObject *acc) {
             if (PyErr_Occurred()) return -1;
             return run_step(x, si + 1, acc ? acc : x->one);
         }
-        PyObject *argv[5] = {x->k, x->probs, x->groups, acc ? acc : x->one, n};
-        PyObject *na = py_minus(NULL, argv, 5);
-        if (!na) return -1;
+        PyObject *base = acc ? acc : x->one, *na;
+        if (si == x->nsteps - 1) {
+            /* minus = mult(base, negate(n)); the product is left to finalize, as in atom_item */
+            PyObject *nargv[4] = {x->k, x->probs, x->groups, n};
+            PyObject *nb = py_negate(NULL, nargv, 4);
+            if (!nb) return -1;
+            int ne = PyTuple_GET_SIZE(nb) && PyTuple_GET_SIZE(base) ? product_nonempty(base, nb, x->groups) : 0;
+            na = ne > 0 ? deferred_new(base, nb) : NULL;
+            Py_DECREF(nb);
+            if (ne <= 0) return ne;
+            if (!na) return -1;
+        } else {
+            PyObject *argv[5] = {x->k, x->probs, x->groups, base, n};
+            na = py_minus(NULL, argv, 5);
+            if (!na) return -1;
+        }
         int rc = run_step(x, si + 1, na);
         Py_DECREF(na);
         return rc;
@@ -1762,7 +2201,7 @@ static PyMethodDef methods[] = {
     {"run_rule", (PyCFunction)(void (*)(void))py_run_rule, METH_FASTCALL, "run_rule(k, probs, groups, spec, S, N, B, one, rid)"},
     {"minus", (PyCFunction)(void (*)(void))py_minus, METH_FASTCALL, "minus(k, probs, groups, a, b)"},
     {"recover", (PyCFunction)(void (*)(void))py_recover, METH_FASTCALL, "recover(probs, t)"},
-    {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, buckets)"},
+    {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, groups, buckets)"},
     {"grouped_facts", (PyCFunction)(void (*)(void))py_grouped_facts, METH_FASTCALL, "grouped_facts(regions, relations, det, floor, threshold, region_l, area_l, pct_l, class_l, attr_l, rel_lists, negated, unknown, landable_ids, sum, round, floor_fn)"},
     {"index", (PyCFunction)(void (*)(void))py_index, METH_FASTCALL, "index(data, positions)"},
     {"ingest", (PyCFunction)(void (*)(void))py_ingest, METH_FASTCALL, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values)"},
@@ -1774,5 +2213,6 @@ static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_topk", "C accele
 PyMODINIT_FUNC PyInit__topk(void) {
     EMPTY_TUPLE = PyTuple_New(0);
     if (!EMPTY_TUPLE) return NULL;
+    if (PyType_Ready(&DeferredType) < 0) return NULL;
     return PyModule_Create(&moduledef);
 }

@@ -461,7 +461,7 @@ class TopKProofsProvenance(Provenance):
             self.negate = partial(_topk.negate, k, probs, groups)
             self.minus = partial(_topk.minus, k, probs, groups)
             self._c_recover = partial(_topk.recover, probs)
-            self.finalize = partial(_topk.finalize, k, probs)
+            self.finalize = partial(_topk.finalize, k, probs, groups)
             self._c_ingest = partial(_topk.ingest, probs, groups)
 
     # ---- clause helpers
