@@ -1334,18 +1334,6 @@ static PyObject *mc_clause(const MC *x, PyObject *rid) {
     return res;
 }
 
-/* the tag py_mult(a, b) would return, from its MCs (na == nb == 1: one clause, else the kept ones) */
-static PyObject *mcv_tag(const MCVec *m, Py_ssize_t upto, PyObject *const *rids) {
-    PyObject *t = PyTuple_New(upto);
-    if (!t) return NULL;
-    for (Py_ssize_t i = 0; i < upto; i++) {
-        PyObject *c = mc_clause(&m->v[i], rids ? rids[i] : NULL);
-        if (!c) { Py_DECREF(t); return NULL; }
-        PyTuple_SET_ITEM(t, i, c);
-    }
-    return t;
-}
-
 /* one derivation's clauses (a tag or a Deferred) into out, each with rid; dedup against what is there */
 static int mc_push_derivation(Arena *ar, PyObject *t, long rid, Py_ssize_t k, PyObject *probs, PyObject *groups,
                               MCVec *out) {
@@ -1372,35 +1360,14 @@ static int mc_push_derivation(Arena *ar, PyObject *t, long rid, Py_ssize_t k, Py
     return 0;
 }
 
-/* with_rule(py_mult(d.a, d.b), rid) (rid None: the product itself), built from the product's MCs */
-static PyObject *deferred_tag(Deferred *d, PyObject *rid, Py_ssize_t k, PyObject *probs, PyObject *groups) {
-    Arena ar;
-    MCVec m;
-    arena_init(&ar);
-    mcv_init(&m);
-    PyObject *res = NULL;
-    if (mc_product(&ar, d->a, d->b, k, probs, groups, &m) < 0) goto done;
-    if (rid && m.n == 1 && m.v[0].lits.npos == 0 && m.v[0].lits.nneg == 0) {
-        /* with_rule of one fact-free clause: a Certain */
-        PyObject *c = mc_clause(&m.v[0], rid);
-        PyObject *one = c ? make_clause(1.0, EMPTY, EMPTY, EMPTY, C_R(c)) : NULL;
-        Py_XDECREF(c);
-        PyObject *inner = one ? PyTuple_Pack(1, one) : NULL;
-        Py_XDECREF(one);
-        if (inner) res = PyObject_CallOneArg((PyObject *)CERTAIN, inner);
-        Py_XDECREF(inner);
-        goto done;
-    }
-    res = PyTuple_New(m.n);
-    if (!res) goto done;
-    for (Py_ssize_t i = 0; i < m.n; i++) {
-        PyObject *c = mc_clause(&m.v[i], rid);
-        if (!c) { Py_CLEAR(res); goto done; }
-        PyTuple_SET_ITEM(res, i, c);
-    }
-done:
-    mcv_free(&m);
-    arena_free(&ar);
+/* with_rule(py_mult(d.a, d.b), rid) (rid None: the product itself). A lone derivation keeps all of
+ * its product's clauses, so it is built by py_mult itself (sharing the operands' sets), not as MCs. */
+static PyObject *deferred_tag(Deferred *d, PyObject *kobj, PyObject *rid, PyObject *probs, PyObject *groups) {
+    PyObject *argv[5] = {kobj, probs, groups, d->a, d->b};
+    PyObject *t = py_mult(NULL, argv, 5);
+    if (!t || !rid) return t;
+    PyObject *res = with_rule_impl(t, rid);
+    Py_DECREF(t);
     return res;
 }
 
@@ -1455,7 +1422,7 @@ static PyObject *py_finalize(PyObject *self, PyObject *const *args, Py_ssize_t n
             PyObject *rid = PyTuple_GET_ITEM(val, 1);
             long r = PyLong_AsLong(rid);
             if (r == -1 && PyErr_Occurred()) tag = NULL;
-            else if (Py_TYPE(t) == &DeferredType) tag = deferred_tag((Deferred *)t, r < 0 ? NULL : rid, k, probs, groups);
+            else if (Py_TYPE(t) == &DeferredType) tag = deferred_tag((Deferred *)t, args[0], r < 0 ? NULL : rid, probs, groups);
             else if (r < 0) { tag = t; Py_INCREF(tag); }
             else tag = with_rule_impl(t, rid);
         }
