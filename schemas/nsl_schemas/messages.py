@@ -21,6 +21,7 @@ import numpy as np
 
 from .codec import register
 from .taxonomy import NUM_CLASSES
+from .vocab import RELATIONS
 
 __all__ = [
     "Message",
@@ -30,6 +31,7 @@ __all__ = [
     "SegmenterLabels",
     "Region",
     "Relation",
+    "RelationTable",
     "PssgGraph",
     "Fact",
     "Proof",
@@ -173,13 +175,97 @@ class Relation:
     p: float
 
 
+_REL_CODE = {name: i for i, name in enumerate(RELATIONS)}
+
+
+@dataclass(kw_only=True, eq=False)
+class RelationTable:
+    """A graph's relations as columns: row i is RELATIONS[code[i]](a[i], b[i]) with probability p[i].
+
+    A frame holds thousands of relations; as four arrays they cost one array each to build, send
+    and decode, where a list cost an object (and a msgpack map) per relation. Iterating, indexing
+    and `==` against a list of `Relation` work as on a list; `from_relations` builds one from such a list.
+    """
+
+    code: np.ndarray  # (M,) uint8: index into vocab.RELATIONS
+    a: np.ndarray  # (M,) int64 region id
+    b: np.ndarray  # (M,) int64 region id
+    p: np.ndarray  # (M,) float64 in [0, 1]
+
+    def __post_init__(self) -> None:
+        cols = {"code": self.code, "a": self.a, "b": self.b, "p": self.p}
+        for name, arr in cols.items():
+            _require(isinstance(arr, np.ndarray) and arr.ndim == 1,
+                     f"relations.{name} must be a 1-D array, got {getattr(arr, 'shape', type(arr).__name__)}")
+        n = self.code.shape[0]
+        _require(all(arr.shape[0] == n for arr in cols.values()),
+                 f"relations columns differ in length: {', '.join(f'{k} {v.shape[0]}' for k, v in cols.items())}")
+        for name in ("code", "a", "b"):
+            arr = cols[name]
+            _require(arr.dtype.kind in "iu" or n == 0, f"relations.{name} must hold integers, got {arr.dtype}")
+        _require(self.p.dtype.kind == "f" or n == 0, f"relations.p must hold floats, got {self.p.dtype}")
+        if n:
+            bad = np.flatnonzero((self.code < 0) | (self.code >= len(RELATIONS)))
+            _require(bad.size == 0, f"relations.code[{bad[0] if bad.size else 0}] is not a relation of vocab.RELATIONS")
+            bad = np.flatnonzero(~((self.p >= 0.0) & (self.p <= 1.0)))
+            _require(bad.size == 0, f"relations.p[{bad[0] if bad.size else 0}] must be a probability in [0, 1]")
+        self.code = self.code.astype(np.uint8, copy=False)
+        self.a = self.a.astype(np.int64, copy=False)
+        self.b = self.b.astype(np.int64, copy=False)
+        self.p = self.p.astype(np.float64, copy=False)
+
+    @classmethod
+    def empty(cls) -> RelationTable:
+        z = np.zeros(0, np.int64)
+        return cls(code=np.zeros(0, np.uint8), a=z, b=z, p=np.zeros(0))
+
+    @classmethod
+    def from_relations(cls, relations) -> RelationTable:
+        """From an iterable of `Relation` (ValueError naming the first unknown relation name)."""
+        rels = list(relations)
+        unknown = [r.name for r in rels if r.name not in _REL_CODE]
+        if unknown:
+            raise ValueError(f"unknown relation {unknown[0]!r} (not in vocab.RELATIONS)")
+        return cls(code=np.asarray([_REL_CODE[r.name] for r in rels], np.uint8).reshape(len(rels)),
+                   a=np.asarray([int(r.a) for r in rels], np.int64).reshape(len(rels)),
+                   b=np.asarray([int(r.b) for r in rels], np.int64).reshape(len(rels)),
+                   p=np.asarray([float(r.p) for r in rels], np.float64).reshape(len(rels)))
+
+    @property
+    def names(self) -> list[str]:
+        return [RELATIONS[c] for c in self.code.tolist()]
+
+    def __len__(self) -> int:
+        return int(self.code.shape[0])
+
+    def __iter__(self):
+        for name, a, b, p in zip(self.names, self.a.tolist(), self.b.tolist(), self.p.tolist(), strict=True):
+            yield Relation(name=name, a=a, b=b, p=p)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return RelationTable(code=self.code[i], a=self.a[i], b=self.b[i], p=self.p[i])
+        return Relation(name=RELATIONS[int(self.code[i])], a=int(self.a[i]), b=int(self.b[i]), p=float(self.p[i]))
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, RelationTable):
+            return all(np.array_equal(getattr(self, k), getattr(other, k)) for k in ("code", "a", "b", "p"))
+        if isinstance(other, (list, tuple)):
+            return list(self) == list(other)
+        return NotImplemented
+
+    def __repr__(self) -> str:
+        return f"RelationTable({len(self)} relations)"
+
+
 @register
 @dataclass(kw_only=True)
 class PssgGraph(Message):
     SCHEMA: ClassVar[str] = "nsl.pssg.graph"
+    VERSION: ClassVar[int] = 2  # 2: relations as columns (RelationTable), was a list of maps
 
     regions: list[Region]
-    relations: list[Relation]
+    relations: RelationTable  # a list of Relation is accepted and converted
     # (h, w) uint16: 0 = no region, else index into `regions` + 1. The image grid or an integer
     # fraction of it (the PSSG's work grid: h = height / s); scale = w / intrinsics.width.
     region_map: np.ndarray
@@ -190,6 +276,8 @@ class PssgGraph(Message):
     build_ms: float = 0.0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.relations, RelationTable):
+            self.relations = RelationTable.from_relations(self.relations)
         _require_array(self.region_map, "region_map", 2, ("u2",))
         _require(self.gsd_m > 0, f"gsd_m must be positive, got {self.gsd_m}")
 
@@ -225,6 +313,7 @@ class RegionVerdict:
 @dataclass(kw_only=True)
 class Assessment(Message):
     SCHEMA: ClassVar[str] = "nsl.reasoner.assessment"
+    VERSION: ClassVar[int] = 2  # 2: its graph's relations as columns
 
     verdicts: list[RegionVerdict]
     graph: PssgGraph  # the graph it was computed from, so the ranker needs one subscription

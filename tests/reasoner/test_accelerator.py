@@ -123,9 +123,12 @@ def test_graph_facts_same_with_and_without_the_accelerator(monkeypatch, determin
         if i % 4 == 0:
             reg.attributes.pop("is_moving", None)
             reg.attributes.pop("is_flat_surface", None)
-    for rel in graph.relations[::3]:
-        rel.p, rel.a = np.float32(rel.p), np.int32(rel.a)
-    graph.relations.append(graph.relations[0])
+    # Relations are columns (RelationTable); pairs listed twice keep their first copy, whatever its p.
+    from nsl_schemas.messages import Relation, RelationTable
+
+    rels = list(graph.relations)
+    again = [Relation(name=r.name, a=r.a, b=r.b, p=1.0 - r.p) for r in rels[:5]]
+    graph.relations = RelationTable.from_relations(rels + again + [rels[0]])
     reasoner = B.Reasoner(provenance="unit" if deterministic else "topkproofs", deterministic=deterministic)
 
     def facts():

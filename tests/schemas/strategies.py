@@ -17,6 +17,7 @@ import numpy as np
 from hypothesis import strategies as st
 from nsl_schemas import messages as m
 from nsl_schemas.taxonomy import NUM_CLASSES
+from nsl_schemas.vocab import RELATIONS
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 small_int = st.integers(min_value=-(2**40), max_value=2**40)
@@ -82,7 +83,8 @@ def pssg_graph(draw) -> m.PssgGraph:
     return m.PssgGraph(
         **draw(envelope()),
         regions=draw(st.lists(region, max_size=3)),
-        relations=draw(st.lists(st.builds(m.Relation, name=text, a=small_int, b=small_int, p=finite), max_size=3)),
+        relations=draw(st.lists(st.builds(m.Relation, name=st.sampled_from(RELATIONS), a=small_int, b=small_int,
+                                           p=st.floats(0, 1)), max_size=3)),
         region_map=draw(hnp.arrays(np.uint16, (h, w))),
         intrinsics=draw(intrinsics(w, h)),
         gsd_m=draw(st.floats(1e-3, 10)),

@@ -20,7 +20,7 @@ resolution) and reported in frame px.
 Output: `PssgGraph` with one `Region` per region (id = track id, stable across the frames given to
 the same builder; cls = the region's class in `labels`; posterior = mean posterior over its cells,
 boundary-straddling cells down-weighted; area_m2, centroid_px, bbox_px in frame px; attributes of
-vocab.ATTRIBUTES; descriptors below) and `Relation`s between region ids (vocab.RELATIONS).
+vocab.ATTRIBUTES; descriptors below) and its relations between region ids (vocab.RELATIONS) as a `RelationTable` (columns).
 `region_map` is uint16: 0 = no region, k = regions[k - 1] (an index into the message's list,
 NOT a track id), on the work grid (H/s, W/s) when s divides the frame (`map_resolution`), else (H, W). `build_ms` is the wall time of the call. After a build, `builder.timings` holds
 the ms per stage and `builder.last` the arrays behind the message (FrameResult).
@@ -48,9 +48,9 @@ import math
 import time
 
 import numpy as np
-from nsl_schemas.messages import Attitude, Intrinsics, PssgGraph, Region, Relation
+from nsl_schemas.messages import Attitude, Intrinsics, PssgGraph, Region, RelationTable
 from nsl_schemas.taxonomy import NUM_CLASSES
-from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
+from nsl_schemas.vocab import ATTRIBUTES
 
 from .attributes import ATTR_INDEX, moving_probability, static_attributes
 from .config import PssgConfig
@@ -257,11 +257,8 @@ def _make_regions(rs: RegionSet, post: np.ndarray, attrs: np.ndarray, desc: dict
     return out
 
 
-def _make_relations(rel: RelationArrays, ids: np.ndarray) -> list[Relation]:
+def _make_relations(rel: RelationArrays, ids: np.ndarray) -> RelationTable:
     if len(rel) == 0:
-        return []
-    names = [RELATIONS[c] for c in rel.code.tolist()]
-    a = ids[rel.a].tolist()
-    b = ids[rel.b].tolist()
-    p = rel.p.tolist()
-    return [Relation(name=n, a=x, b=y, p=q) for n, x, y, q in zip(names, a, b, p, strict=True)]
+        return RelationTable.empty()
+    return RelationTable(code=rel.code.astype(np.uint8), a=ids[rel.a].astype(np.int64), b=ids[rel.b].astype(np.int64),
+                         p=rel.p.astype(np.float64))

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from nsl_schemas.messages import Assessment, PssgGraph, RegionVerdict
+import numpy as np
+from nsl_schemas.messages import Assessment, PssgGraph, RegionVerdict, RelationTable
 from nsl_schemas.messages import Fact as FactMsg
 from nsl_schemas.messages import Proof as ProofMsg
 from nsl_schemas.taxonomy import CLASS_NAMES, LANDABLE
@@ -169,9 +170,10 @@ def grouped_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: 
     if c is not None:
         # the same loops in the C accelerator, appending the same tuples to the same buckets
         rel_lists = {r: bucket(r) for r in info.relations}
-        c.grouped_facts(graph.regions, graph.relations, deterministic, floor, threshold, region_l, area_l,
+        c.grouped_facts(graph.regions, [], deterministic, floor, threshold, region_l, area_l,
                             pct_l, class_l, attr_l, rel_lists, info.negated, UNKNOWN_ATTRIBUTE_PROB, landable_ids,
                             sum, round, math.floor)
+        _relation_facts(graph.relations, rel_lists, deterministic, floor, threshold, info.negated)
         return out
     for reg in graph.regions:
         rid = int(reg.id)
@@ -201,25 +203,40 @@ def grouped_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: 
                     lst.append((name, key, None, None))
             elif p >= floor or neg:
                 lst.append((name, key, p, None))
-    rel_lists = {r: bucket(r) for r in info.relations}
-    seen: set[tuple[str, int, int]] = set()
-    for rel in graph.relations:
-        name = rel.name
-        lst = rel_lists.get(name)
-        if lst is None:
-            continue
-        pair = (int(rel.a), int(rel.b))
-        skey = (name, pair[0], pair[1])
-        if skey in seen:
-            continue  # a graph listing a pair twice keeps the first
-        seen.add(skey)
-        p = float(rel.p)
-        if deterministic:
-            if p >= threshold:
-                lst.append((name, pair, None, None))
-        elif p >= floor or name in info.negated:
-            lst.append((name, pair, p, None))
+    _relation_facts(graph.relations, {r: bucket(r) for r in info.relations}, deterministic, floor, threshold,
+                    info.negated)
     return out
+
+
+def _relation_facts(table: RelationTable, rel_lists: dict[str, list], deterministic: bool, floor: float,
+                    threshold: float, negated: frozenset[str] | set[str]) -> None:
+    """Append the relation facts the program reads to their buckets, in graph order.
+
+    Works on the graph's columns: only the relations the program reads become tuples. A graph
+    listing a pair twice keeps the first; below `floor` (or, deterministic, below `threshold`) a
+    relation is no fact unless the program negates it.
+    """
+    if not len(table) or not rel_lists:
+        return
+    codes = np.asarray([RELATIONS.index(r) for r in rel_lists], np.uint8)
+    idx = np.flatnonzero(np.isin(table.code, codes))
+    if idx.size == 0:
+        return
+    code, a, b = table.code[idx], table.a[idx], table.b[idx]
+    order = np.lexsort((b, a, code))  # stable: the first of equal keys keeps the lowest row
+    dup = np.zeros(idx.size, bool)
+    same = (code[order][1:] == code[order][:-1]) & (a[order][1:] == a[order][:-1]) & (b[order][1:] == b[order][:-1])
+    dup[order[1:][same]] = True
+    p = table.p[idx]
+    if deterministic:
+        keep = p >= threshold
+    else:
+        neg = np.asarray([RELATIONS.index(r) for r in rel_lists if r in negated], np.uint8)
+        keep = (p >= floor) | np.isin(code, neg)
+    keep &= ~dup
+    for c, x, y, q in zip(code[keep].tolist(), a[keep].tolist(), b[keep].tolist(), p[keep].tolist(), strict=True):
+        name = RELATIONS[c]
+        rel_lists[name].append((name, (x, y), None if deterministic else q, None))
 
 
 class _ProofBuilder:
