@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 from nsl_ranker import Ranker
 from nsl_ranker.geometry import map_boxes, map_frame, to_image, to_map
@@ -62,3 +63,33 @@ def test_same_decision_on_the_work_grid(kit, mission):
     kinds = {rid: [f.kind for f in e.failures] for rid, e in fine.last.regions.items()}
     assert {rid: [f.kind for f in e.failures] for rid, e in rough.last.regions.items()} == kinds
     assert kinds[50] == ["too_small"]
+
+
+def test_touchdown_never_trades_the_required_disk_for_the_preferred_point():
+    from nsl_ranker.geometry import Clearance
+
+    dist = np.array([[1.0, 2.0, 3.0, 2.1, 1.0]], np.float32)
+    c = Clearance(dist, 0, 0)
+    # Tolerance 1.5 px would admit the 2.0 px pixel nearest the preferred point (x = 0) ...
+    assert c.best_point((0.0, 0.0), tolerance_px=1.5) == (1.0, 0.0)
+    # ... but not when the disk needs 2.05 px: the nearest pixel that still holds it.
+    assert c.best_point((0.0, 0.0), tolerance_px=1.5, floor_px=2.05) == (2.0, 0.0)
+    assert c.best_point((9.0, 0.0), tolerance_px=1.5, floor_px=2.05) == (3.0, 0.0)
+    # A region that cannot hold the disk at all keeps the plain rule (it fails the gate anyway).
+    assert c.best_point((0.0, 0.0), tolerance_px=1.5, floor_px=5.0) == (1.0, 0.0)
+
+
+def test_coarse_clearance_is_not_overstated(kit):
+    """A 4.4 m wide strip (11 cells of the 1/4 map, so a cell centre lies on its axis): both maps measure ~2.2 m.
+
+    Uncorrected, the 1/4 map would say 6 cells = 2.4 m: its distance runs to the outside cell's centre.
+    """
+    specs = [kit.background(), kit.Spec(id=10, cls="grass", rect=(100, 40, 144, 200))]
+    fine_a = kit.assessment(specs)
+    fine, rough = Ranker(), Ranker()
+    pf, pr = fine.update(fine_a), rough.update(coarse(fine_a))
+    assert pf.status == pr.status == "ok"
+    best_f, best_r = fine.last.regions[10].max_clearance_m, rough.last.regions[10].max_clearance_m
+    assert best_f == pytest.approx(2.2, abs=0.01)
+    assert best_r == pytest.approx(best_f, abs=0.6 * kit.GSD)
+    assert pr.clearance_m >= 2.0 and pf.clearance_m >= 2.0  # the touchdown keeps the required disk

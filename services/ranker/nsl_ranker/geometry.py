@@ -21,6 +21,7 @@ __all__ = [
     "map_boxes",
     "to_map",
     "to_image",
+    "cell_bias_px",
     "nadir_px",
     "bearing",
     "ground_offset",
@@ -57,6 +58,17 @@ def to_image(x: float, y: float, scale: float) -> tuple[float, float]:
     if scale == 1.0:
         return x, y
     return (x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5
+
+
+def cell_bias_px(scale: float) -> float:
+    """What a distance transform on a map coarser than the image overstates, in map px.
+
+    A distance transform measures to the nearest outside pixel's centre: the boundary (a cell
+    edge) plus half a pixel. On a map of `scale` map px per image px that half pixel is 1/scale
+    image px, where the image-resolution map would have added half an image px; subtracting
+    0.5 * (1 - scale) map px gives the clearance the image-resolution map measures at a cell centre.
+    """
+    return 0.5 * (1.0 - scale) if scale < 1.0 else 0.0
 
 
 def map_boxes(graph: PssgGraph, scale: float) -> np.ndarray:
@@ -163,15 +175,19 @@ class Clearance:
         return Clearance(np.where(mask, crop, np.float32(0)), x0, y0)
 
     def best_point(self, prefer: tuple[float, float], cap_px: float | None = None,
-                   tolerance_px: float = 0.5) -> tuple[float, float]:
+                   tolerance_px: float = 0.5, floor_px: float = 0.0) -> tuple[float, float]:
         """The pixel (x, y) maximising clearance, capped at `cap_px`; near-ties go to the one nearest `prefer`.
 
-        Pixels within `tolerance_px` of the best (capped) clearance count as best. With a cap,
-        every pixel whose clearance reaches min(max, cap) counts, so the point moves towards
-        `prefer` (mission centre, rescue target, nadir, last frame's point) once the disk is big enough.
+        Pixels within `tolerance_px` of the best (capped) clearance count as best, but never
+        one below `floor_px` (the required disk) when the best reaches it. With a cap, every
+        pixel whose clearance reaches min(max, cap) counts, so the point moves towards `prefer`
+        (mission centre, rescue target, nadir, last frame's point) once the disk is big enough.
         """
         target = self.max_px if cap_px is None else min(self.max_px, cap_px)
-        rows, cols = np.nonzero(self.dist_px >= target - max(tolerance_px, 0.5))
+        threshold = target - max(tolerance_px, 0.5)
+        if target >= floor_px:
+            threshold = max(threshold, floor_px)
+        rows, cols = np.nonzero(self.dist_px >= threshold)
         xs, ys = cols + self.x0, rows + self.y0
         i = int(np.argmin((xs - prefer[0]) ** 2 + (ys - prefer[1]) ** 2))
         return float(xs[i]), float(ys[i])
@@ -184,12 +200,14 @@ def region_clearance(
     *,
     blocked: np.ndarray | None = None,
     border_is_boundary: bool = True,
+    bias_px: float = 0.0,
 ) -> Clearance:
     """Largest-inscribed-disk map of region `index` (its pixels hold `index + 1` in `region_map`).
 
     region_map: (H, W) uint16 PSSG region map. bbox: (x0, y0, x1, y1) exclusive end, a hint; the
     whole map is searched when it does not hold the region. blocked: (H, W) bool pixels that must
-    not be touched (e.g. a rescue target footprint). Distances are in px (L2, exact).
+    not be touched (e.g. a rescue target footprint). Distances are in px (L2, exact), less
+    `bias_px` (see `cell_bias_px`) inside the region.
     """
     h, w = region_map.shape
     value = index + 1
@@ -214,4 +232,6 @@ def region_clearance(
     # With no boundary anywhere (one region fills an image whose edge does not count) OpenCV
     # returns ~1.8e19: cap at the image diagonal.
     np.minimum(dist, float(math.hypot(h, w)), out=dist)
+    if bias_px:
+        np.subtract(dist, np.float32(bias_px), out=dist, where=dist > 0)
     return Clearance(dist, x0, y0)

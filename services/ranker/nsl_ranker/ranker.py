@@ -33,6 +33,7 @@ from .explain import format_proof
 from .geometry import (
     Clearance,
     bearing,
+    cell_bias_px,
     disk_mask,
     ground_offset,
     map_boxes,
@@ -160,6 +161,7 @@ class Ranker:
         intr_map, gsd, scale = map_frame(graph)
         self._rmap, self._gsd, self._graph_regions = rmap, gsd, graph.regions
         self._boxes = map_boxes(graph, scale)
+        self._bias = cell_bias_px(scale)
         boxes = self._boxes.tolist()
         nadir = nadir_px(intr_map, graph.attitude)
         target = None
@@ -216,14 +218,14 @@ class Ranker:
             if shared is not None:
                 clear = shared.within(rmap, index, box)
             else:
-                clear = region_clearance(rmap, index, box, blocked=keep_off,
+                clear = region_clearance(rmap, index, box, blocked=keep_off, bias_px=self._bias,
                                          border_is_boundary=self.config.border_is_boundary)
             ev.max_clearance_m = clear.max_px * gsd
             if ev.max_clearance_m < mcfg.min_clearance_m:
                 ev.failures.append(self._too_small(rmap, index, region, clear, gsd, keep_off, blocked))
                 continue
             here = predicted if predicted is not None and self._previous == region.id else prefer
-            td = clear.best_point(here, cap_px, tolerance_px=tol_px)
+            td = clear.best_point(here, cap_px, tolerance_px=tol_px, floor_px=mcfg.min_clearance_m / gsd)
             ev.touchdown_px = td
             ev.clearance_m = clear.at(*td) * gsd
             b = {
@@ -336,6 +338,8 @@ class Ranker:
         dist = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_5)
         dist = dist[pad[0]:dist.shape[0] - pad[1], pad[2]:dist.shape[1] - pad[3]]
         np.minimum(dist, float(math.hypot(h, w)), out=dist)
+        if self._bias:
+            np.subtract(dist, np.float32(self._bias), out=dist, where=dist > 0)
         return Clearance(dist, x0, y0)
 
     def _predicted_touchdown(self, nadir: tuple[float, float], gsd: float) -> tuple[float, float] | None:
@@ -391,7 +395,7 @@ class Ranker:
         need = self._mcfg.min_clearance_m
         got = clear.max_px * gsd
         if keep_off is not None and footprint is not None and np.any(footprint[rmap == index + 1]):
-            free = region_clearance(rmap, index, self._boxes[index].tolist(),
+            free = region_clearance(rmap, index, self._boxes[index].tolist(), bias_px=self._bias,
                                     border_is_boundary=self.config.border_is_boundary)
             if free.max_px * gsd >= need:
                 return Failure("footprint", f"{label}: only {got:.1f} m clear outside the rescue target footprint"
