@@ -1,10 +1,12 @@
 /*
  * Optional C accelerator for the topkproofs provenance (nsl_reasoner.provenance).
  *
- * It works on exactly the Python representation: a tag is a tuple of clauses, a clause is
- * (prob: float, pos: frozenset[int], neg: frozenset[int], groups: frozenset[int], chain), and it
- * implements the same operations with the same results, orderings and tie-breaking as the Python
- * code it replaces (which stays the reference and the fallback when this module is not built):
+ * It works on the Python representation: a tag is a tuple of clauses, a clause is
+ * (prob: float, pos, neg, groups, chain) with pos / neg / groups sets of ints (frozensets from the
+ * Python code; the clauses built here hold IdSets, `ids`, one sorted array each, equal to and
+ * hashing as the frozenset), and it implements the same operations with the same results,
+ * orderings and tie-breaking as the Python code it replaces (which stays the reference and the
+ * fallback when this module is not built):
  * merge / mult / add / add_many_rules / with_rule / negate (cnf2dnf_k with Rust's BinaryHeap
  * order) / minus / recover (weighted model count, the same floating-point operations in the same
  * order as provenance.wmc, so bit-identical). Beyond the algebra it runs the measured hot loops:
@@ -17,10 +19,11 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <stddef.h>
 #include <stdlib.h>
 #include <string.h>
 
-static PyObject *EMPTY = NULL;        /* the shared empty frozenset of provenance.py */
+static PyObject *EMPTY = NULL;        /* the empty IdSet (ids()), for the clauses built here */
 static PyObject *EMPTY_TUPLE = NULL;  /* () */
 static PyTypeObject *CERTAIN = NULL;  /* provenance.Certain */
 static double TIE_RTOL = 1e-9;
@@ -33,18 +36,6 @@ static inline double fact_prob(PyObject *probs, Py_ssize_t f) {
 
 static inline long fact_group(PyObject *groups, Py_ssize_t f) {
     return PyLong_AsLong(PyList_GET_ITEM(groups, f));
-}
-
-/* Collect the int elements of a frozenset into out (capacity cap); returns count or -1. */
-static Py_ssize_t set_ints(PyObject *s, Py_ssize_t *out, Py_ssize_t cap) {
-    Py_ssize_t pos = 0, n = 0;
-    PyObject *key;
-    Py_hash_t hash;
-    while (_PySet_NextEntry(s, &pos, &key, &hash)) {
-        if (n >= cap) return -2;
-        out[n++] = PyLong_AsSsize_t(key);
-    }
-    return n;
 }
 
 static int cmp_ssize(const void *a, const void *b) {
@@ -62,53 +53,430 @@ static void sort_codes(Py_ssize_t *a, Py_ssize_t n) {
     }
 }
 
-/* Scallop's clause_probability: fold over literals sorted by fact id. -1 on error. */
-static double clause_prob(PyObject *pos, PyObject *neg, PyObject *probs) {
-    Py_ssize_t np = PySet_GET_SIZE(pos), nn = PySet_GET_SIZE(neg);
-    Py_ssize_t stack_buf[64];
-    Py_ssize_t *ids = stack_buf;
-    Py_ssize_t total = np + nn;
-    if (total > 32) {
-        ids = PyMem_Malloc(sizeof(Py_ssize_t) * 2 * total);
-        if (!ids) { PyErr_NoMemory(); return -1.0; }
+/* Fact and group ids as int objects, shared across calls (ints are immutable, so sharing is invisible;
+ * it saves allocating and freeing one int per id handed to Python). */
+#define INT_CACHE_MAX (1 << 17)
+static PyObject **int_cache = NULL;
+static Py_ssize_t int_cache_n = 0;
+
+static PyObject *cached_int(Py_ssize_t v) {
+    if (v < 0 || v >= INT_CACHE_MAX) return PyLong_FromSsize_t(v);
+    if (v >= int_cache_n) {
+        Py_ssize_t ncap = int_cache_n ? int_cache_n : 1024;
+        while (ncap <= v) ncap *= 2;
+        PyObject **nc = PyMem_Realloc(int_cache, sizeof(PyObject *) * (size_t)ncap);
+        if (!nc) { PyErr_NoMemory(); return NULL; }
+        memset(nc + int_cache_n, 0, sizeof(PyObject *) * (size_t)(ncap - int_cache_n));
+        int_cache = nc;
+        int_cache_n = ncap;
     }
-    /* codes: 2*f for a positive literal, 2*f+1 for a negative one */
-    Py_ssize_t *codes = ids + total;
-    Py_ssize_t n1 = set_ints(pos, ids, total);
-    Py_ssize_t n2 = set_ints(neg, ids + n1, total - n1);
-    if (n1 < 0 || n2 < 0) { if (ids != stack_buf) PyMem_Free(ids); PyErr_SetString(PyExc_RuntimeError, "set size"); return -1.0; }
-    for (Py_ssize_t i = 0; i < n1; i++) codes[i] = 2 * ids[i];
-    for (Py_ssize_t i = 0; i < n2; i++) codes[n1 + i] = 2 * ids[n1 + i] + 1;
-    sort_codes(codes, total);
+    PyObject *o = int_cache[v];
+    if (!o) {
+        o = PyLong_FromSsize_t(v);
+        if (!o) return NULL;
+        int_cache[v] = o;
+    }
+    Py_INCREF(o);
+    return o;
+}
+
+/* ------------------------------------------------------------------ IdSet: the clause sets built here
+ *
+ * The pos / neg / groups sets of the clauses this module builds are IdSets: an immutable set of
+ * non-negative ints stored as one sorted array in one object (no hash table, not tracked by the GC).
+ * To Python an IdSet is a frozenset of the same ints: equal to it (both ways), the same hash,
+ * len / in / iteration (ascending) / | & - / isdisjoint, so tags built here compare equal to the
+ * pure-Python reference's and its code can take them as inputs. Inputs may be either: the
+ * operations here read a frozenset's ids into a sorted array (View) and an IdSet's in place.
+ */
+typedef struct {
+    PyObject_VAR_HEAD      /* ob_size: number of ids */
+    Py_hash_t hash;        /* -1 until computed */
+    Py_ssize_t ids[1];     /* ob_size ids, ascending, distinct, >= 0 */
+} IdSet;
+
+static PyTypeObject IdSetType;
+static PyObject *EMPTY_IDS = NULL;  /* the empty IdSet */
+static int HASH_COMPATIBLE = 0;     /* init checked that ids_hash equals frozenset's hash */
+
+#define IS_IDS(o) (Py_TYPE(o) == &IdSetType)
+#define IDS_N(o) Py_SIZE(o)
+#define IDS_V(o) (((IdSet *)(o))->ids)
+
+/* size of a clause set (IdSet or frozenset) */
+static inline Py_ssize_t SZ(PyObject *s) { return IS_IDS(s) ? IDS_N(s) : PySet_GET_SIZE(s); }
+
+/* a new IdSet of ids[0..n), which must be ascending and distinct */
+static PyObject *ids_new(const Py_ssize_t *ids, Py_ssize_t n) {
+    if (n == 0 && EMPTY_IDS) { Py_INCREF(EMPTY_IDS); return EMPTY_IDS; }
+    IdSet *s = PyObject_NewVar(IdSet, &IdSetType, n);
+    if (!s) return NULL;
+    s->hash = -1;
+    if (n) memcpy(s->ids, ids, sizeof(Py_ssize_t) * (size_t)n);
+    return (PyObject *)s;
+}
+
+/* ascending, distinct copy of ids[0..n) (sorted in place) as an IdSet */
+static PyObject *ids_from(Py_ssize_t *ids, Py_ssize_t n) {
+    sort_codes(ids, n);
+    Py_ssize_t m = 0;
+    for (Py_ssize_t i = 0; i < n; i++) if (!m || ids[m - 1] != ids[i]) ids[m++] = ids[i];
+    return ids_new(ids, m);
+}
+
+/* The sorted ids of a clause set: an IdSet's own array, or a frozenset's ints copied and sorted. */
+typedef struct { const Py_ssize_t *v; Py_ssize_t n; Py_ssize_t *heap; Py_ssize_t buf[16]; } View;
+
+static int view(View *w, PyObject *s) {
+    w->heap = NULL;
+    if (IS_IDS(s)) { w->v = IDS_V(s); w->n = IDS_N(s); return 0; }
+    if (!PyAnySet_Check(s)) { PyErr_SetString(PyExc_TypeError, "clause sets must be frozensets of ints"); return -1; }
+    Py_ssize_t n = PySet_GET_SIZE(s), m = 0, pos = 0;
+    Py_ssize_t *out = w->buf;
+    if (n > 16) {
+        out = w->heap = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)n);
+        if (!out) { PyErr_NoMemory(); return -1; }
+    }
+    PyObject *key;
+    Py_hash_t hash;
+    while (_PySet_NextEntry(s, &pos, &key, &hash) && m < n) {
+        Py_ssize_t v = PyLong_Check(key) ? PyLong_AsSsize_t(key) : -1;
+        if (v < 0) {
+            if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "clause sets must hold non-negative ints");
+            PyMem_Free(w->heap); w->heap = NULL;
+            return -1;
+        }
+        out[m++] = v;
+    }
+    sort_codes(out, m);
+    w->v = out; w->n = m;
+    return 0;
+}
+
+static inline void view_done(View *w) { if (w->heap) { PyMem_Free(w->heap); w->heap = NULL; } }
+
+/* whether two sorted arrays share an element */
+static int meets(const Py_ssize_t *a, Py_ssize_t na, const Py_ssize_t *b, Py_ssize_t nb) {
+    Py_ssize_t i = 0, j = 0;
+    while (i < na && j < nb) {
+        if (a[i] < b[j]) i++;
+        else if (b[j] < a[i]) j++;
+        else return 1;
+    }
+    return 0;
+}
+
+/* sorted union of two sorted id arrays into out (room for na + nb); returns its length, *common = they meet */
+static Py_ssize_t union_sorted(const Py_ssize_t *a, Py_ssize_t na, const Py_ssize_t *b, Py_ssize_t nb,
+                               Py_ssize_t *out, int *common) {
+    Py_ssize_t i = 0, j = 0, m = 0;
+    while (i < na && j < nb) {
+        if (a[i] < b[j]) out[m++] = a[i++];
+        else if (b[j] < a[i]) out[m++] = b[j++];
+        else { out[m++] = a[i]; i++; j++; *common = 1; }
+    }
+    while (i < na) out[m++] = a[i++];
+    while (j < nb) out[m++] = b[j++];
+    return m;
+}
+
+/* frozenset's hash of the same ints (CPython's frozenset_hash: xor of shuffled element hashes, then
+ * the size and a final dispersion; a non-negative int below 2**61 - 1 hashes to itself) */
+static inline Py_uhash_t shuffle_bits(Py_uhash_t h) { return ((h ^ 89869747UL) ^ (h << 16)) * 3644798167UL; }
+
+static Py_hash_t ids_hash_of(const Py_ssize_t *v, Py_ssize_t n) {
+    Py_uhash_t hash = 0;
+    for (Py_ssize_t i = 0; i < n; i++) hash ^= shuffle_bits((Py_uhash_t)v[i]);
+    hash ^= ((Py_uhash_t)n + 1) * 1927868237UL;
+    hash ^= (hash >> 11) ^ (hash >> 25);
+    hash = hash * 69069U + 907133923UL;
+    if (hash == (Py_uhash_t)-1) hash = 590923713UL;
+    return (Py_hash_t)hash;
+}
+
+static PyObject *ids_tuple(PyObject *s) {
+    PyObject *t = PyTuple_New(IDS_N(s));
+    if (!t) return NULL;
+    for (Py_ssize_t i = 0; i < IDS_N(s); i++) {
+        PyObject *v = cached_int(IDS_V(s)[i]);
+        if (!v) { Py_DECREF(t); return NULL; }
+        PyTuple_SET_ITEM(t, i, v);
+    }
+    return t;
+}
+
+static PyObject *ids_frozenset(PyObject *s) {
+    PyObject *t = ids_tuple(s);
+    if (!t) return NULL;
+    PyObject *f = PyFrozenSet_New(t);
+    Py_DECREF(t);
+    return f;
+}
+
+static Py_hash_t ids_hash(PyObject *s) {
+    IdSet *x = (IdSet *)s;
+    if (x->hash != -1) return x->hash;
+    Py_hash_t h;
+    if (HASH_COMPATIBLE && (IDS_N(s) == 0 || IDS_V(s)[IDS_N(s) - 1] < ((Py_ssize_t)1 << 60))) {
+        h = ids_hash_of(IDS_V(s), IDS_N(s));
+    } else {
+        PyObject *f = ids_frozenset(s);
+        if (!f) return -1;
+        h = PyObject_Hash(f);
+        Py_DECREF(f);
+        if (h == -1) return -1;
+    }
+    x->hash = h;
+    return h;
+}
+
+static Py_ssize_t ids_len(PyObject *s) { return IDS_N(s); }
+
+static int ids_contains(PyObject *s, PyObject *key) {
+    if (!PyLong_Check(key)) {
+        /* as in the frozenset (1.0 is in it when 1 is) */
+        PyObject *f = ids_frozenset(s);
+        if (!f) return -1;
+        int r = PySet_Contains(f, key);
+        Py_DECREF(f);
+        return r;
+    }
+    int overflow = 0;
+    long long v = PyLong_AsLongLongAndOverflow(key, &overflow);
+    if (v == -1 && PyErr_Occurred()) return -1;
+    if (overflow || v < 0) return 0;
+    Py_ssize_t lo = 0, hi = IDS_N(s);
+    const Py_ssize_t *a = IDS_V(s);
+    while (lo < hi) { Py_ssize_t mid = (lo + hi) / 2; if (a[mid] < v) lo = mid + 1; else hi = mid; }
+    return lo < IDS_N(s) && a[lo] == v;
+}
+
+static PyObject *ids_iter(PyObject *s) {
+    PyObject *t = ids_tuple(s);
+    if (!t) return NULL;
+    PyObject *it = PyObject_GetIter(t);
+    Py_DECREF(t);
+    return it;
+}
+
+static PyObject *ids_richcompare(PyObject *a, PyObject *b, int op) {
+    if (op != Py_EQ && op != Py_NE) Py_RETURN_NOTIMPLEMENTED;
+    PyObject *s = IS_IDS(a) ? a : b, *o = s == a ? b : a;
+    int eq;
+    if (IS_IDS(o)) {
+        eq = IDS_N(s) == IDS_N(o) && memcmp(IDS_V(s), IDS_V(o), sizeof(Py_ssize_t) * (size_t)IDS_N(s)) == 0;
+    } else if (PyAnySet_Check(o)) {
+        if (PySet_GET_SIZE(o) != IDS_N(s)) eq = 0;
+        else {
+            eq = 1;
+            for (Py_ssize_t i = 0; i < IDS_N(s) && eq; i++) {
+                PyObject *v = cached_int(IDS_V(s)[i]);
+                if (!v) return NULL;
+                int c = PySet_Contains(o, v);
+                Py_DECREF(v);
+                if (c < 0) return NULL;
+                eq = c;
+            }
+        }
+    } else {
+        Py_RETURN_NOTIMPLEMENTED;
+    }
+    if (op == Py_NE) eq = !eq;
+    return PyBool_FromLong(eq);
+}
+
+/* a | b, a & b, a - b: an IdSet when both are IdSets, else the frozenset operation */
+static PyObject *ids_binop(PyObject *a, PyObject *b, int which) {
+    if (!(IS_IDS(a) || PyAnySet_Check(a)) || !(IS_IDS(b) || PyAnySet_Check(b))) Py_RETURN_NOTIMPLEMENTED;
+    if (!IS_IDS(a) || !IS_IDS(b)) {
+        PyObject *fa = IS_IDS(a) ? ids_frozenset(a) : (Py_INCREF(a), a);
+        PyObject *fb = fa ? (IS_IDS(b) ? ids_frozenset(b) : (Py_INCREF(b), b)) : NULL;
+        PyObject *r = NULL;
+        if (fb) r = which == 0 ? PyNumber_Or(fa, fb) : which == 1 ? PyNumber_And(fa, fb) : PyNumber_Subtract(fa, fb);
+        Py_XDECREF(fa); Py_XDECREF(fb);
+        return r;
+    }
+    const Py_ssize_t *x = IDS_V(a), *y = IDS_V(b);
+    Py_ssize_t nx = IDS_N(a), ny = IDS_N(b), i = 0, j = 0, m = 0;
+    Py_ssize_t buf[64], *out = buf;
+    if (nx + ny > 64) {
+        out = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(nx + ny));
+        if (!out) return PyErr_NoMemory();
+    }
+    if (which == 0) { int c = 0; m = union_sorted(x, nx, y, ny, out, &c); }
+    else {
+        while (i < nx && j < ny) {
+            if (x[i] < y[j]) { if (which == 2) out[m++] = x[i]; i++; }
+            else if (y[j] < x[i]) j++;
+            else { if (which == 1) out[m++] = x[i]; i++; j++; }
+        }
+        if (which == 2) while (i < nx) out[m++] = x[i++];
+    }
+    PyObject *r = ids_new(out, m);
+    if (out != buf) PyMem_Free(out);
+    return r;
+}
+
+static PyObject *ids_or(PyObject *a, PyObject *b) { return ids_binop(a, b, 0); }
+static PyObject *ids_and(PyObject *a, PyObject *b) { return ids_binop(a, b, 1); }
+static PyObject *ids_sub(PyObject *a, PyObject *b) { return ids_binop(a, b, 2); }
+
+static PyObject *ids_isdisjoint(PyObject *s, PyObject *other) {
+    if (IS_IDS(other)) return PyBool_FromLong(!meets(IDS_V(s), IDS_N(s), IDS_V(other), IDS_N(other)));
+    PyObject *f = ids_frozenset(s);
+    if (!f) return NULL;
+    PyObject *r = PyObject_CallMethod(f, "isdisjoint", "O", other);
+    Py_DECREF(f);
+    return r;
+}
+
+static PyObject *ids_reduce(PyObject *s, PyObject *unused) {
+    PyObject *t = ids_tuple(s);
+    if (!t) return NULL;
+    PyObject *r = Py_BuildValue("(O(N))", (PyObject *)&PyFrozenSet_Type, t);
+    return r;
+}
+
+static PyObject *ids_repr(PyObject *s) {
+    if (IDS_N(s) == 0) return PyUnicode_FromString("ids()");
+    PyObject *l = PyList_New(0);
+    if (!l) return NULL;
+    for (Py_ssize_t i = 0; i < IDS_N(s); i++) {
+        PyObject *v = cached_int(IDS_V(s)[i]);
+        if (!v || PyList_Append(l, v) < 0) { Py_XDECREF(v); Py_DECREF(l); return NULL; }
+        Py_DECREF(v);
+    }
+    PyObject *r = PyUnicode_FromFormat("ids(%R)", l);
+    Py_DECREF(l);
+    return r;
+}
+
+static PyObject *ids_py_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
+    PyObject *it = NULL;
+    if (!PyArg_ParseTuple(args, "|O:ids", &it)) return NULL;
+    if (!it) { Py_INCREF(EMPTY_IDS); return EMPTY_IDS; }
+    PyObject *seq = PySequence_List(it);
+    if (!seq) return NULL;
+    Py_ssize_t n = PyList_GET_SIZE(seq);
+    Py_ssize_t *buf = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(n ? n : 1));
+    if (!buf) { Py_DECREF(seq); return PyErr_NoMemory(); }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *x = PyList_GET_ITEM(seq, i);
+        if (!PyLong_Check(x)) {
+            PyErr_Format(PyExc_TypeError, "ids() takes ints, got %.100s", Py_TYPE(x)->tp_name);
+            PyMem_Free(buf); Py_DECREF(seq); return NULL;
+        }
+        buf[i] = PyLong_AsSsize_t(x);
+        if (buf[i] < 0) {
+            if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "ids() takes non-negative ints");
+            PyMem_Free(buf); Py_DECREF(seq); return NULL;
+        }
+    }
+    PyObject *r = ids_from(buf, n);
+    PyMem_Free(buf);
+    Py_DECREF(seq);
+    return r;
+}
+
+static PyNumberMethods ids_as_number = {
+    .nb_subtract = ids_sub,
+    .nb_and = ids_and,
+    .nb_or = ids_or,
+};
+
+static PySequenceMethods ids_as_sequence = {
+    .sq_length = ids_len,
+    .sq_contains = ids_contains,
+};
+
+static PyMethodDef ids_methods[] = {
+    {"isdisjoint", (PyCFunction)ids_isdisjoint, METH_O, "no id in common"},
+    {"__reduce__", (PyCFunction)ids_reduce, METH_NOARGS, "pickles as a frozenset"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject IdSetType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "nsl_reasoner._topk.ids",
+    .tp_basicsize = offsetof(IdSet, ids),
+    .tp_itemsize = sizeof(Py_ssize_t),
+    .tp_repr = ids_repr,
+    .tp_as_number = &ids_as_number,
+    .tp_as_sequence = &ids_as_sequence,
+    .tp_hash = ids_hash,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "ids(iterable=()): an immutable set of non-negative ints, equal to and hashing as the frozenset",
+    .tp_richcompare = ids_richcompare,
+    .tp_iter = ids_iter,
+    .tp_methods = ids_methods,
+    .tp_new = ids_py_new,
+};
+
+/* clause_prob over sorted id arrays: the fold over codes 2f (positive) / 2f + 1 (negative) in order */
+static double lits_prob(const Py_ssize_t *pos, Py_ssize_t np, const Py_ssize_t *neg, Py_ssize_t nn, PyObject *probs) {
+    Py_ssize_t i = 0, j = 0;
     double p = 1.0;
-    for (Py_ssize_t i = 0; i < total; i++) {
-        Py_ssize_t f = codes[i] >> 1;
-        double q = fact_prob(probs, f);
-        p *= (codes[i] & 1) ? 1.0 - q : q;
+    while (i < np || j < nn) {
+        if (j >= nn || (i < np && 2 * pos[i] < 2 * neg[j] + 1)) p *= fact_prob(probs, pos[i++]);
+        else { p *= 1.0 - fact_prob(probs, neg[j]); j++; }
     }
-    if (ids != stack_buf) PyMem_Free(ids);
     return p;
 }
 
-/* Is the (small) frozenset a disjoint from b? */
-static int disjoint(PyObject *a, PyObject *b) {
-    if (PySet_GET_SIZE(a) == 0 || PySet_GET_SIZE(b) == 0) return 1;
-    if (PySet_GET_SIZE(a) > PySet_GET_SIZE(b)) { PyObject *t = a; a = b; b = t; }
-    Py_ssize_t pos = 0;
-    PyObject *key;
-    Py_hash_t hash;
-    while (_PySet_NextEntry(a, &pos, &key, &hash)) {
-        int c = PySet_Contains(b, key);
-        if (c != 0) return c < 0 ? -1 : 0;
-    }
-    return 1;
+/* Scallop's clause_probability: fold over literals sorted by fact id. -1 with an exception on error. */
+static double clause_prob(PyObject *pos, PyObject *neg, PyObject *probs) {
+    View P, N;
+    if (view(&P, pos) < 0) return -1.0;
+    if (view(&N, neg) < 0) { view_done(&P); return -1.0; }
+    double p = lits_prob(P.v, P.n, N.v, N.n, probs);
+    view_done(&P); view_done(&N);
+    return p;
 }
 
-/* a | b for frozensets, sharing an operand when the other is empty (new reference). */
+/* Are the clause sets a and b disjoint? 1 / 0 / -1 error */
+static int disjoint(PyObject *a, PyObject *b) {
+    if (SZ(a) == 0 || SZ(b) == 0) return 1;
+    if (IS_IDS(a) && IS_IDS(b)) return !meets(IDS_V(a), IDS_N(a), IDS_V(b), IDS_N(b));
+    View A, B;
+    if (view(&A, a) < 0) return -1;
+    if (view(&B, b) < 0) { view_done(&A); return -1; }
+    int r = !meets(A.v, A.n, B.v, B.n);
+    view_done(&A); view_done(&B);
+    return r;
+}
+
+/* a | b as an IdSet, sharing an operand when the other is empty (new reference). */
 static PyObject *set_union(PyObject *a, PyObject *b) {
-    if (PySet_GET_SIZE(b) == 0) { Py_INCREF(a); return a; }
-    if (PySet_GET_SIZE(a) == 0) { Py_INCREF(b); return b; }
-    return PyNumber_Or(a, b);
+    if (SZ(b) == 0) { Py_INCREF(a); return a; }
+    if (SZ(a) == 0) { Py_INCREF(b); return b; }
+    View A, B;
+    if (view(&A, a) < 0) return NULL;
+    if (view(&B, b) < 0) { view_done(&A); return NULL; }
+    Py_ssize_t buf[64], *out = buf;
+    PyObject *r = NULL;
+    if (A.n + B.n > 64 && !(out = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(A.n + B.n)))) PyErr_NoMemory();
+    else {
+        int common = 0;
+        r = ids_new(out, union_sorted(A.v, A.n, B.v, B.n, out, &common));
+        if (out != buf) PyMem_Free(out);
+    }
+    view_done(&A); view_done(&B);
+    return r;
+}
+
+/* how many ids two sets share; for pos sets, only those of facts in an exclusive set (groups >= 0). -1 error */
+static Py_ssize_t common_count(PyObject *a, PyObject *b, PyObject *groups) {
+    View A, B;
+    if (view(&A, a) < 0) return -1;
+    if (view(&B, b) < 0) { view_done(&A); return -1; }
+    Py_ssize_t i = 0, j = 0, c = 0;
+    while (i < A.n && j < B.n) {
+        if (A.v[i] < B.v[j]) i++;
+        else if (B.v[j] < A.v[i]) j++;
+        else { if (!groups || fact_group(groups, A.v[i]) >= 0) c++; i++; j++; }
+    }
+    view_done(&A); view_done(&B);
+    return c;
 }
 
 /* _chain(r1, r2): () empty, (rid, chain) applied rule, (chain, chain) conjunction. New reference. */
@@ -141,7 +509,7 @@ static PyObject *make_clause(double p, PyObject *pos, PyObject *neg, PyObject *g
 static PyObject *merge(PyObject *c1, PyObject *c2, PyObject *probs, PyObject *groups) {
     PyObject *pos1 = C_POS(c1), *neg1 = C_NEG(c1), *g1 = C_G(c1), *r1 = C_R(c1);
     PyObject *pos2 = C_POS(c2), *neg2 = C_NEG(c2), *g2 = C_G(c2), *r2 = C_R(c2);
-    if (PySet_GET_SIZE(pos1) == 0 && PySet_GET_SIZE(neg1) == 0) {
+    if (SZ(pos1) == 0 && SZ(neg1) == 0) {
         if (PyTuple_GET_SIZE(r1) == 0) { Py_INCREF(c2); return c2; }
         PyObject *ch = chain(r1, r2);
         if (!ch) return NULL;
@@ -149,7 +517,7 @@ static PyObject *merge(PyObject *c1, PyObject *c2, PyObject *probs, PyObject *gr
         Py_DECREF(ch);
         return res;
     }
-    if (PySet_GET_SIZE(pos2) == 0 && PySet_GET_SIZE(neg2) == 0) {
+    if (SZ(pos2) == 0 && SZ(neg2) == 0) {
         if (PyTuple_GET_SIZE(r2) == 0) { Py_INCREF(c1); return c1; }
         PyObject *ch = chain(r1, r2);
         if (!ch) return NULL;
@@ -158,35 +526,28 @@ static PyObject *merge(PyObject *c1, PyObject *c2, PyObject *probs, PyObject *gr
         return res;
     }
     int d;
-    if (PySet_GET_SIZE(neg2)) { d = disjoint(pos1, neg2); if (d < 0) return NULL; if (!d) Py_RETURN_NONE; }
-    if (PySet_GET_SIZE(neg1)) { d = disjoint(pos2, neg1); if (d < 0) return NULL; if (!d) Py_RETURN_NONE; }
+    if (SZ(neg2)) { d = disjoint(pos1, neg2); if (d < 0) return NULL; if (!d) Py_RETURN_NONE; }
+    if (SZ(neg1)) { d = disjoint(pos2, neg1); if (d < 0) return NULL; if (!d) Py_RETURN_NONE; }
     PyObject *g;
-    Py_ssize_t lg1 = PySet_GET_SIZE(g1), lg2 = PySet_GET_SIZE(g2);
-    if (lg1 && lg2) {
-        g = PyNumber_Or(g1, g2);
-        if (!g) return NULL;
-        Py_ssize_t lg = PySet_GET_SIZE(g);
-        if (lg < lg1 + lg2) {
-            Py_ssize_t shared = 0, pos = 0;
-            PyObject *key;
-            Py_hash_t hash;
-            PyObject *small = PySet_GET_SIZE(pos1) <= PySet_GET_SIZE(pos2) ? pos1 : pos2;
-            PyObject *big = small == pos1 ? pos2 : pos1;
-            while (_PySet_NextEntry(small, &pos, &key, &hash)) {
-                int c = PySet_Contains(big, key);
-                if (c < 0) { Py_DECREF(g); return NULL; }
-                if (c && fact_group(groups, PyLong_AsSsize_t(key)) >= 0) shared++;
-            }
-            if (lg < lg1 + lg2 - shared) { Py_DECREF(g); Py_RETURN_NONE; }
+    if (SZ(g1) && SZ(g2)) {
+        /* |g1 | g2| < |g1| + |g2| - shared (facts of one exclusive set in both): a conflict */
+        Py_ssize_t inter = common_count(g1, g2, NULL);
+        if (inter < 0) return NULL;
+        if (inter) {
+            Py_ssize_t shared = common_count(pos1, pos2, groups);
+            if (shared < 0) return NULL;
+            if (inter > shared) Py_RETURN_NONE;
         }
+        g = set_union(g1, g2);
+        if (!g) return NULL;
     } else {
-        g = lg1 ? g1 : g2;
+        g = SZ(g1) ? g1 : g2;
         Py_INCREF(g);
     }
     int dp = disjoint(pos1, pos2);
     if (dp < 0) { Py_DECREF(g); return NULL; }
     int dn = 1;
-    if (PySet_GET_SIZE(neg1) && PySet_GET_SIZE(neg2)) { dn = disjoint(neg1, neg2); if (dn < 0) { Py_DECREF(g); return NULL; } }
+    if (SZ(neg1) && SZ(neg2)) { dn = disjoint(neg1, neg2); if (dn < 0) { Py_DECREF(g); return NULL; } }
     PyObject *pos = set_union(pos1, pos2);
     if (!pos) { Py_DECREF(g); return NULL; }
     PyObject *neg = set_union(neg1, neg2);
@@ -398,7 +759,7 @@ static PyObject *with_rule_impl(PyObject *t, PyObject *rid) {
         PyObject *ch = PyTuple_Pack(2, rid, C_R(c));
         if (!ch) return NULL;
         PyObject *res;
-        if (PySet_GET_SIZE(C_POS(c)) == 0 && PySet_GET_SIZE(C_NEG(c)) == 0) {
+        if (SZ(C_POS(c)) == 0 && SZ(C_NEG(c)) == 0) {
             PyObject *one = make_clause(1.0, EMPTY, EMPTY, EMPTY, ch);
             Py_DECREF(ch);
             if (!one) return NULL;
@@ -483,11 +844,6 @@ typedef struct {
     Py_ssize_t n;
     PyObject *probs;
 } Cnf;
-
-static int cmp_lit_f(const void *a, const void *b) {
-    Py_ssize_t x = ((const Lit *)a)->f, y = ((const Lit *)b)->f;
-    return (x > y) - (x < y);
-}
 
 static inline Py_ssize_t lit_code(const Lit *l) { return 2 * l->f + (l->sign ? 0 : 1); }
 
@@ -596,45 +952,6 @@ static int heap_pop(Heap *h, Elem *out) {
     return 1;
 }
 
-/* Fact and group ids as int objects, shared across calls (ints are immutable, so sharing is invisible;
- * it saves allocating and freeing one int per literal of every clause negate builds). */
-#define INT_CACHE_MAX (1 << 17)
-static PyObject **int_cache = NULL;
-static Py_ssize_t int_cache_n = 0;
-
-static PyObject *cached_int(Py_ssize_t v) {
-    if (v < 0 || v >= INT_CACHE_MAX) return PyLong_FromSsize_t(v);
-    if (v >= int_cache_n) {
-        Py_ssize_t ncap = int_cache_n ? int_cache_n : 1024;
-        while (ncap <= v) ncap *= 2;
-        PyObject **nc = PyMem_Realloc(int_cache, sizeof(PyObject *) * (size_t)ncap);
-        if (!nc) { PyErr_NoMemory(); return NULL; }
-        memset(nc + int_cache_n, 0, sizeof(PyObject *) * (size_t)(ncap - int_cache_n));
-        int_cache = nc;
-        int_cache_n = ncap;
-    }
-    PyObject *o = int_cache[v];
-    if (!o) {
-        o = PyLong_FromSsize_t(v);
-        if (!o) return NULL;
-        int_cache[v] = o;
-    }
-    Py_INCREF(o);
-    return o;
-}
-
-static PyObject *frozenset_of(const Py_ssize_t *ids, Py_ssize_t n) {
-    if (n == 0) { Py_INCREF(EMPTY); return EMPTY; }
-    PyObject *s = PyFrozenSet_New(NULL);
-    if (!s) return NULL;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *v = cached_int(ids[i]);
-        if (!v || PySet_Add(s, v) < 0) { Py_XDECREF(v); Py_DECREF(s); return NULL; }
-        Py_DECREF(v);
-    }
-    return s;
-}
-
 /* A valid element as a clause, or Py_None (new ref) when two positive facts share an exclusive set. */
 static PyObject *elem_clause(Elem *e, PyObject *groups) {
     Py_ssize_t pos_ids[64], neg_ids[64], gids[64];
@@ -659,11 +976,10 @@ static PyObject *elem_clause(Elem *e, PyObject *groups) {
         }
     }
     {
-        PyObject *ps = frozenset_of(pbuf, np), *ns = NULL, *gs = NULL;
-        if (ps) ns = frozenset_of(nbuf, nn);
-        if (ns) {
-            if (ng == 0) { gs = PyFrozenSet_New(NULL); } else { gs = frozenset_of(gbuf, ng); }
-        }
+        /* codes ascend, so do the positive and the negative ids; group ids are sorted here */
+        PyObject *ps = ids_new(pbuf, np), *ns = NULL, *gs = NULL;
+        if (ps) ns = ids_new(nbuf, nn);
+        if (ns) gs = ids_from(gbuf, ng);
         if (gs) res = make_clause(e->p, ps, ns, gs, EMPTY_TUPLE);
         Py_XDECREF(ps); Py_XDECREF(ns); Py_XDECREF(gs);
     }
@@ -700,23 +1016,29 @@ static PyObject *py_negate(PyObject *self, PyObject *const *args, Py_ssize_t nar
     if (!cnf.cnf || !cnf.lens) { PyErr_NoMemory(); goto fail; }
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *c = PyTuple_GET_ITEM(t, i);
-        Py_ssize_t np = PySet_GET_SIZE(C_POS(c)), nn = PySet_GET_SIZE(C_NEG(c));
+        Py_ssize_t np = SZ(C_POS(c)), nn = SZ(C_NEG(c));
         Py_ssize_t len = np + nn;
         if (len == 0) {
             /* a certain proof: its negation is false */
             result = EMPTY_TUPLE; Py_INCREF(result);
             goto fail;
         }
-        Lit *lits = PyMem_Malloc(sizeof(Lit) * (size_t)len);
-        Py_ssize_t *tmp = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)len);
-        if (!lits || !tmp) { PyMem_Free(lits); PyMem_Free(tmp); PyErr_NoMemory(); goto fail; }
-        Py_ssize_t a = set_ints(C_POS(c), tmp, len);
-        for (Py_ssize_t j = 0; j < a; j++) { lits[j].f = tmp[j]; lits[j].sign = 0; }
-        Py_ssize_t b = set_ints(C_NEG(c), tmp, len);
-        for (Py_ssize_t j = 0; j < b; j++) { lits[a + j].f = tmp[j]; lits[a + j].sign = 1; }
-        PyMem_Free(tmp);
-        /* sorted by fact id, then stably by literal probability, most probable first */
-        qsort(lits, (size_t)len, sizeof(Lit), cmp_lit_f);
+        View P, N;
+        if (view(&P, C_POS(c)) < 0) goto fail;
+        if (view(&N, C_NEG(c)) < 0) { view_done(&P); goto fail; }
+        len = P.n + N.n;
+        Lit *lits = PyMem_Malloc(sizeof(Lit) * (size_t)(len ? len : 1));
+        if (!lits) { view_done(&P); view_done(&N); PyErr_NoMemory(); goto fail; }
+        /* sorted by fact id (a positive literal first, as Python's stable sort of pos + neg), then
+           stably by literal probability, most probable first */
+        {
+            Py_ssize_t a = 0, b = 0, m = 0;
+            while (a < P.n || b < N.n) {
+                if (b >= N.n || (a < P.n && P.v[a] <= N.v[b])) { lits[m].f = P.v[a++]; lits[m++].sign = 0; }
+                else { lits[m].f = N.v[b++]; lits[m++].sign = 1; }
+            }
+        }
+        view_done(&P); view_done(&N);
         for (Py_ssize_t j = 0; j < len; j++) {
             double q = fact_prob(probs, lits[j].f);
             lits[j].lp = lits[j].sign ? q : 1.0 - q;
@@ -741,12 +1063,12 @@ static PyObject *py_negate(PyObject *self, PyObject *const *args, Py_ssize_t nar
             if (l->sign) {
                 long g = fact_group(groups, id);
                 Py_ssize_t gid = g;
-                PyObject *ps = frozenset_of(&id, 1);
-                PyObject *gs = ps ? (g >= 0 ? frozenset_of(&gid, 1) : (Py_INCREF(EMPTY), EMPTY)) : NULL;
+                PyObject *ps = ids_new(&id, 1);
+                PyObject *gs = ps ? (g >= 0 ? ids_new(&gid, 1) : (Py_INCREF(EMPTY), EMPTY)) : NULL;
                 c = gs ? make_clause(fact_prob(probs, id), ps, EMPTY, gs, EMPTY_TUPLE) : NULL;
                 Py_XDECREF(ps); Py_XDECREF(gs);
             } else {
-                PyObject *ns = frozenset_of(&id, 1);
+                PyObject *ns = ids_new(&id, 1);
                 c = ns ? make_clause(1.0 - fact_prob(probs, id), EMPTY, ns, EMPTY, EMPTY_TUPLE) : NULL;
                 Py_XDECREF(ns);
             }
@@ -944,18 +1266,19 @@ static PyObject *py_recover(PyObject *self, PyObject *const *args, Py_ssize_t na
         PyObject *c = PyTuple_GET_ITEM(t, i);
         for (int s = 0; s < 2; s++) {
             PyObject *set = s == 0 ? C_POS(c) : C_NEG(c);
-            Py_ssize_t pos = 0;
-            PyObject *key;
-            Py_hash_t hash;
-            if (nl + PySet_GET_SIZE(set) > cap) {
-                Py_ssize_t ncap = 2 * (nl + PySet_GET_SIZE(set));
+            View W;
+            if (view(&W, set) < 0) goto done;
+            if (nl + W.n > cap) {
+                Py_ssize_t ncap = 2 * (nl + W.n);
                 Py_ssize_t *nb = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)ncap);
-                if (!nb) { PyErr_NoMemory(); goto done; }
+                if (!nb) { view_done(&W); PyErr_NoMemory(); goto done; }
                 memcpy(nb, lits, sizeof(Py_ssize_t) * (size_t)nl);
                 if (lits != lit_buf) PyMem_Free(lits);
                 lits = nb; cap = ncap;
             }
-            while (_PySet_NextEntry(set, &pos, &key, &hash)) lits[nl++] = PyLong_AsSsize_t(key);
+            memcpy(lits + nl, W.v, sizeof(Py_ssize_t) * (size_t)W.n);
+            nl += W.n;
+            view_done(&W);
             ends[2 * i + s] = nl;
         }
     }
@@ -1044,31 +1367,18 @@ static PyObject *deferred_new(PyObject *a, PyObject *b) {
 static int merge_ok(PyObject *c1, PyObject *c2, PyObject *groups) {
     PyObject *pos1 = C_POS(c1), *neg1 = C_NEG(c1), *g1 = C_G(c1);
     PyObject *pos2 = C_POS(c2), *neg2 = C_NEG(c2), *g2 = C_G(c2);
-    if (PySet_GET_SIZE(pos1) == 0 && PySet_GET_SIZE(neg1) == 0) return 1;
-    if (PySet_GET_SIZE(pos2) == 0 && PySet_GET_SIZE(neg2) == 0) return 1;
+    if (SZ(pos1) == 0 && SZ(neg1) == 0) return 1;
+    if (SZ(pos2) == 0 && SZ(neg2) == 0) return 1;
     int d;
-    if (PySet_GET_SIZE(neg2)) { d = disjoint(pos1, neg2); if (d <= 0) return d; }
-    if (PySet_GET_SIZE(neg1)) { d = disjoint(pos2, neg1); if (d <= 0) return d; }
-    if (PySet_GET_SIZE(g1) && PySet_GET_SIZE(g2)) {
+    if (SZ(neg2)) { d = disjoint(pos1, neg2); if (d <= 0) return d; }
+    if (SZ(neg1)) { d = disjoint(pos2, neg1); if (d <= 0) return d; }
+    if (SZ(g1) && SZ(g2)) {
         /* merge: |g1 | g2| < |g1| + |g2| - shared  <=>  |g1 & g2| > shared */
-        Py_ssize_t inter = 0, shared = 0, pos = 0;
-        PyObject *key;
-        Py_hash_t hash;
-        PyObject *small = PySet_GET_SIZE(g1) <= PySet_GET_SIZE(g2) ? g1 : g2, *big = small == g1 ? g2 : g1;
-        while (_PySet_NextEntry(small, &pos, &key, &hash)) {
-            int c = PySet_Contains(big, key);
-            if (c < 0) return -1;
-            inter += c;
-        }
+        Py_ssize_t inter = common_count(g1, g2, NULL);
+        if (inter < 0) return -1;
         if (inter) {
-            small = PySet_GET_SIZE(pos1) <= PySet_GET_SIZE(pos2) ? pos1 : pos2;
-            big = small == pos1 ? pos2 : pos1;
-            pos = 0;
-            while (_PySet_NextEntry(small, &pos, &key, &hash)) {
-                int c = PySet_Contains(big, key);
-                if (c < 0) return -1;
-                if (c && fact_group(groups, PyLong_AsSsize_t(key)) >= 0) shared++;
-            }
+            Py_ssize_t shared = common_count(pos1, pos2, groups);
+            if (shared < 0) return -1;
             if (inter > shared) return 0;
         }
     }
@@ -1107,46 +1417,19 @@ static int arena_reserve(Arena *a, Py_ssize_t extra) {
 typedef struct { Py_ssize_t off, npos, nneg; } Lits;
 
 static int lits_of(Arena *ar, PyObject *c, Lits *out) {
-    PyObject *pos = C_POS(c), *neg = C_NEG(c);
-    Py_ssize_t np = PySet_GET_SIZE(pos), nn = PySet_GET_SIZE(neg);
-    if (arena_reserve(ar, np + nn) < 0) return -1;
-    Py_ssize_t *v = ar->v + ar->n, m = 0, spos = 0;
-    PyObject *key;
-    Py_hash_t hash;
-    while (_PySet_NextEntry(pos, &spos, &key, &hash)) v[m++] = PyLong_AsSsize_t(key);
-    sort_codes(v, m);
-    spos = 0;
-    while (_PySet_NextEntry(neg, &spos, &key, &hash)) v[m++] = PyLong_AsSsize_t(key);
-    sort_codes(v + np, m - np);
-    if (PyErr_Occurred()) return -1;
-    out->off = ar->n; out->npos = np; out->nneg = nn;
-    ar->n += np + nn;
-    return 0;
-}
-
-/* sorted union of two sorted id arrays into out; returns its length; *common = whether they meet */
-static Py_ssize_t union_sorted(const Py_ssize_t *a, Py_ssize_t na, const Py_ssize_t *b, Py_ssize_t nb,
-                               Py_ssize_t *out, int *common) {
-    Py_ssize_t i = 0, j = 0, m = 0;
-    while (i < na && j < nb) {
-        if (a[i] < b[j]) out[m++] = a[i++];
-        else if (b[j] < a[i]) out[m++] = b[j++];
-        else { out[m++] = a[i]; i++; j++; *common = 1; }
+    View P, N;
+    if (view(&P, C_POS(c)) < 0) return -1;
+    if (view(&N, C_NEG(c)) < 0) { view_done(&P); return -1; }
+    int rc = arena_reserve(ar, P.n + N.n);
+    if (rc == 0) {
+        Py_ssize_t *v = ar->v + ar->n;
+        memcpy(v, P.v, sizeof(Py_ssize_t) * (size_t)P.n);
+        memcpy(v + P.n, N.v, sizeof(Py_ssize_t) * (size_t)N.n);
+        out->off = ar->n; out->npos = P.n; out->nneg = N.n;
+        ar->n += P.n + N.n;
     }
-    while (i < na) out[m++] = a[i++];
-    while (j < nb) out[m++] = b[j++];
-    return m;
-}
-
-/* clause_prob over the literal arrays: the fold over codes 2f (positive) / 2f + 1 (negative) in order */
-static double lits_prob(const Py_ssize_t *pos, Py_ssize_t np, const Py_ssize_t *neg, Py_ssize_t nn, PyObject *probs) {
-    Py_ssize_t i = 0, j = 0;
-    double p = 1.0;
-    while (i < np || j < nn) {
-        if (j >= nn || (i < np && 2 * pos[i] < 2 * neg[j] + 1)) p *= fact_prob(probs, pos[i++]);
-        else { p *= 1.0 - fact_prob(probs, neg[j]); j++; }
-    }
-    return p;
+    view_done(&P); view_done(&N);
+    return rc;
 }
 
 /*
@@ -1318,8 +1601,7 @@ static PyObject *mc_clause(const MC *x, PyObject *rid) {
             neg = pos ? set_union(C_NEG(c1), C_NEG(c2)) : NULL;
             g = NULL;
             if (neg) {
-                if (PySet_GET_SIZE(g1) && PySet_GET_SIZE(g2)) g = PyNumber_Or(g1, g2);
-                else { g = PySet_GET_SIZE(g1) ? g1 : g2; Py_INCREF(g); }
+                g = set_union(g1, g2);
             }
             if (!g) { Py_XDECREF(pos); Py_XDECREF(neg); Py_DECREF(ch); return NULL; }
         }
@@ -1470,10 +1752,8 @@ static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nar
             PyObject *pf;
             if (PyFloat_CheckExact(prob)) { pf = prob; Py_INCREF(pf); } else pf = PyFloat_FromDouble(p);
             if (!pf || PyList_Append(probs, pf) < 0) { Py_XDECREF(pf); goto err; }
-            PyObject *fidobj = cached_int(fid);
-            PyObject *pos = fidobj ? PyFrozenSet_New(NULL) : NULL;
-            if (!pos || PySet_Add(pos, fidobj) < 0) { Py_XDECREF(fidobj); Py_XDECREF(pos); Py_DECREF(pf); goto err; }
-            Py_DECREF(fidobj);
+            PyObject *pos = ids_new(&fid, 1);
+            if (!pos) { Py_DECREF(pf); goto err; }
             PyObject *g;
             PyObject *gid;
             if (group == Py_None) {
@@ -1491,8 +1771,12 @@ static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nar
                 if (gid == last_gid) {
                     g = last_g; Py_INCREF(g);
                 } else {
-                    g = PyFrozenSet_New(NULL);
-                    if (!g || PySet_Add(g, gid) < 0) { Py_XDECREF(g); Py_DECREF(gid); Py_DECREF(pos); Py_DECREF(pf); goto err; }
+                    Py_ssize_t gv = PyLong_AsSsize_t(gid);
+                    g = gv >= 0 ? ids_new(&gv, 1) : NULL;
+                    if (!g) {
+                        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "ingest: group ids must be non-negative ints");
+                        Py_DECREF(gid); Py_DECREF(pos); Py_DECREF(pf); goto err;
+                    }
                     Py_XDECREF(last_gid); Py_XDECREF(last_g);
                     last_gid = gid; Py_INCREF(last_gid);
                     last_g = g; Py_INCREF(last_g);
@@ -1575,21 +1859,26 @@ static PyObject *py_proofs(PyObject *self, PyObject *const *args, Py_ssize_t nar
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *c = PyTuple_GET_ITEM(t, i);
         PyObject *pos = C_POS(c), *neg = C_NEG(c);
-        Py_ssize_t total = PySet_GET_SIZE(pos) + PySet_GET_SIZE(neg);
+        View P, N;
+        if (view(&P, pos) < 0) goto fail;
+        if (view(&N, neg) < 0) { view_done(&P); goto fail; }
+        Py_ssize_t total = P.n + N.n;
         if (total > cap) {
             Py_ssize_t *nb = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)total);
-            if (!nb) { PyErr_NoMemory(); goto fail; }
+            if (!nb) { view_done(&P); view_done(&N); PyErr_NoMemory(); goto fail; }
             if (codes != stack_buf) PyMem_Free(codes);
             codes = nb; cap = total;
         }
-        Py_ssize_t m = 0, spos = 0;
-        PyObject *key;
-        Py_hash_t hash;
-        while (_PySet_NextEntry(pos, &spos, &key, &hash)) codes[m++] = 2 * PyLong_AsSsize_t(key);
-        spos = 0;
-        while (_PySet_NextEntry(neg, &spos, &key, &hash)) codes[m++] = 2 * PyLong_AsSsize_t(key) + 1;
-        if (PyErr_Occurred()) goto fail;
-        sort_codes(codes, m);
+        /* codes 2f / 2f + 1 in ascending order: the merge of the two sorted id arrays */
+        Py_ssize_t m = 0;
+        {
+            Py_ssize_t a = 0, b = 0;
+            while (a < P.n || b < N.n) {
+                if (b >= N.n || (a < P.n && 2 * P.v[a] < 2 * N.v[b] + 1)) codes[m++] = 2 * P.v[a++];
+                else codes[m++] = 2 * N.v[b++] + 1;
+            }
+        }
+        view_done(&P); view_done(&N);
         /* sorted(pos | neg), negated = f in neg: a fact in both (never built) appears once, negated */
         Py_ssize_t nf = 0;
         for (Py_ssize_t j = 0; j < m; j++) {
@@ -2142,18 +2431,16 @@ fail:
     return NULL;
 }
 
-/* init(certain_type, empty_frozenset) */
+/* init(certain_type, empty_frozenset): provenance.Certain (the type of certain tags); the clauses
+ * built here use the module's own empty IdSet, equal to the empty frozenset. */
 static PyObject *py_init(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 2 || !PyType_Check(args[0]) || !PyFrozenSet_CheckExact(args[1])) {
         PyErr_SetString(PyExc_TypeError, "init(Certain, EMPTY)");
         return NULL;
     }
     Py_XDECREF(CERTAIN);
-    Py_XDECREF(EMPTY);
     CERTAIN = (PyTypeObject *)args[0];
     Py_INCREF(CERTAIN);
-    EMPTY = args[1];
-    Py_INCREF(EMPTY);
     Py_RETURN_NONE;
 }
 
@@ -2180,6 +2467,35 @@ static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_topk", "C accele
 PyMODINIT_FUNC PyInit__topk(void) {
     EMPTY_TUPLE = PyTuple_New(0);
     if (!EMPTY_TUPLE) return NULL;
-    if (PyType_Ready(&DeferredType) < 0) return NULL;
-    return PyModule_Create(&moduledef);
+    if (PyType_Ready(&DeferredType) < 0 || PyType_Ready(&IdSetType) < 0) return NULL;
+    EMPTY_IDS = ids_new(NULL, 0);
+    if (!EMPTY_IDS) return NULL;
+    EMPTY = EMPTY_IDS;
+    Py_INCREF(EMPTY);
+    /* the IdSet hash is frozenset's only where this interpreter's frozenset_hash is the one copied above */
+    {
+        Py_ssize_t probe[4][5] = {{0}, {3, 0, 0, 0, 0}, {1, 2, 0, 0, 0}, {0, 7, 4096, 99991, 123456789}};
+        Py_ssize_t lens[4] = {0, 1, 2, 5};
+        HASH_COMPATIBLE = 1;
+        for (int i = 0; i < 4 && HASH_COMPATIBLE; i++) {
+            PyObject *l = PyList_New(0);
+            for (Py_ssize_t j = 0; l && j < lens[i]; j++) {
+                PyObject *v = PyLong_FromSsize_t(probe[i][j]);
+                if (!v || PyList_Append(l, v) < 0) { Py_XDECREF(v); Py_CLEAR(l); }
+                else Py_DECREF(v);
+            }
+            PyObject *f = l ? PyFrozenSet_New(l) : NULL;
+            Py_XDECREF(l);
+            if (!f) return NULL;
+            Py_hash_t h = PyObject_Hash(f);
+            Py_DECREF(f);
+            if (h == -1) return NULL;
+            if (h != ids_hash_of(probe[i], lens[i])) HASH_COMPATIBLE = 0;
+        }
+    }
+    PyObject *m = PyModule_Create(&moduledef);
+    if (!m) return NULL;
+    Py_INCREF(&IdSetType);
+    if (PyModule_AddObject(m, "ids", (PyObject *)&IdSetType) < 0) { Py_DECREF(&IdSetType); Py_DECREF(m); return NULL; }
+    return m;
 }

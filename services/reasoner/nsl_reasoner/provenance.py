@@ -9,7 +9,9 @@ this interface, exactly as Scallop's foreign aggregates are.
 `topkproofs` tags are DNF formulas: a tuple of clauses, each clause
 `(prob, pos, neg, groups, rules)` with `pos` / `neg` frozensets of input-fact ids, `groups` the
 exclusive-set ids of its positive facts and `rules` the rule ids that produced it (carried for
-explanations only: it never takes part in equality, ordering or probability).
+explanations only: it never takes part in equality, ordering or probability). Clauses built by the
+C accelerator hold `_topk.ids` sets instead: one sorted id array each, equal to (and hashing as) the
+frozenset of the same ids, so both paths' tags compare equal and either is a valid input.
 """
 
 from __future__ import annotations
