@@ -1338,11 +1338,13 @@ done:
 typedef struct {
     PyObject_HEAD
     PyObject *a, *b;  /* the two tags; the product is py_mult(a, b) */
+    PyObject *rid;    /* the rule of the derivation (a bucket holds the Deferred itself, not a (tag, rid) pair) */
 } Deferred;
 
 static void deferred_dealloc(Deferred *d) {
     Py_XDECREF(d->a);
     Py_XDECREF(d->b);
+    Py_XDECREF(d->rid);
     PyObject_Free(d);
 }
 
@@ -1355,11 +1357,12 @@ static PyTypeObject DeferredType = {
     .tp_doc = "a derivation's product, computed by finalize (internal to run_rule / finalize)",
 };
 
-static PyObject *deferred_new(PyObject *a, PyObject *b) {
+static PyObject *deferred_new(PyObject *a, PyObject *b, PyObject *rid) {
     Deferred *d = PyObject_New(Deferred, &DeferredType);
     if (!d) return NULL;
     Py_INCREF(a); d->a = a;
     Py_INCREF(b); d->b = b;
+    Py_INCREF(rid); d->rid = rid;
     return (PyObject *)d;
 }
 
@@ -1655,7 +1658,7 @@ static PyObject *deferred_tag(Deferred *d, PyObject *kobj, PyObject *rid, PyObje
 
 /*
  * finalize(k, probs, groups, buckets): a non-recursive stratum's derivations, in place. Each value
- * is a (tag, rid) pair (one derivation) or a list of them; a tag may be a Deferred product. It
+ * is a (tag, rid) pair or a Deferred (one derivation) or a list of them. It
  * becomes the merged tag, exactly as runtime._run_flat does in Python (with_rule for one
  * derivation, add_many_rules for several).
  */
@@ -1680,10 +1683,11 @@ static PyObject *py_finalize(PyObject *self, PyObject *const *args, Py_ssize_t n
             Py_ssize_t nd = PyList_GET_SIZE(val);
             int rc = 0;
             for (Py_ssize_t j = 0; j < nd && rc == 0; j++) {
-                PyObject *pair = PyList_GET_ITEM(val, j);
-                long rid = PyLong_AsLong(PyTuple_GET_ITEM(pair, 1));
+                PyObject *e = PyList_GET_ITEM(val, j);  /* a (tag, rid) pair or a Deferred */
+                int dfr = Py_TYPE(e) == &DeferredType;
+                long rid = PyLong_AsLong(dfr ? ((Deferred *)e)->rid : PyTuple_GET_ITEM(e, 1));
                 if (rid == -1 && PyErr_Occurred()) rc = -1;
-                else rc = mc_push_derivation(&ar, PyTuple_GET_ITEM(pair, 0), rid, k, probs, groups, &m);
+                else rc = mc_push_derivation(&ar, dfr ? e : PyTuple_GET_ITEM(e, 0), rid, k, probs, groups, &m);
             }
             if (rc == 0) {
                 /* add_many_rules: stable sort (exact on a near tie), the first k, rule attached */
@@ -1700,8 +1704,9 @@ static PyObject *py_finalize(PyObject *self, PyObject *const *args, Py_ssize_t n
             }
             mcv_free(&m);
         } else {
-            PyObject *t = PyTuple_GET_ITEM(val, 0);
-            PyObject *rid = PyTuple_GET_ITEM(val, 1);
+            int dfr = Py_TYPE(val) == &DeferredType;
+            PyObject *t = dfr ? val : PyTuple_GET_ITEM(val, 0);
+            PyObject *rid = dfr ? ((Deferred *)val)->rid : PyTuple_GET_ITEM(val, 1);
             long r = PyLong_AsLong(rid);
             if (r == -1 && PyErr_Occurred()) tag = NULL;
             else if (Py_TYPE(t) == &DeferredType) tag = deferred_tag((Deferred *)t, args[0], r < 0 ? NULL : rid, probs, groups);
@@ -1942,7 +1947,7 @@ fail:
  * the same iteration order, the same tag operations in the same order, the same bucket updates.
  * spec = (n_slots, steps, head) from runtime._c_spec; S[i] is the i-th atom's source (a dict
  * key -> [(tuple, tag)] for a join, an iterable of (tuple, tag) for a scan), N[i] the i-th negated
- * relation's {tuple: tag}; B the head bucket: head tuple -> (tag, rid) or a list of such pairs.
+ * relation's {tuple: tag}; B the head bucket: head tuple -> (tag, rid), a Deferred (see above) or a list of them.
  */
 typedef struct {
     PyObject *k, *probs, *groups, *one, *rid, *B;
@@ -1951,6 +1956,8 @@ typedef struct {
     PyObject *head;        /* ((is_slot, v), ...) */
     PyObject **slots;      /* borrowed values */
     PyObject **S, **N;     /* per step: source / negated relation (borrowed) */
+    PyObject *last_h;      /* the last head tuple built and the values it holds (derivations of one */
+    PyObject *last_v[8];   /* head tuple often come in a row: the same values give the same tuple) */
 } RuleCtx;
 
 /* The value of term i of ((is_slot, slot or constant), ...): a bound slot or the constant. New reference. */
@@ -1982,12 +1989,36 @@ static int tag_mult(RuleCtx *x, PyObject *acc, PyObject *g, PyObject **out) {
     return *out ? 0 : -1;
 }
 
+/* the head tuple of the current binding (new reference); the previous one when it holds the same objects */
+static PyObject *head_key(RuleCtx *x) {
+    Py_ssize_t n = PyTuple_GET_SIZE(x->head);
+    if (n > 8) return build_key(x, x->head, 1);
+    PyObject *v[8];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *term = PyTuple_GET_ITEM(x->head, i), *t1 = PyTuple_GET_ITEM(term, 1);
+        v[i] = PyTuple_GET_ITEM(term, 0) == Py_True ? x->slots[PyLong_AsSsize_t(t1)] : t1;
+    }
+    if (x->last_h) {
+        Py_ssize_t i = 0;
+        while (i < n && v[i] == x->last_v[i]) i++;
+        if (i == n) { Py_INCREF(x->last_h); return x->last_h; }
+    }
+    PyObject *h = PyTuple_New(n);
+    if (!h) return NULL;
+    for (Py_ssize_t i = 0; i < n; i++) { Py_INCREF(v[i]); PyTuple_SET_ITEM(h, i, v[i]); x->last_v[i] = v[i]; }
+    Py_XDECREF(x->last_h);
+    Py_INCREF(h);
+    x->last_h = h;  /* keeps the values alive: last_v stays valid */
+    return h;
+}
+
 static int emit(RuleCtx *x, PyObject *acc) {
     PyObject *tag = acc ? acc : x->one;
-    if (Py_TYPE(tag) != &DeferredType && PyTuple_GET_SIZE(tag) == 0) return 0; /* `if not tag` */
-    PyObject *h = build_key(x, x->head, 1);
+    int dfr = Py_TYPE(tag) == &DeferredType;
+    if (!dfr && PyTuple_GET_SIZE(tag) == 0) return 0; /* `if not tag` */
+    PyObject *h = head_key(x);
     if (!h) return -1;
-    PyObject *pair = PyTuple_Pack(2, tag, x->rid);
+    PyObject *pair = dfr ? (Py_INCREF(tag), tag) : PyTuple_Pack(2, tag, x->rid);
     if (!pair) { Py_DECREF(h); return -1; }
     PyObject *o = PyDict_GetItemWithError(x->B, h);
     int rc;
@@ -2039,7 +2070,7 @@ static int atom_item(RuleCtx *x, Py_ssize_t si, PyObject *step, PyObject *item, 
         if (PyTuple_GET_SIZE(acc) == 0 || PyTuple_GET_SIZE(g) == 0) return 0;
         int ne = product_nonempty(acc, g, x->groups);
         if (ne <= 0) return ne;
-        na = deferred_new(acc, g);
+        na = deferred_new(acc, g, x->rid);
         if (!na) return -1;
     } else if (tag_mult(x, acc, g, &na) < 0) return -1;
     int rc = run_step(x, si + 1, na);
@@ -2067,7 +2098,7 @@ static int run_step(RuleCtx *x, Py_ssize_t si, PyObject *acc) {
             PyObject *nb = py_negate(NULL, nargv, 4);
             if (!nb) return -1;
             int ne = PyTuple_GET_SIZE(nb) && PyTuple_GET_SIZE(base) ? product_nonempty(base, nb, x->groups) : 0;
-            na = ne > 0 ? deferred_new(base, nb) : NULL;
+            na = ne > 0 ? deferred_new(base, nb, x->rid) : NULL;
             Py_DECREF(nb);
             if (ne <= 0) return ne;
             if (!na) return -1;
@@ -2143,7 +2174,9 @@ static PyObject *py_run_rule(PyObject *self, PyObject *const *args, Py_ssize_t n
             x.N[i] = PyList_GET_ITEM(N, ni++);
         }
     }
+    x.last_h = NULL;
     int rc = run_step(&x, 0, NULL);
+    Py_XDECREF(x.last_h);
     PyMem_Free(mem);
     if (rc < 0) return NULL;
     Py_RETURN_NONE;
