@@ -1724,18 +1724,22 @@ static PyObject *py_finalize(PyObject *self, PyObject *const *args, Py_ssize_t n
 }
 
 /*
- * ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values) -> [(values, tag)]:
- * TopKProofsProvenance.ingest; facts are (relation, values, prob, group) tuples.
+ * ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values[, as_dict]) -> [(values, tag)]:
+ * TopKProofsProvenance.ingest; facts are (relation, values, prob, group) tuples. as_dict: a dict
+ * {values: tag} instead when no tuple repeats (what dict(pairs) would be; else still the pairs).
  */
 static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 8) { PyErr_SetString(PyExc_TypeError, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values)"); return NULL; }
+    if (nargs != 8 && nargs != 9) { PyErr_SetString(PyExc_TypeError, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values[, as_dict])"); return NULL; }
     PyObject *probs = args[0], *groups = args[1], *group_ids = args[2], *one = args[3];
     PyObject *facts = args[4], *name = args[5], *fact_rel = args[6], *fact_values = args[7];
+    /* mode 0: the list of pairs; 1: a dict (while every tuple is new); 2: pairs appended (a tuple repeated) */
+    int mode = nargs == 9 ? PyObject_IsTrue(args[8]) : 0;
+    if (mode < 0) return NULL;
     PyObject *seq = PySequence_Fast(facts, "facts must be a sequence");
     if (!seq) return NULL;
     Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
     PyObject **fs = PySequence_Fast_ITEMS(seq);
-    PyObject *out = PyList_New(n);
+    PyObject *out = mode ? PyDict_New() : PyList_New(n);
     if (!out) { Py_DECREF(seq); return NULL; }
     /* the facts of one exclusive set are usually consecutive: they share one frozenset({gid})
        (immutable, so sharing is invisible) */
@@ -1801,9 +1805,36 @@ static PyObject *py_ingest(PyObject *self, PyObject *const *args, Py_ssize_t nar
             if (!tag) goto err;
             if (PyList_Append(fact_rel, name) < 0 || PyList_Append(fact_values, values) < 0) goto err;
         }
-        item = PyTuple_Pack(2, values, tag);
-        if (!item) goto err;
-        PyList_SET_ITEM(out, i, item);
+        if (mode == 1) {
+            Py_ssize_t before = PyDict_GET_SIZE(out);
+            if (!PyDict_SetDefault(out, values, tag)) goto err;
+            if (PyDict_GET_SIZE(out) == before) {
+                /* a repeated tuple: the caller merges the tags, so return all (values, tag) pairs in
+                   order (the dict holds the ones before, all distinct, in order) */
+                PyObject *lst = PyList_New(0);
+                if (!lst) goto err;
+                Py_ssize_t dpos = 0;
+                PyObject *dk, *dv;
+                while (PyDict_Next(out, &dpos, &dk, &dv)) {
+                    PyObject *pr = PyTuple_Pack(2, dk, dv);
+                    if (!pr || PyList_Append(lst, pr) < 0) { Py_XDECREF(pr); Py_DECREF(lst); goto err; }
+                    Py_DECREF(pr);
+                }
+                Py_DECREF(out);
+                out = lst;
+                mode = 2;
+            }
+        }
+        if (mode != 1) {
+            item = PyTuple_Pack(2, values, tag);
+            if (!item) goto err;
+            if (mode == 0) PyList_SET_ITEM(out, i, item);
+            else {
+                int r = PyList_Append(out, item);
+                Py_DECREF(item);
+                if (r < 0) goto err;
+            }
+        }
         Py_DECREF(values); Py_DECREF(prob); Py_DECREF(group); Py_DECREF(tag);
         continue;
     err:
@@ -2491,7 +2522,7 @@ static PyMethodDef methods[] = {
     {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, groups, buckets)"},
     {"grouped_facts", (PyCFunction)(void (*)(void))py_grouped_facts, METH_FASTCALL, "grouped_facts(regions, relations, det, floor, threshold, region_l, area_l, pct_l, class_l, attr_l, rel_lists, negated, unknown, landable_ids, sum, round, floor_fn)"},
     {"index", (PyCFunction)(void (*)(void))py_index, METH_FASTCALL, "index(data, positions)"},
-    {"ingest", (PyCFunction)(void (*)(void))py_ingest, METH_FASTCALL, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values)"},
+    {"ingest", (PyCFunction)(void (*)(void))py_ingest, METH_FASTCALL, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values[, as_dict])"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -85,6 +85,11 @@ class Provenance:
                 fact_values.append(values)
         return out
 
+    def ingest_relation(self, facts, name: str, group_ids: dict, track: bool, fact_rel: list,
+                        fact_values: list) -> dict | list:
+        """`ingest`, as a dict {values: tag} when no tuple repeats (the C accelerator), else the pairs."""
+        return self.ingest(facts, name, group_ids, track, fact_rel, fact_values)
+
     # ---- semiring
     def zero(self):
         raise NotImplementedError
@@ -506,6 +511,12 @@ class TopKProofsProvenance(Provenance):
                 buckets[t] = add_many_rules([x[0] for x in o], [x[1] for x in o])
             else:
                 buckets[t] = o[0] if o[1] < 0 else with_rule(o[0], o[1])
+
+    def ingest_relation(self, facts, name: str, group_ids: dict, track: bool, fact_rel: list,
+                        fact_values: list) -> dict | list:
+        if self.accelerated:
+            return self._c_ingest(group_ids, self._one, facts, name, fact_rel, fact_values, True)
+        return self.ingest(facts, name, group_ids, track, fact_rel, fact_values)
 
     def ingest(self, facts, name: str, group_ids: dict, track: bool, fact_rel: list, fact_values: list) -> list:
         if self.accelerated:

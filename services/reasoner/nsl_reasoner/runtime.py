@@ -743,8 +743,13 @@ def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict
         data: dict = {}
         for src in (ex.facts_by_rel.get(name), extra.get(name)):
             if src:
-                pairs = prov.ingest(src, name, group_ids, track, fact_rel, fact_values)
-                if not data:
+                pairs = prov.ingest_relation(src, name, group_ids, track, fact_rel, fact_values)
+                if pairs.__class__ is dict:  # no tuple repeats: dict(pairs) already
+                    if not data:
+                        data = pairs
+                        continue
+                    pairs = pairs.items()
+                elif not data:
                     data = dict(pairs)
                     if len(data) == len(pairs):
                         continue
