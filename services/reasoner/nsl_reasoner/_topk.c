@@ -843,39 +843,70 @@ typedef struct {
     Py_ssize_t *lens;
     Py_ssize_t n;
     PyObject *probs;
+    Py_ssize_t **pool;     /* free element buffers (3n ids each), reused instead of freed */
+    Py_ssize_t npool, cappool;
 } Cnf;
+
+static Py_ssize_t *elem_buf(Cnf *cnf) {
+    if (cnf->npool) return cnf->pool[--cnf->npool];
+    Py_ssize_t *b = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(3 * cnf->n));
+    if (!b) PyErr_NoMemory();
+    return b;
+}
+
+static void elem_release(Cnf *cnf, Py_ssize_t *b) {
+    if (!b) return;
+    if (cnf->npool == cnf->cappool) {
+        Py_ssize_t ncap = cnf->cappool ? 2 * cnf->cappool : 16;
+        Py_ssize_t **np = PyMem_Realloc(cnf->pool, sizeof(Py_ssize_t *) * (size_t)ncap);
+        if (!np) { PyMem_Free(b); return; }
+        cnf->pool = np;
+        cnf->cappool = ncap;
+    }
+    cnf->pool[cnf->npool++] = b;
+}
 
 static inline Py_ssize_t lit_code(const Lit *l) { return 2 * l->f + (l->sign ? 0 : 1); }
 
-/* codes / nlit / valid / p of e from its sorted multiset ms (the fold make() does in provenance.py) */
+/* valid / p of e from its sorted multiset ms (the fold make() does in provenance.py over the
+ * distinct codes); the distinct codes themselves are written by elem_codes, for popped elements only */
 static void elem_finish(Cnf *cnf, Elem *e) {
+    Py_ssize_t n = cnf->n, prev = -1;
+    e->valid = 1;
+    e->nlit = -1;
+    double p = 1.0;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        Py_ssize_t c = e->ms[j];
+        if (c == prev) continue;
+        Py_ssize_t f = c >> 1;
+        if (prev >= 0 && (prev >> 1) == f) e->valid = 0;
+        double q = fact_prob(cnf->probs, f);
+        p *= (c & 1) ? 1.0 - q : q;
+        prev = c;
+    }
+    e->p = p;
+}
+
+/* codes / nlit of e: its distinct literal codes, ascending */
+static void elem_codes(Cnf *cnf, Elem *e) {
     Py_ssize_t n = cnf->n, m = 0;
     for (Py_ssize_t j = 0; j < n; j++) {
         if (m && e->codes[m - 1] == e->ms[j]) continue;
         e->codes[m++] = e->ms[j];
     }
     e->nlit = m;
-    e->valid = 1;
-    double p = 1.0;
-    for (Py_ssize_t j = 0; j < m; j++) {
-        Py_ssize_t f = e->codes[j] >> 1;
-        double q = fact_prob(cnf->probs, f);
-        p *= (e->codes[j] & 1) ? 1.0 - q : q;
-        if (j && (e->codes[j - 1] >> 1) == f) e->valid = 0;
-    }
-    e->p = p;
 }
 
 /* make(indices) -> 1 ok, 0 out of range, -1 error */
 static int make_elem(Cnf *cnf, const Py_ssize_t *indices, Elem *e) {
     Py_ssize_t n = cnf->n;
-    e->idx = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(3 * n));
-    if (!e->idx) { PyErr_NoMemory(); return -1; }
+    e->idx = elem_buf(cnf);
+    if (!e->idx) return -1;
     e->codes = e->idx + n;
     e->ms = e->codes + n;
     for (Py_ssize_t j = 0; j < n; j++) {
         Py_ssize_t ij = indices[j];
-        if (ij >= cnf->lens[j]) { PyMem_Free(e->idx); e->idx = NULL; return 0; }
+        if (ij >= cnf->lens[j]) { elem_release(cnf, e->idx); e->idx = NULL; return 0; }
         e->idx[j] = ij;
         e->ms[j] = lit_code(&cnf->cnf[j][ij]);
     }
@@ -889,8 +920,8 @@ static int make_elem(Cnf *cnf, const Py_ssize_t *indices, Elem *e) {
 static int succ_elem(Cnf *cnf, const Elem *cur, Py_ssize_t i, Elem *e) {
     Py_ssize_t n = cnf->n, ij = cur->idx[i] + 1;
     if (ij >= cnf->lens[i]) return 0;
-    e->idx = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(3 * n));
-    if (!e->idx) { PyErr_NoMemory(); return -1; }
+    e->idx = elem_buf(cnf);
+    if (!e->idx) return -1;
     e->codes = e->idx + n;
     e->ms = e->codes + n;
     memcpy(e->idx, cur->idx, sizeof(Py_ssize_t) * (size_t)n);
@@ -1007,7 +1038,7 @@ static PyObject *py_negate(PyObject *self, PyObject *const *args, Py_ssize_t nar
         return result;
     }
     Cnf cnf;
-    cnf.n = n; cnf.probs = probs;
+    cnf.n = n; cnf.probs = probs; cnf.pool = NULL; cnf.npool = cnf.cappool = 0;
     cnf.cnf = PyMem_Calloc((size_t)n, sizeof(Lit *));
     cnf.lens = PyMem_Calloc((size_t)n, sizeof(Py_ssize_t));
     Heap heap = {NULL, 0, 0};
@@ -1091,7 +1122,7 @@ static PyObject *py_negate(PyObject *self, PyObject *const *args, Py_ssize_t nar
             int seen = 0;
             for (Py_ssize_t v = 0; v < nvis && !seen; v++)
                 if (memcmp(visited + v * n, cur.idx, sizeof(Py_ssize_t) * (size_t)n) == 0) seen = 1;
-            if (seen) { PyMem_Free(cur.idx); continue; }
+            if (seen) { elem_release(&cnf, cur.idx); continue; }
             if (nvis == capvis) {
                 Py_ssize_t ncap = capvis ? capvis * 2 : 16;
                 Py_ssize_t *nv = PyMem_Realloc(visited, sizeof(Py_ssize_t) * (size_t)(ncap * n));
@@ -1101,6 +1132,7 @@ static PyObject *py_negate(PyObject *self, PyObject *const *args, Py_ssize_t nar
             memcpy(visited + nvis * n, cur.idx, sizeof(Py_ssize_t) * (size_t)n);
             nvis++;
             if (cur.valid) {
+                elem_codes(&cnf, &cur);
                 PyObject *c = elem_clause(&cur, groups);
                 if (!c) { PyMem_Free(cur.idx); PyMem_Free(nxt); goto fail; }
                 if (c != Py_None && PyList_Append(out, c) < 0) { Py_DECREF(c); PyMem_Free(cur.idx); PyMem_Free(nxt); goto fail; }
@@ -1112,7 +1144,7 @@ static PyObject *py_negate(PyObject *self, PyObject *const *args, Py_ssize_t nar
                 if (rr < 0) { PyMem_Free(cur.idx); PyMem_Free(nxt); goto fail; }
                 if (rr == 1 && heap_push(&heap, ne) < 0) { PyMem_Free(ne.idx); PyMem_Free(cur.idx); PyMem_Free(nxt); goto fail; }
             }
-            PyMem_Free(cur.idx);
+            elem_release(&cnf, cur.idx);
         }
         PyMem_Free(nxt);
     }
@@ -1121,6 +1153,8 @@ fail:
     Py_XDECREF(out);
     for (Py_ssize_t i = 0; i < heap.n; i++) PyMem_Free(heap.data[i].idx);
     PyMem_Free(heap.data);
+    for (Py_ssize_t i = 0; i < cnf.npool; i++) PyMem_Free(cnf.pool[i]);
+    PyMem_Free(cnf.pool);
     PyMem_Free(visited);
     if (cnf.cnf) for (Py_ssize_t i = 0; i < n; i++) PyMem_Free(cnf.cnf[i]);
     PyMem_Free(cnf.cnf);
