@@ -1519,8 +1519,35 @@ static int mcv_push(MCVec *m, const Arena *ar, MC *x) {
     return 0;
 }
 
-static void mcv_sort(MCVec *m) { /* stable insertion sort by descending p, as items_sort */
-    for (Py_ssize_t i = 1; i < m->n; i++) {
+/* stable sort by descending p (the order items_sort's insertion sort gives), done on (p, index)
+ * keys, then the MCs moved once into that order */
+typedef struct { double p; Py_ssize_t i; } PKey;
+
+static void mcv_sort(MCVec *m) {
+    Py_ssize_t n = m->n;
+    if (n <= 1) return;
+    PKey kbuf[64], *key = kbuf;
+    MC vbuf[32], *tmp = vbuf;
+    if (n > 64 && !(key = PyMem_Malloc(sizeof(PKey) * (size_t)n))) goto slow;
+    if (n > 32 && !(tmp = PyMem_Malloc(sizeof(MC) * (size_t)n))) { if (key != kbuf) PyMem_Free(key); goto slow; }
+    for (Py_ssize_t i = 0; i < n; i++) { key[i].p = m->v[i].p; key[i].i = i; }
+    int moved = 0;
+    for (Py_ssize_t i = 1; i < n; i++) {
+        PKey x = key[i];
+        Py_ssize_t j = i - 1;
+        while (j >= 0 && key[j].p < x.p) { key[j + 1] = key[j]; j--; }
+        if (j + 1 != i) moved = 1;
+        key[j + 1] = x;
+    }
+    if (moved) {
+        for (Py_ssize_t i = 0; i < n; i++) tmp[i] = m->v[key[i].i];
+        memcpy(m->v, tmp, sizeof(MC) * (size_t)n);
+    }
+    if (key != kbuf) PyMem_Free(key);
+    if (tmp != vbuf) PyMem_Free(tmp);
+    return;
+slow: /* no memory for the keys: the same order by moving the MCs */
+    for (Py_ssize_t i = 1; i < n; i++) {
         MC x = m->v[i];
         Py_ssize_t j = i - 1;
         while (j >= 0 && m->v[j].p < x.p) { m->v[j + 1] = m->v[j]; j--; }
