@@ -58,3 +58,59 @@ def test_repeated_facts_same_relations_with_and_without_the_accelerator(monkeypa
     assert fast.db.provenance.accelerated
     for name in ("a", "b"):
         assert list(pure.db.relations[name].items()) == list(fast.db.relations[name].items())
+
+
+_CMP_RULES = """
+type a(x: i32, v: i32), b(x: i32), s(x: i32, name: String), w(x: i32, f: f32), lim(m: i32)
+rel lt(x) = a(x, v), lim(m), v < m
+rel le(x) = a(x, v), lim(m), v <= m, b(x)
+rel eq(x, y) = a(x, v), a(y, u), v == u
+rel ne(x) = a(x, v), b(x), v != 2
+rel gt(x) = a(x, v), not b(x), v > 1
+rel ge(x) = b(x), a(x, v), v >= 3, v < 9
+rel c3(x) = a(x, v), 3 < v
+rel st(x) = s(x, n), n != "b", b(x)
+rel fl(x) = w(x, f), f >= 0.5, b(x)
+rel same(x) = a(x, v), v == x
+query lt
+query le
+query eq
+query ne
+query gt
+query ge
+query c3
+query st
+query fl
+query same
+"""
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_comparisons_in_c_rules_same_relations_as_python(monkeypatch, k):
+    """Rules whose comparisons of variables / constants run in the C executor (ints, strings,
+    floats; before and after the last product, which is then left to finalize) give what the
+    generated Python gives."""
+    import random
+
+    from nsl_reasoner import Fact, compile_program, run
+    from nsl_reasoner.runtime import executable
+
+    prog = compile_program(_CMP_RULES)
+    plans = [p for ps in executable(prog).plans for p in ps]
+    assert all(p.c_spec is not None for p in plans)  # every rule runs in C under topkproofs
+    rng = random.Random(k)
+    for _ in range(5):
+        facts = [Fact("a", (x, rng.randrange(10)), rng.choice([0.5, 0.25, rng.random()])) for x in range(8)]
+        facts += [Fact("b", (x,), rng.random()) for x in range(8) if rng.random() < 0.6]
+        facts += [Fact("s", (x, rng.choice("abc")), rng.random()) for x in range(8)]
+        facts += [Fact("w", (x, rng.random()), rng.random()) for x in range(8)]
+        facts += [Fact("lim", (rng.randrange(3, 7),))]
+        monkeypatch.setenv("NSL_REASONER_PURE", "1")
+        pure = run(prog, "topkproofs", k, facts=facts)
+        monkeypatch.delenv("NSL_REASONER_PURE")
+        fast = run(prog, "topkproofs", k, facts=facts)
+        assert fast.db.provenance.accelerated
+        for name, rel in pure.db.relations.items():
+            got = fast.db.relations[name]
+            assert list(rel.items()) == list(got.items()), name
+            assert all(type(t) is type(got[h]) for h, t in rel.items())

@@ -1361,12 +1361,13 @@ done:
  * A derivation of a rule in a non-recursive stratum is a tag that finalize merges with the other
  * derivations of the same head tuple and truncates to k: most of the product's clauses are thrown
  * away there. run_rule therefore does not build the last product of a derivation (mult(acc, g), or
- * mult(acc, negate(n)) for a final negation) as clause objects: it stores a Deferred(a, b) in the
- * bucket, and finalize computes the product with the clauses as sorted fact-id arrays (MC below),
- * in exactly py_mult's order, with its dedup, stable sort, tie recomputation and truncation, then
- * merges the derivations as before and builds clause objects only for the k clauses it keeps.
- * run_rule emits a Deferred only when py_mult's product would be non-empty (a derivation with an
- * empty tag is never emitted), so a bucket holds the same keys in the same order as before.
+ * mult(acc, negate(n)) for a negation, when only comparisons follow) as clause objects: it stores
+ * a Deferred(a, b, rid) in the bucket, and finalize computes the product with the clauses as sorted
+ * fact-id arrays (MC below), in exactly py_mult's order, with its dedup, stable sort, tie
+ * recomputation and truncation, then merges the derivations as before and builds clause objects
+ * only for the k clauses it keeps. emit stores a Deferred only when py_mult's product would be
+ * non-empty (a derivation with an empty tag is never emitted), so a bucket holds the same keys in
+ * the same order as before.
  */
 
 typedef struct {
@@ -2048,6 +2049,7 @@ typedef struct {
     PyObject *head;        /* ((is_slot, v), ...) */
     PyObject **slots;      /* borrowed values */
     PyObject **S, **N;     /* per step: source / negated relation (borrowed) */
+    Py_ssize_t last_prod;  /* the last atom / negation step (only comparisons follow it) */
     PyObject *last_h;      /* the last head tuple built and the values it holds (derivations of one */
     PyObject *last_v[8];   /* head tuple often come in a row: the same values give the same tuple) */
 } RuleCtx;
@@ -2107,7 +2109,12 @@ static PyObject *head_key(RuleCtx *x) {
 static int emit(RuleCtx *x, PyObject *acc) {
     PyObject *tag = acc ? acc : x->one;
     int dfr = Py_TYPE(tag) == &DeferredType;
-    if (!dfr && PyTuple_GET_SIZE(tag) == 0) return 0; /* `if not tag` */
+    if (dfr) { /* `if not tag` for the product it stands for */
+        Deferred *d = (Deferred *)tag;
+        if (PyTuple_GET_SIZE(d->a) == 0 || PyTuple_GET_SIZE(d->b) == 0) return 0;
+        int ne = product_nonempty(d->a, d->b, x->groups);
+        if (ne <= 0) return ne;
+    } else if (PyTuple_GET_SIZE(tag) == 0) return 0;
     PyObject *h = head_key(x);
     if (!h) return -1;
     PyObject *pair = dfr ? (Py_INCREF(tag), tag) : PyTuple_Pack(2, tag, x->rid);
@@ -2157,11 +2164,8 @@ static int atom_item(RuleCtx *x, Py_ssize_t si, PyObject *step, PyObject *item, 
         x->slots[PyLong_AsSsize_t(PyTuple_GET_ITEM(ld, 0))] = PyTuple_GET_ITEM(t, PyLong_AsSsize_t(PyTuple_GET_ITEM(ld, 1)));
     }
     PyObject *na;
-    if (si == x->nsteps - 1 && acc && Py_TYPE(acc) != CERTAIN && Py_TYPE(g) != CERTAIN) {
-        /* the derivation's last product: left to finalize (only when it is not empty, as emit would) */
-        if (PyTuple_GET_SIZE(acc) == 0 || PyTuple_GET_SIZE(g) == 0) return 0;
-        int ne = product_nonempty(acc, g, x->groups);
-        if (ne <= 0) return ne;
+    if (si == x->last_prod && acc && Py_TYPE(acc) != CERTAIN && Py_TYPE(g) != CERTAIN) {
+        /* the derivation's last product: left to finalize (emit drops it when it is empty) */
         na = deferred_new(acc, g, x->rid);
         if (!na) return -1;
     } else if (tag_mult(x, acc, g, &na) < 0) return -1;
@@ -2174,6 +2178,13 @@ static int run_step(RuleCtx *x, Py_ssize_t si, PyObject *acc) {
     if (si == x->nsteps) return emit(x, acc);
     PyObject *step = x->steps[si];
     long kind = PyLong_AsLong(PyTuple_GET_ITEM(step, 0));
+    if (kind == 2) { /* comparison: `if not (a op b): continue` */
+        PyObject *a = term_value(x, step, 2), *b = term_value(x, step, 3);
+        int ok = PyObject_RichCompareBool(a, b, (int)PyLong_AsLong(PyTuple_GET_ITEM(step, 1)));
+        Py_DECREF(a); Py_DECREF(b);
+        if (ok < 0) return -1;
+        return ok ? run_step(x, si + 1, acc) : 0;
+    }
     if (kind == 1) { /* negation */
         PyObject *key = build_key(x, PyTuple_GET_ITEM(step, 1), 1);
         if (!key) return -1;
@@ -2184,15 +2195,13 @@ static int run_step(RuleCtx *x, Py_ssize_t si, PyObject *acc) {
             return run_step(x, si + 1, acc ? acc : x->one);
         }
         PyObject *base = acc ? acc : x->one, *na;
-        if (si == x->nsteps - 1) {
+        if (si == x->last_prod) {
             /* minus = mult(base, negate(n)); the product is left to finalize, as in atom_item */
             PyObject *nargv[4] = {x->k, x->probs, x->groups, n};
             PyObject *nb = py_negate(NULL, nargv, 4);
             if (!nb) return -1;
-            int ne = PyTuple_GET_SIZE(nb) && PyTuple_GET_SIZE(base) ? product_nonempty(base, nb, x->groups) : 0;
-            na = ne > 0 ? deferred_new(base, nb, x->rid) : NULL;
+            na = deferred_new(base, nb, x->rid);
             Py_DECREF(nb);
-            if (ne <= 0) return ne;
             if (!na) return -1;
         } else {
             PyObject *argv[5] = {x->k, x->probs, x->groups, base, n};
@@ -2251,16 +2260,23 @@ static PyObject *py_run_rule(PyObject *self, PyObject *const *args, Py_ssize_t n
     x.S = mem + nslots;
     x.N = x.S + x.nsteps;
     Py_ssize_t ai = 0, ni = 0;
+    x.last_prod = -1;
     for (Py_ssize_t i = 0; i < x.nsteps; i++) {
         PyObject *st = x.steps[i];
-        if (PyLong_AsLong(PyTuple_GET_ITEM(st, 0)) == 0) {
+        long kind = PyLong_AsLong(PyTuple_GET_ITEM(st, 0));
+        if (kind == 2) {
+            if (PyTuple_GET_SIZE(st) != 4) { PyMem_Free(mem); PyErr_SetString(PyExc_ValueError, "run_rule: comparison"); return NULL; }
+            continue;
+        }
+        x.last_prod = i;
+        if (kind == 0) {
             if (ai >= PyList_GET_SIZE(S)) { PyMem_Free(mem); PyErr_SetString(PyExc_ValueError, "run_rule: sources"); return NULL; }
             x.S[i] = PyList_GET_ITEM(S, ai++);
             if (PyTuple_GET_ITEM(st, 1) == Py_True && !PyDict_CheckExact(x.S[i])) {
                 PyMem_Free(mem); PyErr_SetString(PyExc_TypeError, "run_rule: a join source must be a dict"); return NULL;
             }
         } else {
-            if (ni >= PyList_GET_SIZE(N) || !PyDict_CheckExact(PyList_GET_ITEM(N, ni))) {
+            if (kind != 1 || ni >= PyList_GET_SIZE(N) || !PyDict_CheckExact(PyList_GET_ITEM(N, ni))) {
                 PyMem_Free(mem); PyErr_SetString(PyExc_ValueError, "run_rule: negations"); return NULL;
             }
             x.N[i] = PyList_GET_ITEM(N, ni++);

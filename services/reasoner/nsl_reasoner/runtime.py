@@ -238,7 +238,27 @@ class _OtherStep:
     src: str  # expression source; for neg: the tuple expression
     slot: int = -1
     rel: str = ""
-    key_terms: tuple = ()  # neg: the tuple as ((is_slot, slot or constant), ...), for the C executor
+    # for the C executor: neg: the tuple as ((is_slot, slot or constant), ...); filter: a comparison of
+    # two variables / constants as (op, term, term) with op Python's Py_LT..Py_GE code (else ())
+    key_terms: tuple = ()
+
+
+_CMP_OPS = {"<": 0, "<=": 1, "==": 2, "!=": 3, ">": 4, ">=": 5}  # CPython's Py_LT ... Py_GE
+
+
+def _cmp_terms(e: A.Expr, slots: dict[str, int]) -> tuple:
+    """(op, term, term) when e compares two variables / constants, else ()."""
+    if not (isinstance(e, A.BinOp) and e.op in _CMP_OPS):
+        return ()
+    terms = []
+    for side in (e.a, e.b):
+        if isinstance(side, A.Var):
+            terms.append((True, slots[side.name]))
+        elif isinstance(side, A.Const):
+            terms.append((False, side.value))
+        else:
+            return ()
+    return (_CMP_OPS[e.op], terms[0], terms[1])
 
 
 @dataclass
@@ -278,7 +298,7 @@ def _plan_rule(rule: BRule) -> _Plan:
                 if isinstance(lit, BAssign):
                     if lit.var in slots:
                         eq = A.BinOp("==", A.Var(lit.var, lit.loc), lit.expr, lit.loc)
-                        steps.append(_OtherStep("filter", _expr_src(eq, slots)))
+                        steps.append(_OtherStep("filter", _expr_src(eq, slots), key_terms=_cmp_terms(eq, slots)))
                     elif _expr_vars(lit.expr) <= slots.keys():
                         src = _expr_src(lit.expr, slots)
                         slots[lit.var] = len(slots)
@@ -288,7 +308,8 @@ def _plan_rule(rule: BRule) -> _Plan:
                 elif isinstance(lit, BFilter):
                     if not _expr_vars(lit.expr) <= slots.keys():
                         continue
-                    steps.append(_OtherStep("filter", _expr_src(lit.expr, slots)))
+                    steps.append(_OtherStep("filter", _expr_src(lit.expr, slots),
+                                            key_terms=_cmp_terms(lit.expr, slots)))
                 elif isinstance(lit, BNeg):
                     if not all(t[1] in slots for t in lit.terms if t[0] == "v"):
                         continue
@@ -348,13 +369,16 @@ def _plan_rule(rule: BRule) -> _Plan:
 
 def _c_spec(plan: _Plan, rule: BRule, slots: dict[str, int]) -> tuple | None:
     """(n_slots, steps, head) for `_topk.run_rule`: steps are (0, is_join, key, eq_checks, loads) for
-    atoms and (1, key) for negations, keys and head as ((is_slot, slot or constant), ...)."""
+    atoms, (1, key) for negations and (2, op, term, term) for comparisons, keys and head as
+    ((is_slot, slot or constant), ...)."""
     steps = []
     for step in plan.steps:
         if isinstance(step, _AtomStep):
             steps.append((0, step.kind == "join", step.key_terms, step.eq_checks, step.loads))
         elif step.kind == "neg":
             steps.append((1, step.key_terms))
+        elif step.kind == "filter" and step.key_terms:
+            steps.append((2, *step.key_terms))
         else:
             return None
     head = []
