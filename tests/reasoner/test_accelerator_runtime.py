@@ -114,3 +114,57 @@ def test_comparisons_in_c_rules_same_relations_as_python(monkeypatch, k):
             got = fast.db.relations[name]
             assert list(rel.items()) == list(got.items()), name
             assert all(type(t) is type(got[h]) for h, t in rel.items())
+
+
+_MANY_PROOFS_RULES = """
+type region(r: i32), near_to(a: i32, b: i32), grass(r: i32), is_flat_surface(r: i32)
+rel hazard(x) = region(x), near_to(x, y)
+rel landable(x) = region(x), grass(x)
+rel safe(x) = landable(x), not hazard(x), is_flat_surface(x)
+query hazard
+query safe
+query landable
+"""
+
+
+@pytest.mark.parametrize("rules", ["landing", "many_proofs", "binary_hazard"])
+def test_verdicts_same_with_and_without_the_accelerator(monkeypatch, rules):
+    """The verdict loop in C: regions without tuples (0, no proofs), numpy ids, a hazard tag of more
+    than 60 proofs (its probability from the Python count) and, for a non-unary hazard relation, the
+    Python loop; the same verdicts bit for bit as the pure-Python path."""
+    import numpy as np
+    from nsl_reasoner import compile_program
+    from nsl_reasoner.bridge import Reasoner
+    from nsl_reasoner.synthetic import synthetic_graph
+    from nsl_schemas.messages import Relation, RelationTable
+
+    graph = synthetic_graph(80, seed=4)
+    for i, reg in enumerate(graph.regions):
+        if i % 3 == 0:
+            reg.id = np.int64(reg.id)
+    k = 3
+    if rules == "landing":
+        make = lambda: Reasoner(k=k)  # noqa: E731
+    else:
+        src = _MANY_PROOFS_RULES
+        if rules == "binary_hazard":
+            src = src.replace("type region(r: i32)", "type region(r: i32), hazard(a: i32, b: i32)")
+            src = src.replace("rel hazard(x) = region(x), near_to(x, y)", "rel hazard(x, y) = region(x), near_to(x, y)")
+            src = src.replace("not hazard(x)", "not hazard(x, x)")
+        prog = compile_program(src)
+        k = 80
+        rels = [Relation(name="near_to", a=1, b=b, p=0.01 + 0.9 * (b % 7) / 7) for b in range(2, 78)]
+        graph.relations = RelationTable.from_relations(rels + [Relation(name="near_to", a=5, b=6, p=0.5)])
+        make = lambda: Reasoner(program=prog, k=k)  # noqa: E731
+    monkeypatch.setenv("NSL_REASONER_PURE", "1")
+    pure = make().assess(graph)
+    monkeypatch.delenv("NSL_REASONER_PURE")
+    fast = make().assess(graph)
+    assert len(pure.verdicts) == len(fast.verdicts) == 80
+    for a, b in zip(pure.verdicts, fast.verdicts, strict=True):
+        assert a == b
+        assert type(a.id) is type(b.id) is int
+        assert [a.hazard.hex(), a.safe.hex(), a.landable.hex()] == [b.hazard.hex(), b.safe.hex(), b.landable.hex()]
+    assert any(v.hazard == 0.0 and not v.hazard_proofs for v in fast.verdicts)
+    if rules == "many_proofs":
+        assert len(fast.verdicts[0].hazard_proofs) > 60

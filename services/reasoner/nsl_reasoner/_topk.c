@@ -2032,6 +2032,79 @@ fail:
     return NULL;
 }
 
+/* t's probability as recover gives it: the C weighted model count, else (too many facts) fallback(t) */
+static PyObject *recover_or(PyObject *probs, PyObject *fallback, PyObject *t) {
+    PyObject *argv[2] = {probs, t};
+    PyObject *r = py_recover(NULL, argv, 2);
+    if (r == Py_None) { Py_DECREF(r); r = PyObject_CallOneArg(fallback, t); }
+    return r;
+}
+
+/*
+ * verdicts(regions, hazard, safe, landable, recover, proof_args, verdict_cls, verdict_names, fast)
+ * -> [RegionVerdict]: bridge.verdicts_from_result's loop for unary hazard / safe / landable
+ * relations ({(id,): tag}). For each region, in order: id = int(region.id); the three
+ * probabilities (0.0 without a tuple; recover = the provenance's, for tags the C count cannot
+ * take); the hazard and safe proofs (proofs(tag, *proof_args), [] without a tuple); then
+ * verdict_cls with the fields verdict_names (fast: a plain dataclass, see new_message).
+ */
+static PyObject *py_verdicts(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 9 || !PyDict_Check(args[1]) || !PyDict_Check(args[2]) || !PyDict_Check(args[3])
+        || !PyTuple_CheckExact(args[5]) || PyTuple_GET_SIZE(args[5]) != 12 || !PyTuple_CheckExact(args[7])
+        || PyTuple_GET_SIZE(args[7]) != 6) {
+        PyErr_SetString(PyExc_TypeError, "verdicts(regions, hazard, safe, landable, recover, proof_args, verdict_cls, verdict_names, fast)");
+        return NULL;
+    }
+    PyObject *rels[3] = {args[1], args[2], args[3]};
+    PyObject *recover = args[4], *pargs = args[5], *vcls = args[6], *vnames = args[7];
+    PyObject *probs = PyTuple_GET_ITEM(pargs, 4);
+    int fast = PyObject_IsTrue(args[8]);
+    if (fast < 0) return NULL;
+    static PyObject *s_id = NULL;
+    if (!s_id && !(s_id = PyUnicode_InternFromString("id"))) return NULL;
+    PyObject *seq = PySequence_Fast(args[0], "regions must be a sequence");
+    if (!seq) return NULL;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+    PyObject *out = PyList_New(n);
+    if (!out) { Py_DECREF(seq); return NULL; }
+    PyObject *pv[13];
+    for (Py_ssize_t j = 0; j < 12; j++) pv[j + 1] = PyTuple_GET_ITEM(pargs, j);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *fields[6] = {NULL, NULL, NULL, NULL, NULL, NULL}, *key = NULL, *tags[3];
+        PyObject *raw = PyObject_GetAttr(PySequence_Fast_GET_ITEM(seq, i), s_id);
+        int ok = 0;
+        fields[0] = raw ? PyNumber_Long(raw) : NULL;
+        Py_XDECREF(raw);
+        key = fields[0] ? PyTuple_Pack(1, fields[0]) : NULL;
+        if (!key) goto next;
+        for (int r = 0; r < 3; r++) {
+            tags[r] = PyDict_GetItemWithError(rels[r], key);  /* borrowed */
+            if (!tags[r] && PyErr_Occurred()) goto next;
+        }
+        for (int r = 0; r < 3; r++) {
+            fields[1 + r] = tags[r] ? recover_or(probs, recover, tags[r]) : PyFloat_FromDouble(0.0);
+            if (!fields[1 + r]) goto next;
+        }
+        for (int r = 0; r < 2; r++) {  /* hazard, safe */
+            if (tags[r]) { pv[0] = tags[r]; fields[4 + r] = py_proofs(NULL, pv, 13); }
+            else fields[4 + r] = PyList_New(0);
+            if (!fields[4 + r]) goto next;
+        }
+        {
+            PyObject *v = new_message(vcls, vnames, fields, fast);
+            if (!v) goto next;
+            PyList_SET_ITEM(out, i, v);
+        }
+        ok = 1;
+    next:
+        Py_XDECREF(key);
+        for (int j = 0; j < 6; j++) Py_XDECREF(fields[j]);
+        if (!ok) { Py_DECREF(out); Py_DECREF(seq); return NULL; }
+    }
+    Py_DECREF(seq);
+    return out;
+}
+
 /* ------------------------------------------------------------------ rule executor */
 
 /*
@@ -2598,6 +2671,7 @@ static PyMethodDef methods[] = {
     {"recover", (PyCFunction)(void (*)(void))py_recover, METH_FASTCALL, "recover(probs, t)"},
     {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, groups, buckets)"},
     {"grouped_facts", (PyCFunction)(void (*)(void))py_grouped_facts, METH_FASTCALL, "grouped_facts(regions, relations, det, floor, threshold, region_l, area_l, pct_l, class_l, attr_l, rel_lists, negated, unknown, landable_ids, sum, round, floor_fn)"},
+    {"verdicts", (PyCFunction)(void (*)(void))py_verdicts, METH_FASTCALL, "verdicts(regions, hazard, safe, landable, recover, proof_args, verdict_cls, verdict_names, fast)"},
     {"index", (PyCFunction)(void (*)(void))py_index, METH_FASTCALL, "index(data, positions)"},
     {"ingest", (PyCFunction)(void (*)(void))py_ingest, METH_FASTCALL, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values[, as_dict])"},
     {NULL, NULL, 0, NULL},

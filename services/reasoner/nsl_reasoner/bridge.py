@@ -66,6 +66,8 @@ def _plain_dataclass(cls: type, names: tuple[str, ...]) -> bool:
 
 
 _PLAIN_MESSAGES = _plain_dataclass(ProofMsg, _PROOF_FIELDS) and _plain_dataclass(FactMsg, _FACT_FIELDS)
+_VERDICT_FIELDS = ("id", "hazard", "safe", "landable", "hazard_proofs", "safe_proofs")
+_PLAIN_VERDICT = _plain_dataclass(RegionVerdict, _VERDICT_FIELDS)
 
 
 def load_rules(path: str | Path | None = None) -> tuple[str, str]:
@@ -273,11 +275,15 @@ class _ProofBuilder:
             hit = self.rules[key] = named or names[:1]
         return hit
 
+    def c_args(self) -> tuple:
+        """The accelerator's proofs(tag, *c_args()) arguments after the tag."""
+        db = self.db
+        return (self._fpos, self._fneg, db.fact_rel, db.fact_values, self.probs, self.rules, self.rule_names,
+                ProofMsg, _PROOF_FIELDS, FactMsg, _FACT_FIELDS, _PLAIN_MESSAGES)
+
     def proofs(self, tag) -> list[ProofMsg]:
         if self._c is not None:
-            db = self.db
-            return self._c.proofs(tag, self._fpos, self._fneg, db.fact_rel, db.fact_values, self.probs, self.rules,
-                                  self.rule_names, ProofMsg, _PROOF_FIELDS, FactMsg, _FACT_FIELDS, _PLAIN_MESSAGES)
+            return self._c.proofs(tag, *self.c_args())
         out = []
         for p, pos, neg, _g, chain in tag:
             facts = [self.fact(f, f in neg) for f in sorted(pos | neg)] if neg else [self.fact(f, False)
@@ -292,6 +298,12 @@ def verdicts_from_result(graph: PssgGraph, result: Result) -> list[RegionVerdict
     prov = db.provenance
     recover = prov.recover
     builder = _ProofBuilder(result) if prov.tracks_proofs else None
+    if builder is not None and builder._c is not None and all(
+            _arity(db.program.relations, r) == 1 for r in ("hazard", "safe", "landable")):
+        # the same loop in the C accelerator (unary relations: a tag per (id,) tuple)
+        get = db.relations.get
+        return builder._c.verdicts(graph.regions, get("hazard", {}), get("safe", {}), get("landable", {}), recover,
+                                   builder.c_args(), RegionVerdict, _VERDICT_FIELDS, _PLAIN_VERDICT)
 
     def rel(name: str) -> dict:
         return {t[0]: tag for t, tag in db.relations.get(name, {}).items()}
