@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Final
 
 import yaml
+from nsl_schemas.taxonomy import CLASS_ID
 
 __all__ = [
     "ConfigError",
@@ -74,6 +75,9 @@ class HazardConfig:
     proximity_relations: frozenset[str] = frozenset({"near_to", "contain"})
     geometric_rules: frozenset[str] = frozenset()
     moving_margin_m: float = 1.0
+    # Class ids whose pixels in any window frame, carried into the newest frame by the camera's
+    # motion, are kept off like the newest frame's (the pixel-level reading of "never hazardous over T").
+    memory_classes: frozenset[int] = frozenset()
 
 
 @dataclass(frozen=True)
@@ -183,6 +187,7 @@ class RankerConfig:
             proximity_relations=r.names("hazard.proximity_relations"),
             geometric_rules=r.names("hazard.geometric_rules"),
             moving_margin_m=r.float_("hazard.moving_margin_m", lo=0.0),
+            memory_classes=r.class_ids("hazard.memory_classes", default=[]),
         )
         missions_raw = r.get("missions")
         if not isinstance(missions_raw, dict):
@@ -317,6 +322,15 @@ class _Reader:
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             raise ConfigError(f"{self.source}: {key} must be a list of names, got {value!r}")
         return frozenset(value)
+
+    def class_ids(self, key: str, default: list[str] | None = None) -> frozenset[int]:
+        value = self.get(key, default)
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"{self.source}: {key} must be a list of class names, got {value!r}")
+        unknown = [v for v in value if v not in CLASS_ID]
+        if unknown:
+            raise ConfigError(f"{self.source}: {key}: unknown class {unknown[0]!r}; known: {', '.join(CLASS_ID)}")
+        return frozenset(CLASS_ID[v] for v in value)
 
     def bool_(self, key: str) -> bool:
         value = self.get(key)

@@ -37,6 +37,11 @@ hazard:
   proximity_relations: [near_to, contain]
   geometric_rules: [r_hazard_small, r_hazard_irregular]
   moving_margin_m: 1.0
+  # Pixels of these classes in any window frame, carried into the newest frame by the camera's motion,
+  # are kept off like the newest frame's: a person the segmenter sees in 2 frames of 5 is still there.
+  # The small things a segmenter flickers on (val 0-44, 3 runs, model: 110 -> 115 safe runs of 132;
+  # every hazard class: 116, but 113 instead of 115 on ground truth, where big hazards do not flicker).
+  memory_classes: [person, dog, car, bicycle, obstacle, fence]
 
 clearance:
   border_is_boundary: true  # the ground beyond the image edge is unknown: treat the edge as a hazard

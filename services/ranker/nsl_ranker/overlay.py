@@ -69,6 +69,13 @@ def draw_decision(rgb: np.ndarray, region_map: np.ndarray, evaluation: Evaluatio
         contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(out, contours, -1, (255, 255, 255), 2)
     s = 1.0 / evaluation.scale  # region-map px -> frame px
+    if evaluation.remembered is not None:
+        # Hazards of earlier window frames the segmenter no longer shows, where they are now: orange outline.
+        mem = evaluation.remembered.astype(np.uint8)
+        if mem.shape != (h, w):
+            mem = cv2.resize(mem, (w, h), interpolation=cv2.INTER_NEAREST)
+        contours, _ = cv2.findContours(mem, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(out, contours, -1, (255, 140, 0), 2)
     if evaluation.footprint is not None:
         fp = evaluation.footprint.astype(np.uint8)
         if fp.shape != (h, w):

@@ -92,6 +92,7 @@ class Evaluation:
     footprint: np.ndarray | None  # (H, W) bool rescue target footprint, region-map resolution
     scale: float  # region-map px per image px
     gsd_m: float  # metres per region-map px
+    remembered: np.ndarray | None = None  # (H, W) bool hazard pixels of earlier window frames, kept off too
 
 
 def _cls_name(cls: int) -> str:
@@ -107,6 +108,7 @@ class Ranker:
         self.last: Evaluation | None = None
         self._previous: int | None = None
         self._previous_ground: tuple[float, float, int] | None = None
+        self._memory: dict[int, tuple[np.ndarray, tuple[float, float], float]] = {}
         self._footprint_override: np.ndarray | None = None
         self.set_mission(mission if mission is not None else self.config.default_mission)
 
@@ -146,6 +148,7 @@ class Ranker:
     def reset(self) -> None:
         """Forget the window (e.g. after a large jump in position)."""
         self.window.clear()
+        self._memory.clear()
         self._previous = None
         self._previous_ground = None
         self.last = None
@@ -194,6 +197,10 @@ class Ranker:
         verdicts = {v.id: v for v in assessment.verdicts}
         index_of = {r.id: i for i, r in enumerate(graph.regions)}
         keep_off = self._keep_off(rmap, index_of, graph, gsd, blocked)
+        moving_off = keep_off
+        remembered = self._remembered_hazards(rmap, graph, nadir, gsd, assessment.frame_id)
+        if remembered is not None:
+            keep_off = remembered if keep_off is None else (keep_off | remembered)
         gates = self.window.gate_all(mcfg)
         for region in graph.regions:
             gate = gates[region.id]
@@ -222,7 +229,7 @@ class Ranker:
                                          border_is_boundary=self.config.border_is_boundary)
             ev.max_clearance_m = clear.max_px * gsd
             if ev.max_clearance_m < mcfg.min_clearance_m:
-                ev.failures.append(self._too_small(rmap, index, region, clear, gsd, keep_off, blocked))
+                ev.failures.append(self._too_small(rmap, index, region, clear, gsd, moving_off, blocked))
                 continue
             here = predicted if predicted is not None and self._previous == region.id else prefer
             td = clear.best_point(here, cap_px, tolerance_px=tol_px, floor_px=mcfg.min_clearance_m / gsd)
@@ -256,7 +263,7 @@ class Ranker:
         self.last = Evaluation(
             frame_id=assessment.frame_id, mission=mcfg.name, regions=evals,
             chosen=None if chosen is None else chosen.region_id, window_frames=len(self.window),
-            nadir_px=nadir, target_px=target, footprint=footprint, scale=scale, gsd_m=gsd,
+            nadir_px=nadir, target_px=target, footprint=footprint, scale=scale, gsd_m=gsd, remembered=remembered,
         )
         candidates = self._candidates(evals, chosen, weights)
         envelope = {"vehicle": assessment.vehicle, "frame_id": assessment.frame_id, "stamp_ns": assessment.stamp_ns}
@@ -341,6 +348,41 @@ class Ranker:
         if self._bias:
             np.subtract(dist, np.float32(self._bias), out=dist, where=dist > 0)
         return Clearance(dist, x0, y0)
+
+    def _remembered_hazards(self, rmap: np.ndarray, graph, nadir: tuple[float, float], gsd: float,
+                            frame_id: int) -> np.ndarray | None:
+        """(h, w) bool: pixels of `memory_classes` in an earlier window frame, where they are now; None if none.
+
+        A person the segmenter sees in two frames of five is a hazard for the whole window (Eq. 1),
+        but the region-level gate cannot say where: this carries each earlier frame's hazard pixels
+        into the newest frame through the camera's motion (the window's ego shift on the ground,
+        the GSD change for the altitude change) so the touchdown disk keeps off them as well.
+        """
+        classes = self.config.hazard.memory_classes
+        if not classes:
+            return None
+        lut = np.zeros(len(graph.regions) + 1, bool)
+        if graph.regions:
+            lut[1:] = [r.cls in classes for r in graph.regions]
+        now = lut[rmap]
+        frames = list(self.window.frames)
+        live = {f.frame_id for f in frames}
+        self._memory = {k: v for k, v in self._memory.items() if k in live and k != frame_id}
+        h, w = rmap.shape
+        past = np.zeros((h, w), np.uint8)
+        for f in frames[:-1]:
+            kept = self._memory.get(f.frame_id)
+            if kept is None:
+                continue
+            mask, (nx, ny), gsd_t = kept
+            ex, ey = self.window.ego_shift(f, frames[-1])
+            k = gsd_t / gsd
+            m = np.float32([[k, 0.0, nadir[0] - nx * k + ex / gsd], [0.0, k, nadir[1] - ny * k + ey / gsd]])
+            past |= cv2.warpAffine(mask.view(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
+        self._memory[frame_id] = (now, nadir, gsd)
+        # No moving margin on remembered pixels: tried on val (3 runs), it cost 3 safe runs of 132.
+        out = past.view(bool) & ~now
+        return out if out.any() else None
 
     def _predicted_touchdown(self, nadir: tuple[float, float], gsd: float) -> tuple[float, float] | None:
         """Where the previous frame's touchdown point is now (ground-fixed, camera motion removed)."""

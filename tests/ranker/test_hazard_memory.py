@@ -1,0 +1,89 @@
+"""Pixel-level memory of flickering hazards: a person seen in early window frames and missed later."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from nsl_ranker import Ranker, RankerConfig
+
+
+def frames(kit, shift_px: int, seen_until: int):
+    """A 12 m x 12 m lawn in vegetation with a person at its centre, seen only in frames < seen_until.
+
+    The camera moves: each frame the whole scene shifts `shift_px` to the left. Three rock
+    patches give the window the tracked regions it estimates that motion from.
+    """
+    out = []
+    for k in range(5):
+        dx = -shift_px * k
+        specs = [kit.background(), kit.Spec(id=10, cls="grass", rect=(90 + dx, 30, 210 + dx, 150))]
+        for j, x in enumerate((40, 250, 280)):
+            specs.append(kit.Spec(id=20 + j, cls="rocks", rect=(x + dx, 180, x + 12 + dx, 192), hazard=0.9, safe=0.05,
+                                  landable=0.05))
+        if k < seen_until:
+            specs.append(kit.Spec(id=40, cls="person", rect=(146 + dx, 86, 154 + dx, 94), hazard=0.95, safe=0.02,
+                                  landable=0.02))
+        out.append(kit.assessment(specs, frame=k))
+    return out
+
+
+def config(memory: bool) -> RankerConfig:
+    cfg = RankerConfig.default()
+    classes = cfg.hazard.memory_classes if memory else frozenset()
+    return dataclasses.replace(cfg, hazard=dataclasses.replace(cfg.hazard, memory_classes=classes))
+
+
+def person_distance_m(kit, proposal, shift_px: int) -> float:
+    cx, cy = 150 - shift_px * 4, 90  # where the person stands in the last frame (px)
+    return math.dist(proposal.touchdown_px, (cx, cy)) * kit.GSD
+
+
+def test_the_shipped_memory_covers_the_small_things_a_segmenter_misses():
+    names = {"person", "dog", "car", "bicycle", "obstacle", "fence"}
+    from nsl_schemas.taxonomy import CLASS_ID
+    assert RankerConfig.default().hazard.memory_classes == frozenset(CLASS_ID[n] for n in names)
+
+
+def test_a_person_missed_in_the_last_frames_is_still_kept_off(kit):
+    for shift in (0, 6):  # a hovering and a moving camera (ego motion from the lawn's shift)
+        seq = frames(kit, shift, seen_until=2)
+        with_memory, without = Ranker(config(True)), Ranker(config(False))
+        for a in seq:
+            p_mem, p_none = with_memory.update(a), without.update(a)
+        assert p_mem.status == p_none.status == "ok"
+        # Without memory the lawn's centre (where the person stood) is the clearest point.
+        assert person_distance_m(kit, p_none, shift) < 1.5
+        assert person_distance_m(kit, p_mem, shift) >= 2.0, shift
+
+
+def test_memory_changes_nothing_when_the_person_is_seen_throughout(kit):
+    seq = frames(kit, 6, seen_until=5)
+    a, b = Ranker(config(True)), Ranker(config(False))
+    for f in seq:
+        pa, pb = a.update(f), b.update(f)
+    assert pa.touchdown_px == pb.touchdown_px and pa.region_id == pb.region_id
+
+
+def test_a_window_restart_forgets(kit):
+    seq = frames(kit, 0, seen_until=2)
+    r = Ranker(config(True))
+    for f in seq[:2]:
+        r.update(f)
+    r.reset()
+    for f in seq[2:]:
+        p = r.update(f)
+    assert person_distance_m(kit, p, 0) < 1.5
+
+
+def test_remembered_pixels_follow_the_camera_motion(kit):
+    shift = 6
+    r = Ranker(config(True))
+    for a in frames(kit, shift, seen_until=2):
+        r.update(a)
+    mem = r.last.remembered
+    assert mem is not None
+    ys, xs = (mem).nonzero()
+    # The person stood at x 146..154 in frame 0 and 140..148 in frame 1: on the ground it is now at
+    # 122..130 (frame 4), where both memories land after the ego shift; nothing is left at the old places.
+    assert xs.min() >= 121 and xs.max() <= 130 and ys.min() >= 85 and ys.max() <= 94
