@@ -168,3 +168,29 @@ def test_verdicts_same_with_and_without_the_accelerator(monkeypatch, rules):
     assert any(v.hazard == 0.0 and not v.hazard_proofs for v in fast.verdicts)
     if rules == "many_proofs":
         assert len(fast.verdicts[0].hazard_proofs) > 60
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_weighted_model_count_bit_identical_on_wide_dnfs(seed):
+    """recover in C (Shannon expansion: pivot = the fact in most clauses, the first met among equals)
+    gives the Python count's bits on DNFs of up to 60 clauses over up to 64 facts, with many ties
+    in the fact counts and negative literals."""
+    import random
+
+    rng = random.Random(seed)
+    c = P.TopKProofsProvenance(60, accelerated=True)
+    probs = [rng.choice([0.5, 0.25, 0.9, rng.random()]) for _ in range(64)]
+    c.fact_probs.extend(probs)
+    c.fact_group.extend([-1] * 64)
+    ids = P._topk.ids
+    for _ in range(15):
+        nf = rng.randint(4, 64)
+        facts = rng.sample(range(64), nf)
+        tag = []
+        for _ in range(rng.randint(2, 60 if nf < 24 else 24)):
+            lits = rng.sample(facts, rng.randint(1, min(6, nf)))
+            cut = rng.randint(0, len(lits))
+            tag.append((0.5, ids(lits[:cut]), ids(lits[cut:]), ids(), ()))
+        tag = tuple(tag)
+        expected = P.wmc([(cl[1], cl[2]) for cl in tag], probs)
+        assert c.recover(tag).hex() == expected.hex()

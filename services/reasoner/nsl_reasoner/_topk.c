@@ -1228,18 +1228,20 @@ static double shannon(const BClause *cl, int n, const double *pr, int depth) {
         }
         return total;
     }
-    int counts[64] = {0};
-    int order[64], norder = 0;
+    /* the pivot: the fact in most clauses; among equals the first met (clauses in order, bits low to
+       high). Counts per fact as bit-sliced counters (plane j = bit j of every count; n <= 60 < 64). */
+    u64 plane[6] = {0, 0, 0, 0, 0, 0};
     for (int i = 0; i < n; i++) {
-        u64 m = cl[i].p | cl[i].n;
-        while (m) {
-            int b = __builtin_ctzll(m);
-            if (counts[b]++ == 0) order[norder++] = b;
-            m &= m - 1;
-        }
+        u64 carry = cl[i].p | cl[i].n;
+        for (int j = 0; j < 6 && carry; j++) { u64 t = plane[j] & carry; plane[j] ^= carry; carry = t; }
     }
-    int v = order[0];
-    for (int i = 1; i < norder; i++) if (counts[order[i]] > counts[v]) v = order[i];
+    u64 cand = ~0ULL;  /* the facts of the highest count: keep those with the highest bits set */
+    for (int j = 5; j >= 0; j--) { u64 c = cand & plane[j]; if (c) cand = c; }
+    int v = 0;
+    for (int i = 0; i < n; i++) {  /* first met: the earliest clause with one, its lowest */
+        u64 m = (cl[i].p | cl[i].n) & cand;
+        if (m) { v = __builtin_ctzll(m); break; }
+    }
     u64 b = 1ULL << v;
     BClause hi[64], lo[64];
     int nh = 0, nl = 0, hi_true = 0, lo_true = 0;
