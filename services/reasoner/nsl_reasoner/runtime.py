@@ -726,10 +726,38 @@ def _rid(plan: _Plan, track_rules: set[int] | None) -> int:
     return rid if track_rules is None or rid in track_rules else -1
 
 
+def _input_data(name: str, ex: _Executable, extra: dict, prov: Provenance, group_ids: dict, track: bool,
+                fact_rel: list, fact_values: list, add) -> dict:
+    """A relation's input facts (the program's, then the run's) as {tuple: tag}, repeats merged by `add`."""
+    data: dict = {}
+    for src in (ex.facts_by_rel.get(name), extra.get(name)):
+        if src:
+            pairs = prov.ingest_relation(src, name, group_ids, track, fact_rel, fact_values)
+            if pairs.__class__ is dict:  # no tuple repeats: dict(pairs) already
+                if not data:
+                    data = pairs
+                    continue
+                pairs = pairs.items()
+            elif not data:
+                data = dict(pairs)
+                if len(data) == len(pairs):
+                    continue
+                data = {}  # duplicate facts: merge their tags in order
+            for t, tag in pairs:
+                old = data.get(t)
+                data[t] = tag if old is None else add(old, tag)
+    return data
+
+
 def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict, prov: Provenance, family: str,
               rels: dict, group_ids: dict, track: bool, fact_rel: list, fact_values: list, add,
               track_rules: set[int] | None, c_index=None) -> None:
     """A non-recursive stratum: one pass, then facts `add` derivations (Scallop's result, exactly)."""
+    if not plans and not stratum.aggs and len(stratum.relations) == 1:
+        # input facts only (most strata of a rule set over a scene graph)
+        name = stratum.relations[0]
+        rels[name] = _Final(_input_data(name, ex, extra, prov, group_ids, track, fact_rel, fact_values, add), c_index)
+        return
     mult, minus, one, with_rule = prov.mult, prov.minus, prov.one(), prov.with_rule
     buckets: dict[str, dict] = {name: {} for name in stratum.relations}
     c_rule = _topk.run_rule if family == "topk" and getattr(prov, "accelerated", False) else None
@@ -764,23 +792,7 @@ def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict
                     else:
                         b[h] = [o, (tag, -1)]
     for name in stratum.relations:
-        data: dict = {}
-        for src in (ex.facts_by_rel.get(name), extra.get(name)):
-            if src:
-                pairs = prov.ingest_relation(src, name, group_ids, track, fact_rel, fact_values)
-                if pairs.__class__ is dict:  # no tuple repeats: dict(pairs) already
-                    if not data:
-                        data = pairs
-                        continue
-                    pairs = pairs.items()
-                elif not data:
-                    data = dict(pairs)
-                    if len(data) == len(pairs):
-                        continue
-                    data = {}  # duplicate facts: merge their tags in order
-                for t, tag in pairs:
-                    old = data.get(t)
-                    data[t] = tag if old is None else add(old, tag)
+        data = _input_data(name, ex, extra, prov, group_ids, track, fact_rel, fact_values, add)
         derived = buckets[name]
         if derived:
             if family == "topk":
