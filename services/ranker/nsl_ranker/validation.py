@@ -127,13 +127,15 @@ class FrameObs:
         return bool(self.discharged.get(region_id))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Failure:
+    # Not frozen: a frozen dataclass's __init__ costs ~1 us more per object, and a frame makes one
+    # or more per rejected region (hundreds).
     kind: str  # one of KINDS
     text: str
 
 
-@dataclass
+@dataclass(slots=True)
 class GateResult:
     region_id: int
     failures: list[Failure] = field(default_factory=list)
