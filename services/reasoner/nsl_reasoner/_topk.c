@@ -1709,14 +1709,37 @@ static int mc_push_derivation(Arena *ar, PyObject *t, long rid, Py_ssize_t k, Py
     return 0;
 }
 
-/* with_rule(py_mult(d.a, d.b), rid) (rid None: the product itself). A lone derivation keeps all of
- * its product's clauses, so it is built by py_mult itself (sharing the operands' sets), not as MCs. */
+/* with_rule(py_mult(d.a, d.b), rid) (rid NULL: the product itself), built from the product's MCs:
+ * each kept clause is built once, with its rule already attached */
 static PyObject *deferred_tag(Deferred *d, PyObject *kobj, PyObject *rid, PyObject *probs, PyObject *groups) {
-    PyObject *argv[5] = {kobj, probs, groups, d->a, d->b};
-    PyObject *t = py_mult(NULL, argv, 5);
-    if (!t || !rid) return t;
-    PyObject *res = with_rule_impl(t, rid);
-    Py_DECREF(t);
+    Py_ssize_t k = PyLong_AsSsize_t(kobj);
+    if (k < 1) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "k >= 1"); return NULL; }
+    Arena ar;
+    MCVec m;
+    arena_init(&ar);
+    mcv_init(&m);
+    PyObject *res = NULL;
+    if (mc_product(&ar, d->a, d->b, k, probs, groups, &m) < 0) goto done;
+    if (rid && m.n == 1 && m.v[0].lits.npos == 0 && m.v[0].lits.nneg == 0) {
+        /* with_rule of one fact-free clause: a Certain */
+        PyObject *c = mc_clause(&m.v[0], rid);
+        PyObject *one = c ? make_clause(1.0, EMPTY, EMPTY, EMPTY, C_R(c)) : NULL;
+        Py_XDECREF(c);
+        PyObject *inner = one ? PyTuple_Pack(1, one) : NULL;
+        Py_XDECREF(one);
+        if (inner) res = PyObject_CallOneArg((PyObject *)CERTAIN, inner);
+        Py_XDECREF(inner);
+        goto done;
+    }
+    res = PyTuple_New(m.n);
+    for (Py_ssize_t i = 0; res && i < m.n; i++) {
+        PyObject *c = mc_clause(&m.v[i], rid);
+        if (!c) { Py_CLEAR(res); break; }
+        PyTuple_SET_ITEM(res, i, c);
+    }
+done:
+    mcv_free(&m);
+    arena_free(&ar);
     return res;
 }
 
