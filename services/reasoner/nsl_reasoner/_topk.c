@@ -2137,7 +2137,8 @@ static PyObject *py_verdicts(PyObject *self, PyObject *const *args, Py_ssize_t n
  * topkproofs, the loop runtime._codegen generates for family "topk" (attach_rule=False), in C:
  * the same iteration order, the same tag operations in the same order, the same bucket updates.
  * spec = (n_slots, steps, head) from runtime._c_spec; S[i] is the i-th atom's source (a dict
- * key -> [(tuple, tag)] for a join, an iterable of (tuple, tag) for a scan), N[i] the i-th negated
+ * key -> [(tuple, tag)] for a join; for a scan the relation's dict {tuple: tag}, not changed while
+ * the rule runs, or an iterable of (tuple, tag)), N[i] the i-th negated
  * relation's {tuple: tag}; B the head bucket: head tuple -> (tag, rid), a Deferred (see above) or a list of them.
  */
 typedef struct {
@@ -2242,9 +2243,8 @@ static int emit(RuleCtx *x, PyObject *acc) {
 
 static int run_step(RuleCtx *x, Py_ssize_t si, PyObject *acc);
 
-/* one (tuple, tag) item of atom step si */
-static int atom_item(RuleCtx *x, Py_ssize_t si, PyObject *step, PyObject *item, PyObject *acc) {
-    PyObject *t = PyTuple_GET_ITEM(item, 0), *g = PyTuple_GET_ITEM(item, 1);
+/* one (tuple t, tag g) item of atom step si (borrowed) */
+static int atom_item(RuleCtx *x, Py_ssize_t si, PyObject *step, PyObject *t, PyObject *g, PyObject *acc) {
     PyObject *eqs = PyTuple_GET_ITEM(step, 3), *loads = PyTuple_GET_ITEM(step, 4);
     for (Py_ssize_t e = 0; e < PyTuple_GET_SIZE(eqs); e++) {
         PyObject *pr = PyTuple_GET_ITEM(eqs, e);
@@ -2319,17 +2319,25 @@ static int run_step(RuleCtx *x, Py_ssize_t si, PyObject *acc) {
         if (!lst) return PyErr_Occurred() ? -1 : 0;
         Py_INCREF(lst);
         int rc = 0;
-        for (Py_ssize_t i = 0; i < PyList_GET_SIZE(lst) && rc == 0; i++)
-            rc = atom_item(x, si, step, PyList_GET_ITEM(lst, i), acc);
+        for (Py_ssize_t i = 0; i < PyList_GET_SIZE(lst) && rc == 0; i++) {
+            PyObject *item = PyList_GET_ITEM(lst, i);
+            rc = atom_item(x, si, step, PyTuple_GET_ITEM(item, 0), PyTuple_GET_ITEM(item, 1), acc);
+        }
         Py_DECREF(lst);
+        return rc;
+    }
+    int rc = 0;
+    if (PyDict_CheckExact(src)) { /* a scan of a finished relation {tuple: tag}, in its order */
+        Py_ssize_t pos = 0;
+        PyObject *t, *g;
+        while (rc == 0 && PyDict_Next(src, &pos, &t, &g)) rc = atom_item(x, si, step, t, g, acc);
         return rc;
     }
     PyObject *it = PyObject_GetIter(src);
     if (!it) return -1;
     PyObject *item;
-    int rc = 0;
     while (rc == 0 && (item = PyIter_Next(it)) != NULL) {
-        rc = atom_item(x, si, step, item, acc);
+        rc = atom_item(x, si, step, PyTuple_GET_ITEM(item, 0), PyTuple_GET_ITEM(item, 1), acc);
         Py_DECREF(item);
     }
     Py_DECREF(it);

@@ -712,11 +712,16 @@ def _evaluate(ex: _Executable, program: CompiledProgram, prov: Provenance, iter_
     return Database(program, prov, {n: r.data for n, r in rels.items()}, fact_rel, fact_values)
 
 
-def _sources(plan: _Plan, rels: dict) -> tuple[list, list]:
+def _sources(plan: _Plan, rels: dict, scan_dicts: bool = False) -> tuple[list, list]:
+    """The atoms' sources (join: an index; scan: the items, or with scan_dicts the relation's dict, which
+    the C executor iterates itself) and the negated relations' dicts."""
     S = []
     for step in plan.atoms:
         rel = rels[step.rel]
-        S.append(rel.index(step.positions) if step.kind == "join" else rel.data.items())
+        if step.kind == "join":
+            S.append(rel.index(step.positions))
+        else:
+            S.append(rel.data if scan_dicts else rel.data.items())
     N = [rels[n].data for n in plan.negs]
     return S, N
 
@@ -762,8 +767,9 @@ def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict
     buckets: dict[str, dict] = {name: {} for name in stratum.relations}
     c_rule = _topk.run_rule if family == "topk" and getattr(prov, "accelerated", False) else None
     for plan in plans:
-        S, N = _sources(plan, rels)
-        if c_rule is not None and plan.c_spec is not None:
+        c_plan = c_rule is not None and plan.c_spec is not None
+        S, N = _sources(plan, rels, c_plan)
+        if c_plan:
             # the same loop as the generated function, in the C accelerator
             c_rule(prov.k, prov.fact_probs, prov.fact_group, plan.c_spec, S, N, buckets[plan.rule.head], one,
                    _rid(plan, track_rules))
