@@ -194,3 +194,30 @@ def test_weighted_model_count_bit_identical_on_wide_dnfs(seed):
         tag = tuple(tag)
         expected = P.wmc([(cl[1], cl[2]) for cl in tag], probs)
         assert c.recover(tag).hex() == expected.hex()
+
+
+@pytest.mark.parametrize("k", [1, 5, 20])
+def test_negation_of_wide_tags_same_as_python(k):
+    """negate in C on tags of 1 to 24 clauses (beyond its on-stack buffers: more than 16 clauses,
+    more than 64 literals), positive facts shared between clauses and in exclusive sets, negative
+    literals: the same tag as the Python cnf2dnf_k. (Negative literals use facts of their own: a
+    fact positive in one proof and negative in another can make the search exponential, in both.)"""
+    import random
+
+    rng = random.Random(k)
+    c = P.TopKProofsProvenance(k, accelerated=True)
+    py = P.TopKProofsProvenance(k, accelerated=False)
+    py.fact_probs, py.fact_group = c.fact_probs, c.fact_group
+    for f in range(200):
+        c.fact_probs.append(rng.choice([0.5, 0.25, rng.random()]))
+        c.fact_group.append(rng.choice([-1, -1, f % 7]) if f < 40 else -1)
+    ids = P._topk.ids
+    for _ in range(20):
+        clauses, fresh = [], iter(range(40, 200))
+        for _ in range(rng.randint(1, 24)):
+            pos = rng.sample(range(40), rng.randint(1, 4))
+            neg = [next(fresh) for _ in range(rng.choice([0, 0, 1]))]
+            groups = sorted({c.fact_group[f] for f in pos if c.fact_group[f] >= 0})
+            clauses.append((0.5, ids(pos), ids(neg), ids(groups), ()))
+        tag = tuple(clauses)
+        assert c.negate(tag) == P.TopKProofsProvenance.negate(py, tag)

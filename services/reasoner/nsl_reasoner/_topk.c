@@ -1037,29 +1037,35 @@ static PyObject *py_negate(PyObject *self, PyObject *const *args, Py_ssize_t nar
         Py_DECREF(inner);
         return result;
     }
+    Py_ssize_t total = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *c = PyTuple_GET_ITEM(t, i);
+        Py_ssize_t len = SZ(C_POS(c)) + SZ(C_NEG(c));
+        /* a certain proof: its negation is false */
+        if (len == 0) { Py_INCREF(EMPTY_TUPLE); return EMPTY_TUPLE; }
+        total += len;
+    }
+    /* the CNF: every clause's literals in one block (on the stack for small tags) */
+    Lit *cnf_stack[16], lit_stack[64];
+    Py_ssize_t len_stack[16];
     Cnf cnf;
     cnf.n = n; cnf.probs = probs; cnf.pool = NULL; cnf.npool = cnf.cappool = 0;
-    cnf.cnf = PyMem_Calloc((size_t)n, sizeof(Lit *));
-    cnf.lens = PyMem_Calloc((size_t)n, sizeof(Py_ssize_t));
+    cnf.cnf = n <= 16 ? cnf_stack : PyMem_Calloc((size_t)n, sizeof(Lit *));
+    cnf.lens = n <= 16 ? len_stack : PyMem_Calloc((size_t)n, sizeof(Py_ssize_t));
+    Lit *lit_block = total <= 64 ? lit_stack : PyMem_Malloc(sizeof(Lit) * (size_t)total);
     Heap heap = {NULL, 0, 0};
     Py_ssize_t *visited = NULL, nvis = 0, capvis = 0;
     PyObject *out = NULL;
-    if (!cnf.cnf || !cnf.lens) { PyErr_NoMemory(); goto fail; }
-    for (Py_ssize_t i = 0; i < n; i++) {
+    if (!cnf.cnf || !cnf.lens || !lit_block) { PyErr_NoMemory(); goto fail; }
+    for (Py_ssize_t i = 0, off = 0; i < n; i++) {
         PyObject *c = PyTuple_GET_ITEM(t, i);
-        Py_ssize_t np = SZ(C_POS(c)), nn = SZ(C_NEG(c));
-        Py_ssize_t len = np + nn;
-        if (len == 0) {
-            /* a certain proof: its negation is false */
-            result = EMPTY_TUPLE; Py_INCREF(result);
-            goto fail;
-        }
         View P, N;
         if (view(&P, C_POS(c)) < 0) goto fail;
         if (view(&N, C_NEG(c)) < 0) { view_done(&P); goto fail; }
-        len = P.n + N.n;
-        Lit *lits = PyMem_Malloc(sizeof(Lit) * (size_t)(len ? len : 1));
-        if (!lits) { view_done(&P); view_done(&N); PyErr_NoMemory(); goto fail; }
+        Py_ssize_t len = P.n + N.n;
+        if (off + len > total) { view_done(&P); view_done(&N); PyErr_SetString(PyExc_RuntimeError, "negate: set size"); goto fail; }
+        Lit *lits = lit_block + off;
+        off += len;
         /* sorted by fact id (a positive literal first, as Python's stable sort of pos + neg), then
            stably by literal probability, most probable first */
         {
@@ -1156,9 +1162,9 @@ fail:
     for (Py_ssize_t i = 0; i < cnf.npool; i++) PyMem_Free(cnf.pool[i]);
     PyMem_Free(cnf.pool);
     PyMem_Free(visited);
-    if (cnf.cnf) for (Py_ssize_t i = 0; i < n; i++) PyMem_Free(cnf.cnf[i]);
-    PyMem_Free(cnf.cnf);
-    PyMem_Free(cnf.lens);
+    if (cnf.cnf != cnf_stack) PyMem_Free(cnf.cnf);
+    if (cnf.lens != len_stack) PyMem_Free(cnf.lens);
+    if (lit_block != lit_stack) PyMem_Free(lit_block);
     return result;
 }
 
