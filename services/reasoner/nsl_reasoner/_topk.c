@@ -2432,50 +2432,47 @@ static int append_int_fact(PyObject *lst, PyObject *name, PyObject *rid, PyObjec
 }
 
 /*
- * grouped_facts(regions, relations, det, floor, threshold, region_l, area_l, pct_l, class_l,
- *               attr_l, rel_lists, negated, unknown, landable_ids, sum, round, floor_fn) -> None:
- * the loops of bridge.grouped_facts (which sets up the buckets and passes them here), appending
- * the same fact tuples in the same order. region_l / area_l / pct_l: list or None; class_l:
- * [(cid, name, list, negated)]; attr_l: [(name, list, negated)]; rel_lists: {name: list};
+ * grouped_facts(regions, det, floor, threshold, region_l, area_l, pct_l, class_l,
+ *               attr_l, negated, unknown, landable_ids, sum, round, floor_fn) -> None:
+ * the region loop of bridge.grouped_facts (which sets up the buckets and passes them here),
+ * appending the same fact tuples in the same order (relations come from the graph's columns in
+ * bridge._relation_facts). region_l / area_l / pct_l: list or None; class_l:
+ * [(cid, name, list, negated)]; attr_l: [(name, list, negated)];
  * sum / round / floor_fn: the builtins sum and round and math.floor, so that landable_pct and
  * area_m2 are computed by exactly the Python operations.
  */
 static PyObject *py_grouped_facts(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 17) { PyErr_SetString(PyExc_TypeError, "grouped_facts: 17 arguments"); return NULL; }
-    PyObject *regions = args[0], *relations = args[1];
-    int det = PyObject_IsTrue(args[2]);
-    double floor_p = PyFloat_AsDouble(args[3]);
-    double thr = PyFloat_AsDouble(args[4]);
+    if (nargs != 15) { PyErr_SetString(PyExc_TypeError, "grouped_facts: 15 arguments"); return NULL; }
+    PyObject *regions = args[0];
+    int det = PyObject_IsTrue(args[1]);
+    double floor_p = PyFloat_AsDouble(args[2]);
+    double thr = PyFloat_AsDouble(args[3]);
     if (det < 0 || PyErr_Occurred()) return NULL;
-    PyObject *region_l = args[5] == Py_None ? NULL : args[5];
-    PyObject *area_l = args[6] == Py_None ? NULL : args[6];
-    PyObject *pct_l = args[7] == Py_None ? NULL : args[7];
-    PyObject *class_l = args[8], *attr_l = args[9], *rel_lists = args[10], *negated = args[11];
-    PyObject *unknown = args[12], *landable_ids = args[13], *sum_fn = args[14], *round_fn = args[15];
-    PyObject *floor_fn = args[16];
-    if (!PyList_CheckExact(class_l) || !PyList_CheckExact(attr_l) || !PyDict_CheckExact(rel_lists)
-        || !PyTuple_CheckExact(landable_ids)) {
+    PyObject *region_l = args[4] == Py_None ? NULL : args[4];
+    PyObject *area_l = args[5] == Py_None ? NULL : args[5];
+    PyObject *pct_l = args[6] == Py_None ? NULL : args[6];
+    PyObject *class_l = args[7], *attr_l = args[8], *negated = args[9];
+    PyObject *unknown = args[10], *landable_ids = args[11], *sum_fn = args[12], *round_fn = args[13];
+    PyObject *floor_fn = args[14];
+    if (!PyList_CheckExact(class_l) || !PyList_CheckExact(attr_l) || !PyTuple_CheckExact(landable_ids)) {
         PyErr_SetString(PyExc_TypeError, "grouped_facts: bad bucket arguments");
         return NULL;
     }
-    static PyObject *s_id, *s_post, *s_area, *s_attrs, *s_name, *s_a, *s_b, *s_p, *s_region, *s_area_m2,
-        *s_pct, *s_class, *s_get, *hundred;
+    static PyObject *s_id, *s_post, *s_area, *s_attrs, *s_region, *s_area_m2, *s_pct, *s_class, *s_get, *hundred;
     if (!s_id) {
         s_id = PyUnicode_InternFromString("id"); s_post = PyUnicode_InternFromString("posterior");
         s_area = PyUnicode_InternFromString("area_m2"); s_attrs = PyUnicode_InternFromString("attributes");
-        s_name = PyUnicode_InternFromString("name"); s_a = PyUnicode_InternFromString("a");
-        s_b = PyUnicode_InternFromString("b"); s_p = PyUnicode_InternFromString("p");
         s_region = PyUnicode_InternFromString("region"); s_area_m2 = PyUnicode_InternFromString("area_m2");
         s_pct = PyUnicode_InternFromString("landable_pct"); s_class = PyUnicode_InternFromString("class");
         s_get = PyUnicode_InternFromString("get"); hundred = PyFloat_FromDouble(100.0);
-        if (!s_id || !s_post || !s_area || !s_attrs || !s_name || !s_a || !s_b || !s_p || !s_region
+        if (!s_id || !s_post || !s_area || !s_attrs || !s_region
             || !s_area_m2 || !s_pct || !s_class || !s_get || !hundred) return NULL;
     }
     Py_ssize_t ncls = PyList_GET_SIZE(class_l), nattr = PyList_GET_SIZE(attr_l);
     Py_ssize_t nland = PyTuple_GET_SIZE(landable_ids);
     PyObject *rseq = PySequence_Fast(regions, "regions must be a sequence");
     if (!rseq) return NULL;
-    PyObject *result = NULL, *seen = NULL, *lseq = NULL;
+    PyObject *result = NULL;
     Py_ssize_t nreg = PySequence_Fast_GET_SIZE(rseq);
     for (Py_ssize_t i = 0; i < nreg; i++) {
         PyObject *reg = PySequence_Fast_GET_ITEM(rseq, i);
@@ -2525,7 +2522,7 @@ static PyObject *py_grouped_facts(PyObject *self, PyObject *const *args, Py_ssiz
             PyObject *raw = PySequence_GetItem(pseq, cid);
             if (!raw) goto reg_done;
             if (det) {
-                int ge = PyObject_RichCompareBool(raw, args[4], Py_GE);
+                int ge = PyObject_RichCompareBool(raw, args[3], Py_GE);  /* threshold */
                 Py_DECREF(raw);
                 if (ge < 0) goto reg_done;
                 if (ge && append_fact(lst, name, key, Py_None, Py_None) < 0) goto reg_done;
@@ -2570,51 +2567,9 @@ static PyObject *py_grouped_facts(PyObject *self, PyObject *const *args, Py_ssiz
         Py_XDECREF(group);
         if (!ok) goto fail;
     }
-    seen = PySet_New(NULL);
-    lseq = seen ? PySequence_Fast(relations, "relations must be a sequence") : NULL;
-    if (!lseq) goto fail;
-    for (Py_ssize_t i = 0; i < PySequence_Fast_GET_SIZE(lseq); i++) {
-        PyObject *rel = PySequence_Fast_GET_ITEM(lseq, i);
-        PyObject *name = PyObject_GetAttr(rel, s_name);
-        if (!name) goto fail;
-        PyObject *lst = PyDict_GetItemWithError(rel_lists, name);
-        if (!lst) { Py_DECREF(name); if (PyErr_Occurred()) goto fail; continue; }
-        PyObject *ta = PyObject_GetAttr(rel, s_a);
-        PyObject *a = ta ? PyNumber_Long(ta) : NULL;
-        Py_XDECREF(ta);
-        PyObject *tb = a ? PyObject_GetAttr(rel, s_b) : NULL;
-        PyObject *b = tb ? PyNumber_Long(tb) : NULL;
-        Py_XDECREF(tb);
-        PyObject *skey = b ? PyTuple_Pack(3, name, a, b) : NULL;
-        if (!skey) { Py_DECREF(name); Py_XDECREF(a); Py_XDECREF(b); goto fail; }
-        int dup = PySet_Contains(seen, skey);
-        if (dup == 0) dup = PySet_Add(seen, skey);  /* 0 or -1 */
-        Py_DECREF(skey);
-        if (dup != 0) {
-            Py_DECREF(a); Py_DECREF(b); Py_DECREF(name);
-            if (dup < 0) goto fail;
-            continue;  /* a graph listing a pair twice keeps the first */
-        }
-        PyObject *pair = PyTuple_Pack(2, a, b);
-        Py_DECREF(a); Py_DECREF(b);
-        PyObject *tp = pair ? PyObject_GetAttr(rel, s_p) : NULL;
-        PyObject *p = tp ? as_float(tp) : NULL;
-        Py_XDECREF(tp);
-        if (!p) { Py_XDECREF(pair); Py_DECREF(name); goto fail; }
-        double pv = PyFloat_AS_DOUBLE(p);
-        int r = 0;
-        if (det) { if (pv >= thr) r = append_fact(lst, name, pair, Py_None, Py_None); }
-        else {
-            int neg = 0;
-            if (!(pv >= floor_p)) { neg = PySet_Contains(negated, name); if (neg < 0) r = -1; }
-            if (r == 0 && (pv >= floor_p || neg)) r = append_fact(lst, name, pair, p, Py_None);
-        }
-        Py_DECREF(p); Py_DECREF(pair); Py_DECREF(name);
-        if (r < 0) goto fail;
-    }
     result = Py_None; Py_INCREF(result);
 fail:
-    Py_XDECREF(seen); Py_XDECREF(lseq); Py_DECREF(rseq);
+    Py_DECREF(rseq);
     return result;
 }
 
@@ -2709,7 +2664,7 @@ static PyMethodDef methods[] = {
     {"minus", (PyCFunction)(void (*)(void))py_minus, METH_FASTCALL, "minus(k, probs, groups, a, b)"},
     {"recover", (PyCFunction)(void (*)(void))py_recover, METH_FASTCALL, "recover(probs, t)"},
     {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, groups, buckets)"},
-    {"grouped_facts", (PyCFunction)(void (*)(void))py_grouped_facts, METH_FASTCALL, "grouped_facts(regions, relations, det, floor, threshold, region_l, area_l, pct_l, class_l, attr_l, rel_lists, negated, unknown, landable_ids, sum, round, floor_fn)"},
+    {"grouped_facts", (PyCFunction)(void (*)(void))py_grouped_facts, METH_FASTCALL, "grouped_facts(regions, det, floor, threshold, region_l, area_l, pct_l, class_l, attr_l, negated, unknown, landable_ids, sum, round, floor_fn)"},
     {"verdicts", (PyCFunction)(void (*)(void))py_verdicts, METH_FASTCALL, "verdicts(regions, hazard, safe, landable, recover, proof_args, verdict_cls, verdict_names, fast)"},
     {"index", (PyCFunction)(void (*)(void))py_index, METH_FASTCALL, "index(data, positions)"},
     {"ingest", (PyCFunction)(void (*)(void))py_ingest, METH_FASTCALL, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values[, as_dict])"},

@@ -171,11 +171,10 @@ def grouped_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: 
     c = accelerator()
     if c is not None:
         # the same loops in the C accelerator, appending the same tuples to the same buckets
-        rel_lists = {r: bucket(r) for r in info.relations}
-        c.grouped_facts(graph.regions, [], deterministic, floor, threshold, region_l, area_l,
-                            pct_l, class_l, attr_l, rel_lists, info.negated, UNKNOWN_ATTRIBUTE_PROB, landable_ids,
-                            sum, round, math.floor)
-        _relation_facts(graph.relations, rel_lists, deterministic, floor, threshold, info.negated)
+        c.grouped_facts(graph.regions, deterministic, floor, threshold, region_l, area_l, pct_l, class_l, attr_l,
+                        info.negated, UNKNOWN_ATTRIBUTE_PROB, landable_ids, sum, round, math.floor)
+        _relation_facts(graph.relations, {r: bucket(r) for r in info.relations}, deterministic, floor, threshold,
+                        info.negated)
         return out
     for reg in graph.regions:
         rid = int(reg.id)
