@@ -87,3 +87,18 @@ def test_remembered_pixels_follow_the_camera_motion(kit):
     # The person stood at x 146..154 in frame 0 and 140..148 in frame 1: on the ground it is now at
     # 122..130 (frame 4), where both memories land after the ego shift; nothing is left at the old places.
     assert xs.min() >= 121 and xs.max() <= 130 and ys.min() >= 85 and ys.max() <= 94
+
+
+def test_the_decision_picture_outlines_the_remembered_hazards(kit):
+    import numpy as np
+    from nsl_ranker.overlay import draw_decision
+
+    seq = frames(kit, 6, seen_until=2)
+    r = Ranker(config(True))
+    for a in seq:
+        p = r.update(a)
+    rgb = np.full((kit.H, kit.W, 3), 90, np.uint8)
+    pic = draw_decision(rgb, seq[-1].graph.region_map, r.last, p)
+    orange = np.all(pic[:kit.H] == (255, 140, 0), axis=-1)
+    ys, xs = np.nonzero(orange)
+    assert xs.size and 118 <= xs.min() and xs.max() <= 133 and 82 <= ys.min() and ys.max() <= 97

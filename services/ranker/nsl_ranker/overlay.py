@@ -70,18 +70,10 @@ def draw_decision(rgb: np.ndarray, region_map: np.ndarray, evaluation: Evaluatio
         cv2.drawContours(out, contours, -1, (255, 255, 255), 2)
     s = 1.0 / evaluation.scale  # region-map px -> frame px
     if evaluation.remembered is not None:
-        # Hazards of earlier window frames the segmenter no longer shows, where they are now: orange outline.
-        mem = evaluation.remembered.astype(np.uint8)
-        if mem.shape != (h, w):
-            mem = cv2.resize(mem, (w, h), interpolation=cv2.INTER_NEAREST)
-        contours, _ = cv2.findContours(mem, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        cv2.drawContours(out, contours, -1, (255, 140, 0), 2)
+        # Hazards of earlier window frames the segmenter no longer shows, where they are now.
+        _outline(out, evaluation.remembered, (255, 140, 0))
     if evaluation.footprint is not None:
-        fp = evaluation.footprint.astype(np.uint8)
-        if fp.shape != (h, w):
-            fp = cv2.resize(fp, (w, h), interpolation=cv2.INTER_NEAREST)
-        contours, _ = cv2.findContours(fp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        cv2.drawContours(out, contours, -1, (255, 0, 255), 2)
+        _outline(out, evaluation.footprint, (255, 0, 255))
     if evaluation.target_px is not None:
         tx, ty = (int(round(v * s)) for v in evaluation.target_px)
         cv2.drawMarker(out, (tx, ty), (255, 0, 255), cv2.MARKER_TILTED_CROSS, 18, 2)
@@ -95,6 +87,16 @@ def draw_decision(rgb: np.ndarray, region_map: np.ndarray, evaluation: Evaluatio
         cv2.drawMarker(out, (x, y), (0, 0, 0), cv2.MARKER_CROSS, 26, 5)
         cv2.drawMarker(out, (x, y), (255, 255, 255), cv2.MARKER_CROSS, 24, 2)
     return _with_panel(out, _headline(proposal), proposal.reasons[:max_reasons])
+
+
+def _outline(out: np.ndarray, mask: np.ndarray, colour: tuple[int, int, int]) -> None:
+    """Draw the outline of (h, w) bool `mask` (any resolution: resized with nearest) on `out` in place."""
+    h, w = out.shape[:2]
+    m = mask.astype(np.uint8)
+    if m.shape != (h, w):
+        m = cv2.resize(m, (w, h), interpolation=cv2.INTER_NEAREST)
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(out, contours, -1, colour, 2)
 
 
 def _headline(p: Proposal) -> str:
