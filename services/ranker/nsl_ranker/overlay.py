@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 from nsl_schemas.messages import Proposal
 
+from .geometry import to_image
 from .ranker import Evaluation
 
 __all__ = ["draw_decision", "VERDICT_COLOURS"]
@@ -75,9 +76,9 @@ def draw_decision(rgb: np.ndarray, region_map: np.ndarray, evaluation: Evaluatio
     if evaluation.footprint is not None:
         _outline(out, evaluation.footprint, (255, 0, 255))
     if evaluation.target_px is not None:
-        tx, ty = (int(round(v * s)) for v in evaluation.target_px)
+        tx, ty = (int(round(v)) for v in to_image(*evaluation.target_px, evaluation.scale))
         cv2.drawMarker(out, (tx, ty), (255, 0, 255), cv2.MARKER_TILTED_CROSS, 18, 2)
-    nx, ny = (int(round(v * s)) for v in evaluation.nadir_px)
+    nx, ny = (int(round(v)) for v in to_image(*evaluation.nadir_px, evaluation.scale))
     cv2.circle(out, (nx, ny), 5, (255, 0, 255), 1, cv2.LINE_AA)
     if proposal.status == "ok" and proposal.touchdown_px is not None:
         x, y = (int(round(v)) for v in proposal.touchdown_px)
