@@ -55,6 +55,9 @@ def test_a_person_missed_in_the_last_frames_is_still_kept_off(kit):
         # Without memory the lawn's centre (where the person stood) is the clearest point.
         assert person_distance_m(kit, p_none, shift) < 1.5
         assert person_distance_m(kit, p_mem, shift) >= 2.0, shift
+        # The operator reads why the point moved off the lawn's centre.
+        said = [r for r in p_mem.reasons if r.startswith("also kept off: person seen earlier")]
+        assert len(said) == 1 and not any(r.startswith("also kept off") for r in p_none.reasons)
 
 
 def test_memory_changes_nothing_when_the_person_is_seen_throughout(kit):

@@ -92,7 +92,7 @@ class Evaluation:
     footprint: np.ndarray | None  # (H, W) bool rescue target footprint, region-map resolution
     scale: float  # region-map px per image px
     gsd_m: float  # metres per region-map px
-    remembered: np.ndarray | None = None  # (H, W) bool hazard pixels of earlier window frames, kept off too
+    remembered: np.ndarray | None = None  # (H, W) uint8 class ids of earlier frames' hazards, kept off too
 
 
 def _cls_name(cls: int) -> str:
@@ -200,7 +200,7 @@ class Ranker:
         moving_off = keep_off
         remembered = self._remembered_hazards(rmap, graph, nadir, gsd, assessment.frame_id)
         if remembered is not None:
-            keep_off = remembered if keep_off is None else (keep_off | remembered)
+            keep_off = remembered > 0 if keep_off is None else (keep_off | (remembered > 0))
         gates = self.window.gate_all(mcfg)
         for region in graph.regions:
             gate = gates[region.id]
@@ -283,6 +283,8 @@ class Ranker:
             if hit is not None:
                 offset, distance = hit
         reasons = self._ok_reasons(chosen, passed, evals, verdicts, weights, index_of) + notes
+        if remembered is not None:
+            reasons.append(self._remembered_text(remembered, chosen.touchdown_px, gsd))
         return Proposal(
             **envelope, status="ok", mission=mcfg.name, region_id=chosen.region_id, touchdown_px=td_img,
             angle_x=ax, angle_y=ay, offset_m=offset, distance_m=distance, size_rad=size,
@@ -351,7 +353,8 @@ class Ranker:
 
     def _remembered_hazards(self, rmap: np.ndarray, graph, nadir: tuple[float, float], gsd: float,
                             frame_id: int) -> np.ndarray | None:
-        """(h, w) bool: pixels of `memory_classes` in an earlier window frame, where they are now; None if none.
+        """(h, w) uint8 class ids: pixels of `memory_classes` in an earlier window frame, where they are
+        now (0 elsewhere, and where this frame shows such a hazard itself); None if there are none.
 
         A person the segmenter sees in two frames of five is a hazard for the whole window (Eq. 1),
         but the region-level gate cannot say where: this carries each earlier frame's hazard pixels
@@ -361,9 +364,9 @@ class Ranker:
         classes = self.config.hazard.memory_classes
         if not classes:
             return None
-        lut = np.zeros(len(graph.regions) + 1, bool)
+        lut = np.zeros(len(graph.regions) + 1, np.uint8)
         if graph.regions:
-            lut[1:] = [r.cls in classes for r in graph.regions]
+            lut[1:] = [r.cls if r.cls in classes else 0 for r in graph.regions]
         now = lut[rmap]
         frames = list(self.window.frames)
         live = {f.frame_id for f in frames}
@@ -378,11 +381,12 @@ class Ranker:
             ex, ey = self.window.ego_shift(f, frames[-1])
             k = gsd_t / gsd
             m = np.float32([[k, 0.0, nadir[0] - nx * k + ex / gsd], [0.0, k, nadir[1] - ny * k + ey / gsd]])
-            past |= cv2.warpAffine(mask.view(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
+            warped = cv2.warpAffine(mask, m, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
+            np.copyto(past, warped, where=warped > 0)  # the later frame's class where two overlap
         self._memory[frame_id] = (now, nadir, gsd)
         # No moving margin on remembered pixels: tried on val (3 runs), it cost 3 safe runs of 132.
-        out = past.view(bool) & ~now
-        return out if out.any() else None
+        past[now > 0] = 0
+        return past if past.any() else None
 
     def _predicted_touchdown(self, nadir: tuple[float, float], gsd: float) -> tuple[float, float] | None:
         """Where the previous frame's touchdown point is now (ground-fixed, camera motion removed)."""
@@ -526,6 +530,15 @@ class Ranker:
         if rejected:
             reasons.append("rejected: " + rejected)
         return reasons
+
+    @staticmethod
+    def _remembered_text(remembered: np.ndarray, touchdown: tuple[float, float], gsd: float) -> str:
+        """What the memory kept off: the classes, and how far the nearest such pixel is from the touchdown."""
+        ys, xs = np.nonzero(remembered)
+        names = ", ".join(_cls_name(int(c)) for c in np.unique(remembered[ys, xs]))
+        d = float(np.sqrt(((xs - touchdown[0]) ** 2 + (ys - touchdown[1]) ** 2).min())) * gsd
+        return (f"also kept off: {names} seen earlier in the window but not in this frame "
+                f"(nearest {d:.1f} m from the touchdown point)")
 
     @staticmethod
     def _rejected_summary(evals: dict[int, RegionEvaluation]) -> str:
