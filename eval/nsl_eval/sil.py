@@ -74,6 +74,8 @@ class SilConfig:
     model_path: str | None = None
     workers: int = 2
     cache_dir: str | None = None  # rendered approaches kept here (see `render`); None renders every time
+    missions_path: str | None = None  # ranker YAML merged over the shipped missions.yaml (RankerConfig.load)
+    pssg: tuple[tuple[str, Any], ...] = ()  # PssgConfig fields to override, (name, value) pairs
 
     def validate(self) -> None:
         unknown = [m for m in self.methods if m not in METHODS]
@@ -95,6 +97,36 @@ class SilConfig:
             raise SilError(f"frames must be >= 1, got {self.frames}")
         if self.workers < 1:
             raise SilError(f"workers must be >= 1, got {self.workers}")
+        self.ranker_config()
+        self.pssg_config()
+
+    def ranker_config(self) -> Any:
+        """The pipeline methods' RankerConfig (None: the shipped one); SilError when the file is bad."""
+        if self.missions_path is None:
+            return None
+        from nsl_ranker import ConfigError, RankerConfig
+
+        try:
+            return RankerConfig.load(self.missions_path)
+        except ConfigError as exc:
+            raise SilError(f"ranker configuration: {exc}") from None
+
+    def pssg_config(self) -> Any:
+        """The pipeline methods' PssgConfig with `pssg` applied (None: the default); SilError naming a bad field."""
+        if not self.pssg:
+            return None
+        import dataclasses
+
+        from nsl_pssg import PssgConfig
+
+        names = {f.name for f in dataclasses.fields(PssgConfig)}
+        unknown = [k for k, _ in self.pssg if k not in names]
+        if unknown:
+            raise SilError(f"unknown PSSG setting {unknown[0]!r}; known: {', '.join(sorted(names))}")
+        try:
+            return dataclasses.replace(PssgConfig(), **dict(self.pssg))
+        except (TypeError, ValueError) as exc:
+            raise SilError(f"PSSG setting: {exc}") from None
 
 
 # ----------------------------------------------------------------------------------- simulator
@@ -301,13 +333,20 @@ class Evaluator:
 
             self.segmenter = Segmenter(cfg.model_path, threads=1)
         self.reasoners = {m: _make_reasoner(m) for m in cfg.methods if m in PIPELINE_METHODS}
+        self.ranker_cfg = cfg.ranker_config()
+        self.pssg_cfg = cfg.pssg_config()
 
     def pipeline(self, method: str, replay: _Replay | None) -> Any:
         """A new pipeline for one run of a pipeline method."""
         from .pipeline import Pipeline
 
+        pssg = None
+        if self.pssg_cfg is not None:
+            from nsl_pssg import PssgBuilder
+
+            pssg = PssgBuilder(self.pssg_cfg)
         return Pipeline(perception=self.cfg.perception, mission=self.cfg.mission, segmenter=replay,
-                        reasoner=self.reasoners[method])
+                        reasoner=self.reasoners[method], ranker_config=self.ranker_cfg, pssg=pssg)
 
     def run(self, index: int, run: int) -> RunRecord:
         cfg = self.cfg
@@ -506,6 +545,8 @@ def build_document(cfg: SilConfig, records: list[RunRecord], model: dict[str, An
         "strength": cfg.strength if cfg.perturb != "none" else 0.0,
         "seed": cfg.seed,
         "mission": cfg.mission,
+        "missions_file": cfg.missions_path,
+        "pssg_settings": dict(cfg.pssg),
         "frames": cfg.frames,
         "size": list(cfg.size),
         "scenario_indices": list(by_index),

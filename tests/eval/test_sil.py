@@ -120,6 +120,13 @@ def test_cli_eval_sil_writes_json_markdown_and_png(tmp_path):
         (["--size", "big"], "HxW"),
         (["--json", "/nonexistent-dir/x.json"], "does not exist"),
         (["--model", "/nonexistent.onnx"], "does not exist"),
+        (["--missions", "/nonexistent.yaml"], "does not exist"),
+        (["--pssg", "tile_area"], "NAME=VALUE"),
+        (["--pssg", "tile_area=100"], "unknown PSSG setting"),
+        (["--pssg", "tile_area_m2=big"], "expected a float"),
+        (["--pssg", "track=maybe"], "expected a bool"),
+        (["--pssg", "priors=1"], "cannot be set from the command line"),
+        (["--pssg", "map_resolution=half"], "map_resolution must be"),
     ],
 )
 def test_cli_eval_sil_user_errors_exit_2_with_a_message(args, match):
@@ -127,6 +134,28 @@ def test_cli_eval_sil_user_errors_exit_2_with_a_message(args, match):
     assert res.exit_code == 2
     assert match in res.output
     assert "Traceback" not in res.output
+
+
+def test_cli_eval_sil_with_a_ranker_file_and_pssg_settings(tmp_path):
+    """The settings reach the pipeline (a 20 m disk fits nowhere in the scene) and the document records them."""
+    cfg = tmp_path / "big_disk.yaml"
+    cfg.write_text("missions:\n  safe:\n    min_clearance_m: 20.0\n")
+    out = tmp_path / "r.json"
+    args = ["eval", "sil", "--indices", "7", "--runs", "1", "--methods", "neurosymland", "--perception", "gt",
+            "--size", "240x320", "--workers", "1", "--no-progress"]
+    res = _nsl(*args, "--json", str(out))
+    assert res.exit_code == 0, res.output
+    plain = json.loads(out.read_text())
+    res = _nsl(*args, "--missions", str(cfg), "--pssg", "map_resolution=frame", "--pssg", "tile_area_m2=150",
+               "--json", str(out))
+    assert res.exit_code == 0, res.output
+    doc = json.loads(out.read_text())
+    assert doc["missions_file"] == str(cfg) and doc["pssg_settings"] == {"map_resolution": "frame", "tile_area_m2": 150.0}
+    assert plain["methods"]["neurosymland"]["land"] == 1 and doc["methods"]["neurosymland"]["land"] == 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("missions:\n  safe:\n    min_clearance_m: -1\n")
+    res = _nsl(*args, "--missions", str(bad))
+    assert res.exit_code == 2 and "ranker configuration" in res.output and "Traceback" not in res.output
 
 
 def test_cli_blame_and_missing_files(tmp_path):

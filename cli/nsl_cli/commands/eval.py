@@ -24,6 +24,10 @@ Strength = Annotated[float, typer.Option("--strength", help="Perturbation streng
 Seed = Annotated[int, typer.Option("--seed", help="Seed of the perturbations")]
 MissionOpt = Annotated[str, typer.Option("--mission", help="Ranker mission for the pipeline methods")]
 Model = Annotated[Path | None, typer.Option("--model", help="Segmenter ONNX model (default: the shipped INT8 one)")]
+Missions = Annotated[Path | None, typer.Option(
+    "--missions", help="Ranker YAML merged over the shipped missions.yaml, for the pipeline methods")]
+PssgSet = Annotated[list[str] | None, typer.Option(
+    "--pssg", help="PSSG setting NAME=VALUE for the pipeline methods (repeatable), e.g. tile_area_m2=150")]
 Workers = Annotated[int, typer.Option("--workers", help="Processes, one scenario run at a time each")]
 JsonOut = Annotated[Path | None, typer.Option("--json", help="Write the result document here")]
 MdOut = Annotated[Path | None, typer.Option("--md", help="Write the Markdown tables here")]
@@ -47,13 +51,52 @@ def _check_out(*paths: Path | None) -> None:
             raise fail(f"cannot write {p}")
 
 
+def _pssg_settings(items: list[str] | None) -> tuple[tuple[str, object], ...]:
+    """`NAME=VALUE` strings -> (name, value) with VALUE typed like the PssgConfig field's default."""
+    import dataclasses
+
+    from nsl_pssg import PssgConfig
+
+    defaults = {f.name: getattr(PssgConfig(), f.name) for f in dataclasses.fields(PssgConfig)}
+    out = []
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        if not sep or not name:
+            raise fail(f"--pssg must be NAME=VALUE, got {item!r}")
+        if name not in defaults:
+            raise fail(f"--pssg {name}: unknown PSSG setting; known: {', '.join(sorted(defaults))}")
+        default = defaults[name]
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false"):
+                    raise ValueError("expected true or false")
+                value: object = text.lower() == "true"
+            elif isinstance(default, int):
+                value = int(text)
+            elif isinstance(default, float):
+                value = float(text)
+            elif isinstance(default, str):
+                value = text
+            else:
+                raise fail(f"--pssg {name}: a {type(default).__name__} setting cannot be set from the command line")
+        except ValueError as exc:
+            raise fail(f"--pssg {name}={text}: expected a {type(default).__name__} ({exc})") from None
+        out.append((name, value))
+    return tuple(out)
+
+
 def _config(suite: str, methods: str, scenarios: int | None, indices: str | None, runs: int, perception: str,
             perturb: str, strength: float, seed: int, mission: str, model: Path | None, workers: int,
-            size: str = "480x640", cache: Path | None = None):
+            size: str = "480x640", cache: Path | None = None, missions: Path | None = None,
+            pssg: list[str] | None = None):
     from nsl_eval.sil import SilConfig, SilError, scenario_indices
 
     if model is not None and not model.is_file():
         raise fail(f"segmenter model {model} does not exist")
+    if missions is not None and not missions.is_file():
+        raise fail(f"--missions {missions} does not exist")
+    pssg_settings = _pssg_settings(pssg)
     try:
         idx = None
         if indices:
@@ -65,7 +108,8 @@ def _config(suite: str, methods: str, scenarios: int | None, indices: str | None
         cfg = SilConfig(suite=suite, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                         scenarios=chosen, runs=runs, perception=perception, perturb=perturb, strength=strength,
                         seed=seed, mission=mission, model_path=str(model) if model else None, workers=workers,
-                        size=_size(size), cache_dir=str(cache) if cache else None)
+                        size=_size(size), cache_dir=str(cache) if cache else None,
+                        missions_path=str(missions) if missions else None, pssg=pssg_settings)
         cfg.validate()
     except SilError as exc:
         raise fail(str(exc)) from None
@@ -97,12 +141,13 @@ def register(app: typer.Typer) -> None:
     def sil(suite: Suite = "sil", methods: Methods = "neurosymland,detfol,safe-mask,flow", scenarios: Scenarios = None,
             indices: Indices = None, runs: Runs = 5, perception: Perception = "model", perturb: Perturb = "none",
             strength: Strength = 1.0, seed: Seed = 0, mission: MissionOpt = "safe", model: Model = None,
-            workers: Workers = 2, size: Size = "480x640", cache: Cache = None, json_out: JsonOut = None, md_out: MdOut = None,
+            workers: Workers = 2, size: Size = "480x640", cache: Cache = None, missions: Missions = None,
+            pssg: PssgSet = None, json_out: JsonOut = None, md_out: MdOut = None,
             png_out: PngOut = None, no_progress: NoProgress = False) -> None:
         """Every method on every scenario x run of a suite: Safe / Land, Succ, MOD median and P20 (px)."""
         _check_out(json_out, md_out, png_out)
         cfg = _config(suite, methods, scenarios, indices, runs, perception, perturb, strength, seed, mission, model, workers,
-                      size, cache)
+                      size, cache, missions, pssg)
         from nsl_eval.sil import evaluate
 
         doc = evaluate(cfg, progress=not no_progress)
@@ -113,7 +158,7 @@ def register(app: typer.Typer) -> None:
               suite: Suite = "sil", methods: Methods = "neurosymland,detfol,safe-mask,flow", scenarios: Scenarios = None,
               indices: Indices = None, runs: Runs = 5, perception: Perception = "model", strength: Strength = 1.0,
               seed: Seed = 0, mission: MissionOpt = "safe", model: Model = None, workers: Workers = 2,
-              size: Size = "480x640", cache: Cache = None,
+              size: Size = "480x640", cache: Cache = None, missions: Missions = None, pssg: PssgSet = None,
               clean: Annotated[Path | None, typer.Option("--clean", help="Reuse this result JSON as the unperturbed column")] = None,
               json_out: JsonOut = None, md_out: MdOut = None, png_out: PngOut = None, no_progress: NoProgress = False) -> None:
         """Succ per method without and under each perturbation of the rendered RGB."""
@@ -127,7 +172,7 @@ def register(app: typer.Typer) -> None:
         if bad:
             raise fail(f"unknown perturbation {bad[0]!r}; known: {', '.join(PERTURBATIONS[1:])}")
         base = _config(suite, methods, scenarios, indices, runs, perception, "none", strength, seed, mission, model, workers,
-                       size, cache)
+                       size, cache, missions, pssg)
         docs: dict[str, dict] = {}
         if clean is not None:
             try:
@@ -137,10 +182,11 @@ def register(app: typer.Typer) -> None:
             same = (d.get("perturb") == "none" and d.get("scenario_indices") == list(base.scenarios)
                     and d.get("runs") == runs and d.get("perception") == perception
                     and d.get("size") == list(base.size) and d.get("seed") == seed
-                    and list(d.get("methods", {})) == list(base.methods))
+                    and list(d.get("methods", {})) == list(base.methods)
+                    and d.get("missions_file") == base.missions_path and d.get("pssg_settings", {}) == dict(base.pssg))
             if not same:
                 raise fail(f"--clean {clean} is not an unperturbed run of the same scenarios, runs, perception, size, "
-                           "seed and methods")
+                           "seed, methods, --missions and --pssg")
             docs["none"] = d
         else:
             docs["none"] = evaluate(base, progress=not no_progress)
