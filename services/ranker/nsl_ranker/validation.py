@@ -60,14 +60,14 @@ class FrameObs:
     regions with discharged proofs. The gate reads the columns; reasons read single regions.
     """
 
-    __slots__ = ("frame_id", "stamp_ns", "altitude_m", "ids", "cls", "hazard", "safe", "landable", "hazard_raw",
-                 "area_m2", "gx", "gy", "clipped", "sources", "discharged", "_row", "_cache")
+    COLUMNS = ("ids", "cls", "hazard", "safe", "landable", "hazard_raw", "area_m2", "gx", "gy", "clipped")
+    __slots__ = ("frame_id", "stamp_ns", "altitude_m", *COLUMNS, "sources", "discharged", "_row", "_cache")
 
     def __init__(self, frame_id: int, stamp_ns: int, altitude_m: float, columns: dict[str, np.ndarray],
                  sources: dict[int, tuple[HazardSource, ...]] | None = None,
                  discharged: dict[int, tuple[str, ...]] | None = None) -> None:
         self.frame_id, self.stamp_ns, self.altitude_m = frame_id, stamp_ns, altitude_m
-        for name in ("ids", "cls", "hazard", "safe", "landable", "hazard_raw", "area_m2", "gx", "gy", "clipped"):
+        for name in self.COLUMNS:
             setattr(self, name, columns[name])
         self.sources = sources or {}
         self.discharged = discharged or {}
@@ -193,6 +193,40 @@ def observe(assessment: Assessment, hazard_cfg: HazardConfig | None = None) -> F
     return FrameObs(assessment.frame_id, assessment.stamp_ns, altitude, columns, sources, discharged)
 
 
+@dataclass
+class _WorstJitter:
+    """Per region of the newest frame, the worst jitter found so far (arrays over its regions).
+
+    kind 0: centroid shift (value in m), 1: area change (value a fraction); ta, tb: window
+    indices of the pair; allowed: the allowance the value exceeded; ratio = value / allowed.
+    """
+
+    ratio: np.ndarray
+    kind: np.ndarray
+    ta: np.ndarray
+    tb: np.ndarray
+    value: np.ndarray
+    allowed: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int) -> _WorstJitter:
+        z = np.zeros(n, np.int64)
+        return cls(np.full(n, -np.inf), z.copy(), z.copy(), z.copy(), np.zeros(n), np.zeros(n))
+
+    @property
+    def failed(self) -> np.ndarray:
+        return self.ratio > -np.inf
+
+    def offer(self, j: np.ndarray, hit: np.ndarray, ratio: np.ndarray, kind: int, ta: np.ndarray, tb: int,
+              value: np.ndarray, allowed: np.ndarray) -> None:
+        """Keep pair (ta, tb) for regions j where it failed (`hit`) and beats the worst so far."""
+        up = hit & (ratio > self.ratio[j])
+        if up.any():
+            jj = j[up]
+            self.ratio[jj], self.kind[jj], self.ta[jj], self.tb[jj] = ratio[up], kind, ta[up], tb
+            self.value[jj], self.allowed[jj] = value[up], allowed[up]
+
+
 class Window:
     """The last T frames' observations; restarts when the capture stamps jump by more than `max_gap_s`."""
 
@@ -248,7 +282,8 @@ class Window:
     def gate_all(self, mission: MissionConfig) -> dict[int, GateResult]:
         """I_T(v) for every region of the newest frame (its order), with every reason each fails.
 
-        The tests run over the window as (T, N) columns; only failing regions get Python work (texts).
+        The checks run over the window as (T, N) columns; only failing regions get Python work (texts).
+        `gate` for a single region computes them all too: call this once per frame.
         """
         frames = list(self.frames)
         if not frames:
@@ -286,7 +321,8 @@ class Window:
         need = math.ceil(self.cfg.min_presence * t_len - 1e-9)
         unvalidated = seen < need
         jit = self._jitter_all(frames, present, cols, clipped)
-        fails = no_verdict | (n_bad > 0) | not_landable | not_safe | unvalidated | jit[0]
+        jitter_failed = jit.failed
+        fails = no_verdict | (n_bad > 0) | not_landable | not_safe | unvalidated | jitter_failed
 
         out: dict[int, GateResult] = {}
         max_l, mean_l, seen_l = max_hazard.tolist(), mean_safe.tolist(), seen.tolist()
@@ -295,7 +331,7 @@ class Window:
         # Python lists for the text loop (numpy scalars are slow one by one).
         hz_t, raw_t, bad_t = hz.T.tolist(), cols["hazard_raw"].T.tolist(), bad.T.tolist()
         nb_l, nl_l, ns_l, uv_l, jf_l = n_bad.tolist(), not_landable.tolist(), not_safe.tolist(), \
-            unvalidated.tolist(), jit[0].tolist()
+            unvalidated.tolist(), jitter_failed.tolist()
         land_l, safe_l, cls_l = cur.landable.tolist(), cur.safe.tolist(), cur.cls.tolist()
         fids = [f.frame_id for f in frames]
         ids_l = ids.tolist()
@@ -346,19 +382,15 @@ class Window:
         )
 
     def _jitter_all(self, frames: list[FrameObs], present: np.ndarray, cols: dict[str, np.ndarray],
-                    clipped: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Per region the worst jitter over consecutive appearances: (failed, kind, t_a, t_b, value, allowed).
+                    clipped: np.ndarray) -> _WorstJitter:
+        """Per region the worst jitter over consecutive appearances.
 
-        kind 0: centroid shift (value m), 1: area change (value fraction). Ratios to the allowance
-        decide the worst; among equal ratios the earliest pair (and the shift before the area) wins.
+        Ratios to the allowance decide the worst; among equal ratios the earliest pair (and the
+        shift before the area) wins.
         """
         cfg = self.jitter_cfg
         t_len, n = present.shape
-        worst = np.full(n, -np.inf)
-        kind = np.zeros(n, np.int64)
-        ta, tb = np.zeros(n, np.int64), np.zeros(n, np.int64)
-        value, allowed_out = np.zeros(n), np.zeros(n)
-        failed = np.zeros(n, bool)
+        worst = _WorstJitter.empty(n)
         last = np.full(n, -1, np.int64)
         gx, gy, area = cols["gx"], cols["gy"], cols["area_m2"]
         cols_idx = np.arange(n)
@@ -383,38 +415,24 @@ class Window:
                     allowed = np.maximum(cfg.min_shift_m, cfg.centroid_frac * d_eq
                                          + cfg.centroid_alt_frac * frames[t].altitude_m)
                     with np.errstate(divide="ignore", invalid="ignore"):
-                        hit = shift > allowed
-                        ratio = shift / allowed
-                        up = hit & (ratio > worst[j])
-                        self._record(up, j, ratio, 0, a, t, shift, allowed, worst, kind, ta, tb, value, allowed_out, failed)
+                        worst.offer(j, shift > allowed, shift / allowed, 0, a, t, shift, allowed)
                         big = np.maximum(aa, ab)
                         change = np.where(big > 0, np.abs(aa - ab) / np.where(big > 0, big, 1.0), 0.0)
-                        hit = change > cfg.area_frac
                         ratio = change / cfg.area_frac if cfg.area_frac > 0 else np.full(j.size, math.inf)
-                        up = hit & (ratio > worst[j])
-                        self._record(up, j, ratio, 1, a, t, change, np.full(j.size, cfg.area_frac), worst, kind, ta,
-                                     tb, value, allowed_out, failed)
+                        worst.offer(j, change > cfg.area_frac, ratio, 1, a, t, change, np.full(j.size, cfg.area_frac))
             last[now] = t
-        return failed, kind, ta, tb, value, allowed_out
+        return worst
 
     @staticmethod
-    def _record(up, j, ratio, k, a, t, val, allowed, worst, kind, ta, tb, value, allowed_out, failed) -> None:
-        if not up.any():
-            return
-        jj = j[up]
-        worst[jj], kind[jj], ta[jj], tb[jj] = ratio[up], k, a[up], t
-        value[jj], allowed_out[jj], failed[jj] = val[up], allowed[up], True
-
-    @staticmethod
-    def _jitter_text(frames: list[FrameObs], jit: tuple[np.ndarray, ...], j: int, cols: dict[str, np.ndarray],
+    def _jitter_text(frames: list[FrameObs], jit: _WorstJitter, j: int, cols: dict[str, np.ndarray],
                      label: str) -> Failure:
-        _, kind, ta, tb, value, allowed = jit
-        fa, fb = frames[int(ta[j])], frames[int(tb[j])]
-        if kind[j] == 0:
-            text = (f"{label}: centroid moved {value[j]:.1f} m between frames {fa.frame_id} and {fb.frame_id}"
-                    f" (allowed {allowed[j]:.1f} m)")
+        ta, tb = int(jit.ta[j]), int(jit.tb[j])
+        fa, fb = frames[ta], frames[tb]
+        if jit.kind[j] == 0:
+            text = (f"{label}: centroid moved {jit.value[j]:.1f} m between frames {fa.frame_id} and {fb.frame_id}"
+                    f" (allowed {jit.allowed[j]:.1f} m)")
         else:
-            a_m2, b_m2 = cols["area_m2"][int(ta[j]), j], cols["area_m2"][int(tb[j]), j]
-            text = (f"{label}: area changed {value[j]:.0%} between frames {fa.frame_id} and {fb.frame_id}"
-                    f" ({a_m2:.0f} -> {b_m2:.0f} m2, allowed {allowed[j]:.0%})")
+            a_m2, b_m2 = cols["area_m2"][ta, j], cols["area_m2"][tb, j]
+            text = (f"{label}: area changed {jit.value[j]:.0%} between frames {fa.frame_id} and {fb.frame_id}"
+                    f" ({a_m2:.0f} -> {b_m2:.0f} m2, allowed {jit.allowed[j]:.0%})")
         return Failure("jitter", text)
