@@ -27,6 +27,7 @@ __all__ = [
     "ground_offset",
     "Clearance",
     "region_clearance",
+    "crop_clearance",
     "disk_mask",
 ]
 
@@ -223,6 +224,20 @@ def region_clearance(
     mask = region_map[y0:y1, x0:x1] == value
     if blocked is not None:
         mask &= ~blocked[y0:y1, x0:x1]
+    return crop_clearance(mask, (x0, y0, x1, y1), (h, w), border_is_boundary=border_is_boundary, bias_px=bias_px)
+
+
+def crop_clearance(mask: np.ndarray, box: tuple[int, int, int, int], shape: tuple[int, int], *,
+                   border_is_boundary: bool = True, bias_px: float = 0.0) -> Clearance:
+    """Distance (px) from each pixel of bool `mask` to the nearest pixel outside it.
+
+    mask: the crop `box` = (x0, y0, x1, y1) of a (h, w) = `shape` map; every pixel of the map
+    outside the crop counts as outside only through the crop's own border ring (the caller
+    grows the box by 1 px). The image edge is a boundary when `border_is_boundary`; `bias_px`
+    (see `cell_bias_px`) is taken off inside the mask.
+    """
+    x0, y0, x1, y1 = box
+    h, w = shape
     # Pixels outside the image count as "far" for OpenCV; pad with zeros where the edge is a boundary.
     pad = (int(y0 == 0), int(y1 == h), int(x0 == 0), int(x1 == w)) if border_is_boundary else (0, 0, 0, 0)
     src = cv2.copyMakeBorder(mask.astype(np.uint8), *pad, cv2.BORDER_CONSTANT, value=0)

@@ -34,6 +34,7 @@ from .geometry import (
     Clearance,
     bearing,
     cell_bias_px,
+    crop_clearance,
     disk_mask,
     ground_offset,
     map_boxes,
@@ -340,16 +341,8 @@ class Ranker:
         passable = lut[rmap[y0:y1, x0:x1]]
         if keep_off is not None:
             passable &= ~keep_off[y0:y1, x0:x1]
-        # Pixels outside the image count as "far" for OpenCV; pad with zeros where the edge is a boundary.
-        edge = self.config.border_is_boundary
-        pad = (int(edge and y0 == 0), int(edge and y1 == h), int(edge and x0 == 0), int(edge and x1 == w))
-        src = cv2.copyMakeBorder(passable.astype(np.uint8), *pad, cv2.BORDER_CONSTANT, value=0)
-        dist = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_5)
-        dist = dist[pad[0]:dist.shape[0] - pad[1], pad[2]:dist.shape[1] - pad[3]]
-        np.minimum(dist, float(math.hypot(h, w)), out=dist)
-        if self._bias:
-            np.subtract(dist, np.float32(self._bias), out=dist, where=dist > 0)
-        return Clearance(dist, x0, y0)
+        return crop_clearance(passable, (x0, y0, x1, y1), (h, w), border_is_boundary=self.config.border_is_boundary,
+                              bias_px=self._bias)
 
     def _remembered_hazards(self, rmap: np.ndarray, graph, nadir: tuple[float, float], gsd: float,
                             frame_id: int) -> np.ndarray | None:
