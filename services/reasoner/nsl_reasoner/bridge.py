@@ -167,16 +167,27 @@ def grouped_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: 
     pct_l = bucket("landable_pct") if info.has_landable_pct else None
     class_l = [(cid, name, bucket(name), name in info.negated) for cid, name in info.classes]
     attr_l = [(name, bucket(name), name in info.negated) for name in info.attributes]
-    landable_ids = _LANDABLE_IDS
     c = accelerator()
     if c is not None:
-        # the same loops in the C accelerator, appending the same tuples to the same buckets
+        # the same loop in the C accelerator, appending the same tuples to the same buckets
         c.grouped_facts(graph.regions, deterministic, floor, threshold, region_l, area_l, pct_l, class_l, attr_l,
-                        info.negated, UNKNOWN_ATTRIBUTE_PROB, landable_ids, sum, round, math.floor)
-        _relation_facts(graph.relations, {r: bucket(r) for r in info.relations}, deterministic, floor, threshold,
-                        info.negated)
-        return out
-    for reg in graph.regions:
+                        info.negated, UNKNOWN_ATTRIBUTE_PROB, _LANDABLE_IDS, sum, round, math.floor)
+    else:
+        _region_facts(graph.regions, deterministic, floor, threshold, region_l, area_l, pct_l, class_l, attr_l)
+    _relation_facts(graph.relations, {r: bucket(r) for r in info.relations}, deterministic, floor, threshold,
+                    info.negated)
+    return out
+
+
+def _region_facts(regions: list, deterministic: bool, floor: float, threshold: float, region_l: list | None,
+                  area_l: list | None, pct_l: list | None, class_l: list, attr_l: list) -> None:
+    """The per-region facts (region, area, landable share, classes, attributes) into their buckets.
+
+    class_l: [(class id, name, bucket, negated)]; attr_l: [(name, bucket, negated)]. The C
+    accelerator's `grouped_facts` is this loop.
+    """
+    landable_ids = _LANDABLE_IDS
+    for reg in regions:
         rid = int(reg.id)
         post = reg.posterior
         if region_l is not None:
@@ -204,9 +215,6 @@ def grouped_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: 
                     lst.append((name, key, None, None))
             elif p >= floor or neg:
                 lst.append((name, key, p, None))
-    _relation_facts(graph.relations, {r: bucket(r) for r in info.relations}, deterministic, floor, threshold,
-                    info.negated)
-    return out
 
 
 def _relation_facts(table: RelationTable, rel_lists: dict[str, list], deterministic: bool, floor: float,
