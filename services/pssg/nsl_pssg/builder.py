@@ -20,10 +20,11 @@ resolution) and reported in frame px.
 Output: `PssgGraph` with one `Region` per region (id = track id, stable across the frames given to
 the same builder; cls = the region's class in `labels`; posterior = mean posterior over its cells,
 boundary-straddling cells down-weighted; area_m2, centroid_px, bbox_px in frame px; attributes of
-vocab.ATTRIBUTES; descriptors below) and its relations between region ids (vocab.RELATIONS) as a `RelationTable` (columns).
-`region_map` is uint16: 0 = no region, k = regions[k - 1] (an index into the message's list,
-NOT a track id), on the work grid (H/s, W/s) when s divides the frame (`map_resolution`), else (H, W). `build_ms` is the wall time of the call. After a build, `builder.timings` holds
-the ms per stage and `builder.last` the arrays behind the message (FrameResult).
+vocab.ATTRIBUTES; descriptors below) and its relations between region ids (vocab.RELATIONS) as a
+`RelationTable` (columns). `region_map` is uint16: 0 = no region, k = regions[k - 1] (an index into
+the message's list, NOT a track id), on the work grid (H/s, W/s) when s divides the frame
+(`map_resolution`), else (H, W). `build_ms` is the wall time of the call. After a build,
+`builder.timings` holds the ms per stage and `builder.last` the arrays behind the message (FrameResult).
 
 An empty class map (0 rows or columns) raises ValueError: there is no frame to describe (as do
 class ids outside the taxonomy, posteriors without NUM_CLASSES channels, a GSD that is not
