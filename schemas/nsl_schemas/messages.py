@@ -137,6 +137,9 @@ class SegmenterLabels(Message):
     attitude: Attitude | None = None
     inference_ms: float = 0.0
     model: str = ""
+    # (h, w) float16/float32 P(not flat) in [0, 1] on the posteriors' grid: slope > 10 deg or a step
+    # > 0.1 m near the pixel (nsl_sim.relief.not_flat_mask is its definition); None = no relief cue.
+    relief: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         _require_array(self.labels, "labels", 2, ("u1",))
@@ -146,6 +149,12 @@ class SegmenterLabels(Message):
         _require_array(self.posteriors, "posteriors", 3, ("f2", "f4"))
         _require(self.posteriors.shape[0] == NUM_CLASSES,
                  f"posteriors must have {NUM_CLASSES} channels, got {self.posteriors.shape[0]}")
+        if self.relief is not None:
+            _require_array(self.relief, "relief", 2, ("f2", "f4"))
+            _require(self.relief.shape == self.posteriors.shape[1:],
+                     f"relief shape {self.relief.shape} differs from the posteriors' grid {self.posteriors.shape[1:]}")
+            _require(bool(np.all((self.relief >= 0) & (self.relief <= 1))),
+                     "relief must hold probabilities in [0, 1] (no NaN)")
 
 
 @dataclass(kw_only=True)
