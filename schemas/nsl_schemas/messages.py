@@ -378,6 +378,8 @@ class GatewayStatus(Message):
     link: str = ""
     targets_sent: int = 0
     last_proposal_frame: int | None = None
+    rejected: dict[str, int] = field(default_factory=dict)  # proposals refused since start, by reason
+    last_rejected: str = ""  # what the last refused proposal was refused for
 
 
 @register
