@@ -1,16 +1,15 @@
-"""NeuroSymLand reasoner: a Scallop-language engine with proof provenance, plus the landing rule set.
+"""A Scallop-language engine with proof provenance (no NeuroSymLand imports: usable on its own).
 
 Main entry points (all pure, no I/O):
 - `compile_program(source, facts=(), types=None) -> CompiledProgram`
 - `run(program, provenance="topkproofs", k=3) -> Result` / `run_source(source, ...)`
 - `Result.relation(name) -> list[DerivedTuple]`, `.text()` (scli format), `.to_json()`
-- `ScallopContext`: scallopy-compatible API (`nsl_reasoner.context`)
-- `nsl_reasoner.bridge.assess(graph, ...)`: PSSG -> Assessment with the shipped landing rules
+- `ScallopContext`: scallopy-compatible API (`nsl_engine.context`)
 """
 
 from __future__ import annotations
 
-from .engine import (
+from .api import (
     DerivedTuple,
     Fact,
     FactRef,

@@ -1,5 +1,5 @@
 /*
- * Optional C accelerator for the topkproofs provenance (nsl_reasoner.provenance).
+ * Optional C accelerator for the topkproofs provenance (nsl_engine.provenance).
  *
  * It works on the Python representation: a tag is a tuple of clauses, a clause is
  * (prob: float, pos, neg, groups, chain) with pos / neg / groups sets of ints (frozensets from the
@@ -397,7 +397,7 @@ static PyMethodDef ids_methods[] = {
 
 static PyTypeObject IdSetType = {
     PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "nsl_reasoner._topk.ids",
+    .tp_name = "nsl_engine._topk.ids",
     .tp_basicsize = offsetof(IdSet, ids),
     .tp_itemsize = sizeof(Py_ssize_t),
     .tp_repr = ids_repr,
@@ -1393,7 +1393,7 @@ static void deferred_dealloc(Deferred *d) {
 
 static PyTypeObject DeferredType = {
     PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "nsl_reasoner._topk.Deferred",
+    .tp_name = "nsl_engine._topk.Deferred",
     .tp_basicsize = sizeof(Deferred),
     .tp_dealloc = (destructor)deferred_dealloc,
     .tp_flags = Py_TPFLAGS_DEFAULT,

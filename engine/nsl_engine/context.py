@@ -19,8 +19,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 
 from . import ast as A
+from .api import Fact, Result, compile_program, run
 from .compiler import KNOWN_TYPES, normalize_type
-from .engine import Fact, Result, compile_program, run
 from .errors import ReasonerError
 from .parser import parse, parse_rule
 from .provenance import PROVENANCES

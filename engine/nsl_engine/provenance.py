@@ -456,7 +456,7 @@ class TopKProofsProvenance(Provenance):
         if accelerated is None:
             accelerated = accelerator() is not None
         if accelerated and _topk is None:
-            raise RuntimeError("the C accelerator nsl_reasoner._topk is not built")
+            raise RuntimeError("the C accelerator nsl_engine._topk is not built")
         self.accelerated = bool(accelerated)
         if self.accelerated:
             # same operations, same results; the Python methods below stay the reference

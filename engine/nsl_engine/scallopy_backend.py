@@ -8,7 +8,7 @@ proofs, so `nsl reason` prints either backend the same way.
 from __future__ import annotations
 
 from . import ast as A
-from .engine import format_prob, format_tuple
+from .api import format_prob, format_tuple
 from .errors import ReasonerError
 from .parser import parse
 

@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError:
         pass
     try:
-        from nsl_reasoner.provenance import TopKProofsProvenance
+        from nsl_engine.provenance import TopKProofsProvenance
 
         accel = TopKProofsProvenance(1).accelerated
     except Exception:

@@ -13,7 +13,7 @@ import random
 from pathlib import Path
 
 import pytest
-from nsl_reasoner import provenance as P
+from nsl_engine import provenance as P
 
 pytestmark = pytest.mark.skipif(P._topk is None, reason="C accelerator not built")
 
@@ -69,7 +69,7 @@ def test_c_and_python_agree(k, seed):
 
 
 def test_conformance_vectors_with_the_accelerator(monkeypatch):
-    from nsl_reasoner import run_source
+    from nsl_engine import run_source
 
     monkeypatch.delenv("NSL_REASONER_PURE", raising=False)
     for scl in sorted(VECTORS.glob("*.scl"))[:12]:
@@ -147,7 +147,7 @@ def test_graph_facts_same_with_and_without_the_accelerator(monkeypatch, determin
 
 def test_relation_index_same_in_c_and_python():
     """runtime._Final.index in C builds the same dict (same keys, same items, same order) as the Python loop."""
-    from nsl_reasoner.runtime import _Final
+    from nsl_engine.runtime import _Final
 
     rng = random.Random(3)
     data = {(rng.randrange(5), rng.choice(["a", "b"]), rng.randrange(3)): rng.random() for _ in range(60)}
@@ -216,7 +216,7 @@ query t
 
 
 def _deferred_facts(seed: int) -> list:
-    from nsl_reasoner import Fact
+    from nsl_engine import Fact
 
     rng = random.Random(seed)
     vals = [0.5, 0.25, 0.9, 0.1, 0.75]
@@ -237,7 +237,7 @@ def test_deferred_products_same_relations_as_python(monkeypatch, k, seed):
     """Every relation of the run, C vs pure Python: the same tuples in the same order (so empty
     products were not emitted), equal tags of the same type (Certain or not), bit-identical clause
     probabilities, also with only some rules (or none) tracked."""
-    from nsl_reasoner import compile_program, run
+    from nsl_engine import compile_program, run
 
     prog = compile_program(_DEFERRED_RULES)
     facts = _deferred_facts(seed)
@@ -260,7 +260,7 @@ def test_deferred_products_same_relations_as_python(monkeypatch, k, seed):
 
 def test_deferred_rules_cover_the_special_cases():
     """The rule set above really produces what the test is meant to cover (checked on the pure path)."""
-    from nsl_reasoner import compile_program, run
+    from nsl_engine import compile_program, run
 
     prog = compile_program(_DEFERRED_RULES)
     seen = set()

@@ -12,7 +12,7 @@ import pickle
 import random
 
 import pytest
-from nsl_reasoner import provenance as P
+from nsl_engine import provenance as P
 
 pytestmark = pytest.mark.skipif(P._topk is None, reason="C accelerator not built")
 

@@ -6,7 +6,7 @@ Skipped when the extension is not built (the pure-Python runtime is then the onl
 from __future__ import annotations
 
 import pytest
-from nsl_reasoner import provenance as P
+from nsl_engine import provenance as P
 
 pytestmark = pytest.mark.skipif(P._topk is None, reason="C accelerator not built")
 
@@ -40,7 +40,7 @@ def test_ingest_relation_is_dict_of_pairs_unless_a_tuple_repeats(rows):
 
 
 def test_repeated_facts_same_relations_with_and_without_the_accelerator(monkeypatch):
-    from nsl_reasoner import Fact, compile_program, run
+    from nsl_engine import Fact, compile_program, run
 
     src = """
     type a(x: i32), b(x: i32)
@@ -92,8 +92,8 @@ def test_comparisons_in_c_rules_same_relations_as_python(monkeypatch, k):
     generated Python gives."""
     import random
 
-    from nsl_reasoner import Fact, compile_program, run
-    from nsl_reasoner.runtime import executable
+    from nsl_engine import Fact, compile_program, run
+    from nsl_engine.runtime import executable
 
     prog = compile_program(_CMP_RULES)
     plans = [p for ps in executable(prog).plans for p in ps]
@@ -133,7 +133,7 @@ def test_verdicts_same_with_and_without_the_accelerator(monkeypatch, rules):
     than 60 proofs (its probability from the Python count) and, for a non-unary hazard relation, the
     Python loop; the same verdicts bit for bit as the pure-Python path."""
     import numpy as np
-    from nsl_reasoner import compile_program
+    from nsl_engine import compile_program
     from nsl_reasoner.bridge import Reasoner
     from nsl_reasoner.synthetic import synthetic_graph
     from nsl_schemas.messages import Relation, RelationTable

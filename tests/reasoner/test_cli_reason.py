@@ -93,7 +93,7 @@ def test_bad_arguments_fail_cleanly(runner, tmp_path, args, needle):
 
 
 def test_scallopy_backend_absent_or_equal(runner):
-    from nsl_reasoner.scallopy_backend import available
+    from nsl_engine.scallopy_backend import available
 
     res = runner.invoke(app, ["reason", str(VECTORS / "v1_003.scl"), "--backend", "scallopy", "-p", "unit"])
     if not available():

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 
 import pytest
-from nsl_reasoner import run_source
+from nsl_engine import run_source
 
 VECTORS = Path(__file__).resolve().parent / "vectors"
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "scallop-vectors"

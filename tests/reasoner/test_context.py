@@ -6,8 +6,8 @@ import json
 from pathlib import Path
 
 import pytest
-from nsl_reasoner import ReasonerError, ScallopContext, run_source
-from nsl_reasoner.scallopy_backend import available, run_scallopy
+from nsl_engine import ReasonerError, ScallopContext, run_source
+from nsl_engine.scallopy_backend import available, run_scallopy
 
 VECTORS = Path(__file__).resolve().parent / "vectors"
 PATH_RULE = "path(a, c) = edge(a, c) or (path(a, b) and edge(b, c))"

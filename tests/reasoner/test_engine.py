@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from nsl_reasoner import (
+from nsl_engine import (
     IterationLimitError,
     ReasonerError,
     ScallopSyntaxError,
@@ -18,7 +18,7 @@ from nsl_reasoner import (
     run,
     run_source,
 )
-from nsl_reasoner.provenance import wmc
+from nsl_engine.provenance import wmc
 
 
 def probs(src: str, rel: str, provenance: str = "topkproofs", k: int = 3) -> dict:
@@ -184,7 +184,7 @@ def test_negated_facts_in_proofs():
 
 
 def test_compiled_program_runs_with_run_time_facts():
-    from nsl_reasoner import Fact
+    from nsl_engine import Fact
 
     prog = compile_program("type a(x: i32)  rel b(x) = a(x)  query b")
     res = run(prog, "minmaxprob", facts=[Fact("a", (3,), 0.4)])

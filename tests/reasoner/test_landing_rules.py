@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from nsl_reasoner import ReasonerError, compile_program, run
+from nsl_engine import ReasonerError, compile_program, run
 from nsl_reasoner.bridge import BridgeConfig, Reasoner, assess, graph_facts, load_rules
 from nsl_reasoner.synthetic import synthetic_graph
 from nsl_schemas import decode, encode

@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
-from nsl_reasoner.workbench.fixtures import fixture_graph
-from nsl_reasoner.workbench.record import AssessmentRecorder, read_jsonl
-from nsl_reasoner.workbench.stats import RuleStats, parse_proof_line
+from nsl_rulebench.fixtures import fixture_graph
+from nsl_rulebench.record import AssessmentRecorder, read_jsonl
+from nsl_rulebench.stats import RuleStats, parse_proof_line
 from nsl_schemas.messages import Assessment, Fact, Proof, RegionVerdict
 
 from .conftest import invoke
@@ -127,7 +127,7 @@ def test_live_stats_over_zenoh(tmp_path):
     import time
 
     import zenoh
-    from nsl_reasoner.workbench.live import collect_live
+    from nsl_rulebench.live import collect_live
     from nsl_runtime import ZenohOptions, zenoh_config
     from nsl_schemas import Keys, encode
 

@@ -132,7 +132,7 @@ class _Worker:
     """Per-process state: both rule sets compiled once, the segmenter loaded once."""
 
     def __init__(self, cfg: EvalConfig) -> None:
-        from ..bridge import Reasoner
+        from nsl_reasoner.bridge import Reasoner
 
         self.cfg = cfg
         self.sil = _sil_config(cfg)
@@ -407,10 +407,9 @@ def _iter_results(cfg: EvalConfig, tasks: list[tuple[int, int]]) -> Iterator[_Ru
 
 
 def _validate(cfg: EvalConfig) -> tuple[int, ...]:
+    from nsl_engine.errors import ReasonerError
     from nsl_eval.sil import SilError, scenario_indices
-
-    from ..bridge import Reasoner
-    from ..errors import ReasonerError
+    from nsl_reasoner.bridge import Reasoner
 
     if cfg.perception not in ("gt", "model"):
         raise EvalError(f"--perception must be gt or model, got {cfg.perception!r}")
@@ -447,8 +446,8 @@ def evaluate_rules(cfg: EvalConfig, *, progress: bool | Callable[[int, int], Non
     JSON line of the recording (needs `cfg.record`), in (scenario, run, role, frame) order.
     """
     from nsl_eval.metrics import majority, summarize
+    from nsl_reasoner.bridge import load_rules
 
-    from ..bridge import load_rules
     from .lint import check_source, hazard_rule_names
 
     indices = _validate(cfg)

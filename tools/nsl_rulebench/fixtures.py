@@ -373,9 +373,9 @@ def run_fixtures(paths: list[Path], rules: str | Path | None = None, *, program=
     Returns the case results and, per fixture file that could not be run, an error line
     (`FixtureError`, or a reasoner error such as a rule set without `hazard`).
     """
-    from ..bridge import Reasoner, load_rules
-    from ..engine import compile_program
-    from ..errors import ReasonerError
+    from nsl_engine.api import compile_program
+    from nsl_engine.errors import ReasonerError
+    from nsl_reasoner.bridge import Reasoner, load_rules
 
     if program is None:
         text, ident = load_rules(rules)

@@ -5,7 +5,7 @@
     print(report.format())   # candidate.scl:12:40: error[unknown-predicate]: ...
 
 Errors (the file cannot be deployed):
-- syntax / type / stratification errors of the engine (`nsl_reasoner.parser`, `compiler`);
+- syntax / type / stratification errors of the engine (`nsl_engine.parser`, `compiler`);
 - `unknown-predicate`: a predicate that is not a PSSG class, attribute or relation, not a certain
   bridge input (region, area_m2, landable_pct) and that no rule, fact or `type` declares;
 - `undeclared-input`: a PSSG predicate used without its `type` declaration (the bridge could not feed it);
@@ -28,11 +28,12 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass, field
 
-from .. import ast as A
-from ..compiler import INT_TYPES, BAtom, BNeg, CompiledProgram
-from ..engine import compile_program
-from ..errors import ReasonerError
-from ..parser import parse
+from nsl_engine import ast as A
+from nsl_engine.api import compile_program
+from nsl_engine.compiler import INT_TYPES, BAtom, BNeg, CompiledProgram
+from nsl_engine.errors import ReasonerError
+from nsl_engine.parser import parse
+
 from .vocabulary import INPUTS
 
 __all__ = ["Diagnostic", "CheckReport", "check_source", "check_file", "OUTPUT_RELATIONS", "hazard_rule_names"]

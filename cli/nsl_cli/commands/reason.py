@@ -47,18 +47,18 @@ def reason(
     except (OSError, UnicodeDecodeError) as e:
         raise fail(f"{program}: cannot read: {e}") from None
 
-    from nsl_reasoner import ReasonerError
+    from nsl_engine import ReasonerError
 
     try:
         if backend == "scallopy":
-            from nsl_reasoner.scallopy_backend import available, run_scallopy
+            from nsl_engine.scallopy_backend import available, run_scallopy
 
             if not available():
                 raise fail("backend scallopy is not installed (pip install scallopy); use --backend ours")
             result = run_scallopy(source, provenance, k)
             typer.echo(json.dumps(result.to_json()) if as_json else result.text(), nl=as_json)
             return
-        from nsl_reasoner import compile_program, run
+        from nsl_engine import compile_program, run
 
         result = run(compile_program(source), provenance, k, iter_limit=iter_limit)
         if as_json:

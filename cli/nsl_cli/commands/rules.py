@@ -90,7 +90,7 @@ def _fmt_mod(v) -> str:
 
 
 def _print_eval(doc: dict) -> None:
-    from nsl_reasoner.workbench.stats import compare_table
+    from nsl_rulebench.stats import compare_table
 
     per = "simulator ground-truth labels, no segmenter" if doc["perception"] == "gt" else "the shipped INT8 segmenter"
     typer.echo(f"rules eval: suite {doc['suite']}, {doc['scenarios']} scenario(s) x {doc['runs']} run(s), "
@@ -148,7 +148,7 @@ def register(app: typer.Typer) -> None:
         as_json: JsonFlag = False,
     ) -> None:
         """Parse, type-check and stratify FILE, then lint it against the PSSG vocabulary (file:line:col messages)."""
-        from nsl_reasoner.workbench.lint import check_file
+        from nsl_rulebench.lint import check_file
 
         _need_file(file, "rule file")
         report = check_file(file)
@@ -167,8 +167,8 @@ def register(app: typer.Typer) -> None:
         as_json: JsonFlag = False,
     ) -> None:
         """Run rule unit tests: small PSSG fixtures (YAML/JSON) with expected hazard/safe bounds and the rules that must fire."""
-        from nsl_reasoner.workbench.fixtures import coverage, discover, run_fixtures, shipped_fixture_dir
-        from nsl_reasoner.workbench.lint import check_file, hazard_rule_names
+        from nsl_rulebench.fixtures import coverage, discover, run_fixtures, shipped_fixture_dir
+        from nsl_rulebench.lint import check_file, hazard_rule_names
 
         paths = list(fixtures or [shipped_fixture_dir()])
         for p in paths:
@@ -216,8 +216,8 @@ def register(app: typer.Typer) -> None:
         no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar")] = False,
     ) -> None:
         """Run the baseline and the candidate over validation scenarios: Succ / MOD, changed scenarios, per-rule table."""
-        from nsl_reasoner.workbench.evaluate import EvalConfig, EvalError, evaluate_rules, public_document
-        from nsl_reasoner.workbench.lint import check_file
+        from nsl_rulebench.evaluate import EvalConfig, EvalError, evaluate_rules, public_document
+        from nsl_rulebench.lint import check_file
 
         if candidate is not None:
             _need_file(candidate, "candidate rule file")
@@ -278,8 +278,8 @@ def register(app: typer.Typer) -> None:
         as_json: JsonFlag = False,
     ) -> None:
         """Per-rule trigger statistics (triggers, frames, mean proof weight) of a recorded run or a live session."""
-        from nsl_reasoner.workbench.record import RecordError, read_jsonl
-        from nsl_reasoner.workbench.stats import RrdError, RuleStats, stats_from_rrd
+        from nsl_rulebench.record import RecordError, read_jsonl
+        from nsl_rulebench.stats import RrdError, RuleStats, stats_from_rrd
 
         if not 0.0 <= min_weight <= 1.0:
             raise fail(f"--min-weight must be in [0, 1], got {min_weight}")
@@ -291,8 +291,8 @@ def register(app: typer.Typer) -> None:
             if duration <= 0:
                 raise fail(f"--duration must be > 0, got {duration}")
             _check_out(record)
-            from nsl_reasoner.workbench.live import collect_live
-            from nsl_reasoner.workbench.record import AssessmentRecorder
+            from nsl_rulebench.live import collect_live
+            from nsl_rulebench.record import AssessmentRecorder
 
             zopts = zenoh_options(mode, connect, listen, zenoh_config, cfg)
             rec = AssessmentRecorder(record) if record is not None else None
@@ -357,9 +357,9 @@ def register(app: typer.Typer) -> None:
         max_cases: Annotated[int, typer.Option("--max-cases", help="Failure cases in the prompt (unsafe landings first)")] = 8,
     ) -> None:
         """Write the drafting prompt for an LLM: PSSG schema, current rules, failure cases with facts and proofs, feedback."""
+        from nsl_engine.errors import ReasonerError
         from nsl_reasoner.bridge import load_rules, rules_identity
-        from nsl_reasoner.errors import ReasonerError
-        from nsl_reasoner.workbench.prompt import PromptError, build_prompt, choose_role
+        from nsl_rulebench.prompt import PromptError, build_prompt, choose_role
 
         _need_file(failures, "report")
         _check_out(out)
@@ -416,7 +416,7 @@ def register(app: typer.Typer) -> None:
         force: Annotated[bool, typer.Option("--force", help="Overwrite an existing candidate file")] = False,
     ) -> None:
         """Check an LLM's draft (strip fences, `rules check`, `rules test`) and only then write it as a candidate."""
-        from nsl_reasoner.workbench.importer import import_draft
+        from nsl_rulebench.importer import import_draft
 
         _need_file(draft, "draft")
         for f in fixtures or []:

@@ -28,16 +28,15 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from nsl_engine.api import Fact, Result, compile_program, run
+from nsl_engine.compiler import BNeg, CompiledProgram
+from nsl_engine.errors import ReasonerError
+from nsl_engine.provenance import _topk, accelerator, flatten_rules
 from nsl_schemas.messages import Assessment, PssgGraph, RegionVerdict, RelationTable
 from nsl_schemas.messages import Fact as FactMsg
 from nsl_schemas.messages import Proof as ProofMsg
 from nsl_schemas.taxonomy import CLASS_NAMES, LANDABLE
 from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
-
-from .compiler import BNeg, CompiledProgram
-from .engine import Fact, Result, compile_program, run
-from .errors import ReasonerError
-from .provenance import _topk, accelerator, flatten_rules
 
 __all__ = [
     "DEFAULT_RULES",
@@ -353,7 +352,7 @@ class Reasoner:
     def __init__(self, rules: str | Path | None = None, provenance: str = "topkproofs", k: int = 3, *,
                  deterministic: bool = False, config: BridgeConfig | None = None,
                  program: CompiledProgram | None = None, rules_id: str = "") -> None:
-        from .provenance import PROVENANCES
+        from nsl_engine.provenance import PROVENANCES
 
         if provenance not in PROVENANCES:
             raise ReasonerError(f"unknown provenance {provenance!r}; known: {', '.join(PROVENANCES)}")
