@@ -1,4 +1,4 @@
-"""`nsl bench` (DESIGN §5, §6): stage-wise latency, throughput and memory of the pipeline.
+"""`nsl bench` (docs/DESIGN.md#evaluation): stage-wise latency, throughput and memory of the pipeline.
 
     python -m nsl_eval.bench [--frames 40] [--warmup 5] [--json OUT] [--png OUT]
 
@@ -219,7 +219,7 @@ def area_bench(area: str) -> dict[str, Any]:
 # ------------------------------------------------------------------------------ driver
 def run(frames: int = 40, warmup: int = 5, threads: int = 1, counts: tuple[int, ...] = REGION_COUNTS,
         zenoh: bool = True, model_path: str | None = None, log=print, areas: tuple[str, ...] = ()) -> dict[str, Any]:
-    """All three measurements; the document `nsl bench --json` writes (DESIGN §5 keys at the top)."""
+    """All three measurements; the document `nsl bench --json` writes (the keys of docs/DESIGN.md#evaluation at the top)."""
     ctx = __import__("multiprocessing").get_context("spawn")
     with tempfile.TemporaryDirectory(prefix="nsl-bench-") as tmp:
         path = Path(tmp) / "frames.npz"

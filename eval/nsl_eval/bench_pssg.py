@@ -24,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-SEGMENTER_MS = 90.0  # DESIGN §7: INT8 SegFormer-B0 at 384x512, logits at 1/4 resolution
+SEGMENTER_MS = 90.0  # INT8 SegFormer-B0 at 384x512, logits at 1/4, on a VNNI CPU: the PSSG gets a tenth
 
 
 def _scenes(sim: int) -> list[tuple[str, np.ndarray, object, float]]:

@@ -1,4 +1,4 @@
-"""SIL metrics after the seed paper (DESIGN §6): Land, Safe, Succ and MOD.
+"""SIL metrics after the seed paper (docs/DESIGN.md#evaluation): Land, Safe, Succ and MOD.
 
 A method gives one touchdown pixel (x, y) in image px of the final frame, or none.
 

@@ -1,4 +1,4 @@
-"""The SIL evaluation (DESIGN §5, §6): every method on every scenario and run of a simulator suite.
+"""The SIL evaluation (docs/DESIGN.md#evaluation): every method on every scenario and run of a simulator suite.
 
     result = evaluate(SilConfig(suite="sil", runs=5, workers=2))
     result["methods"]["neurosymland"]  # {"safe", "land", "succ", "mod_median_px", "mod_p20_px", ...}
@@ -478,7 +478,7 @@ def model_identity(cfg: SilConfig) -> dict[str, Any]:
 
 
 def evaluate(cfg: SilConfig, *, progress: Callable[[int, int], None] | bool = False) -> dict[str, Any]:
-    """Runs the evaluation and returns the result document (see the module docstring and DESIGN §5).
+    """Runs the evaluation and returns the result document (see the module docstring and docs/DESIGN.md#evaluation).
 
     progress: True for a tqdm bar on stderr, or a callback(done, total), or False.
     """
@@ -510,7 +510,7 @@ def evaluate(cfg: SilConfig, *, progress: Callable[[int, int], None] | bool = Fa
 
 
 def build_document(cfg: SilConfig, records: list[RunRecord], model: dict[str, Any], wall_s: float) -> dict[str, Any]:
-    """The JSON result: DESIGN §5's summary, per family, per scenario, failures, and a meta block."""
+    """The JSON result: the summary of docs/DESIGN.md#evaluation, per family, per scenario, failures, and a meta block."""
     outcomes = [o for r in records for o in r.outcomes]
     methods = summarize(outcomes)
     per_sc: list[dict[str, Any]] = []

@@ -1,4 +1,4 @@
-"""Zenoh key expressions (DESIGN §3): every stage builds its keys here and nowhere else."""
+"""Zenoh key expressions (docs/DESIGN.md#messages): every stage builds its keys here and nowhere else."""
 
 from __future__ import annotations
 

@@ -33,8 +33,8 @@ class ClassInfo:
     id: int
     name: str
     color: tuple[int, int, int]  # RGB, 0..255
-    landable: bool  # a surface a drone may touch down on (DESIGN §6)
-    hazard: bool  # must be at least 2 m from a touchdown point (DESIGN §6)
+    landable: bool  # a surface a drone may touch down on (docs/DESIGN.md#safe-zone)
+    hazard: bool  # must be at least 2 m from a touchdown point (docs/DESIGN.md#safe-zone)
     dynamic: bool  # can move between frames
 
 

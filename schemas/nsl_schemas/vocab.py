@@ -1,4 +1,4 @@
-"""PSSG vocabulary (DESIGN §2): attribute and relation names as the rule set spells them."""
+"""PSSG vocabulary (docs/DESIGN.md#scene-graph): attribute and relation names as the rule set spells them."""
 
 from __future__ import annotations
 

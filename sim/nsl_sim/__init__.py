@@ -1,4 +1,4 @@
-"""Procedural aerial scene simulator with per-pixel ground truth (DESIGN §2, §6).
+"""Procedural aerial scene simulator with per-pixel ground truth (docs/DESIGN.md#safe-zone).
 
     from nsl_sim import SUITES, FAMILIES, render_scenario, render_training_sample, Scenario, Frame
 """

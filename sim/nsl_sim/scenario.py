@@ -1,4 +1,4 @@
-"""Scenarios: a world, a camera approach of T frames, and the ground truth of DESIGN §6.
+"""Scenarios: a world, a camera approach of T frames, and the ground truth (docs/DESIGN.md#safe-zone).
 
 Determinism: every random stream is `rng.stream(suite, index, <purpose>, ...)` (SHA-256 seeded), so a
 (suite, index, run) gives the same bytes on every run of the same library versions. The static world
@@ -69,7 +69,7 @@ class Frame:
 class Scenario:
     """A scene plus its approach sequence; the ground truth refers to the final frame.
 
-    safe_mask:          (H, W) bool, DESIGN §6 safe zone on the final frame
+    safe_mask:          (H, W) bool, the safe zone (docs/DESIGN.md#safe-zone) on the final frame
     obstacle_boundary:  (H, W) bool, boundary pixels of hazard regions on the final frame (for MOD)
     mission_centre_px:  (x, y) float pixel of the emergency mission centre on the final frame
     rescue_target_mask: (H, W) bool footprint of the rescue target (a casualty lying down) on the final frame
@@ -261,7 +261,7 @@ class _Scene:
         return _has_safe_zone(safe)
 
     def ground_truth(self, f: Frame, maps, hit) -> tuple[np.ndarray, np.ndarray]:
-        """(safe_mask, obstacle_boundary) of a frame, per DESIGN §6, from the world maps at that frame's time."""
+        """(safe_mask, obstacle_boundary) of a frame, per docs/DESIGN.md#safe-zone, from the world maps at that frame's time."""
         g = maps.grid
         # Slope of the terrain (objects excluded), smoothed over about a landing-gear footprint.
         sg = cv2.GaussianBlur(maps.ground, (0, 0), max(0.7, 0.2 / g.res))
@@ -275,7 +275,7 @@ class _Scene:
         safe_world = (_LANDABLE_LUT[maps.cls] & (dist > SAFE_RADIUS_M + 0.75 * g.res)).astype(np.uint8)
         safe = cv2.remap(safe_world, hit.col, hit.row, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
         safe &= ~hit.side & _LANDABLE_LUT[f.labels]
-        # DESIGN §6 literally: the 2 m disk converted to pixels through the GSD holds no hazard pixel.
+        # The image-space definition: the 2 m disk converted to pixels through the GSD holds no hazard pixel.
         hz = _HAZARD_LUT[f.labels]
         dimg = cv2.distanceTransform((~hz).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         safe &= dimg * f.gsd > SAFE_RADIUS_M

@@ -1,4 +1,4 @@
-"""nsl_sim: determinism, suite disjointness, families, DESIGN §6 safe-zone properties, moving agents."""
+"""nsl_sim: determinism, suite disjointness, families, safe-zone properties (docs/DESIGN.md#safe-zone), moving agents."""
 
 from __future__ import annotations
 

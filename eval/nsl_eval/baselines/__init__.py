@@ -1,4 +1,4 @@
-"""Baselines run in the SIL harness on the same segmenter as NeuroSymLand (DESIGN §6).
+"""Baselines run in the SIL harness on the same segmenter as NeuroSymLand (docs/DESIGN.md#evaluation).
 
 * `safe_mask_touchdown`: SafeUAV-style landable-class mask, centroid of the largest component.
 * `flow_touchdown`: SegOpticalFlow-style optical-flow flatness cue plus segmentation, one point.

@@ -115,7 +115,7 @@ _FRAME_ATTRS = ("frame", "labels", "graph", "assessment")
 
 
 def expected_type(key: str) -> type[Message] | None:
-    """The message type a key carries (DESIGN §3), None for a key the ground station does not show.
+    """The message type a key carries (docs/DESIGN.md#messages), None for a key the ground station does not show.
 
     Raises ValueError for a key outside `nsl/{vehicle}/` or with an invalid vehicle id.
     """

@@ -1,4 +1,4 @@
-"""Attributes of DESIGN §2 (names from nsl_schemas.vocab.ATTRIBUTES) as probabilities.
+"""Attributes of the PSSG vocabulary (docs/DESIGN.md#scene-graph; names from nsl_schemas.vocab.ATTRIBUTES) as probabilities.
 
 Notation: sigma(x) = 1 / (1 + exp(-x)); pi = the region's mean class posterior (NUM_CLASSES,);
 T(pi) = sum_c pi_c T[c] for a per-class prior table T of nsl_pssg.config.DEFAULT_PRIORS;
@@ -6,7 +6,7 @@ P_dyn(pi), P_haz(pi) = posterior mass of taxonomy.DYNAMIC, taxonomy.HAZARD class
 H = entropy of pi / ln(NUM_CLASSES) in [0, 1]. Constants are PssgConfig defaults.
 
 is_large_area     = sigma(ln(A / (1.5 F)) / 0.35)
-                    A = area (m2), F = pi * 2.0^2 = 12.6 m2 the DESIGN §6 clearance disk: 0.5 at 18.8 m2,
+                    A = area (m2), F = pi * 2.0^2 = 12.6 m2 the safe zone's clearance disk: 0.5 at 18.8 m2,
                     0.88 at 37.7 m2, 0.24 at 12.6 m2.
 is_regular_shape  = sigma((q - 0.8) / 0.06),  q = 0.5 solidity + 0.3 rectangularity + 0.2 compactness
                     (axis-aligned square 0.93, disk 0.88, a fat L 0.17, a comb 0.001).

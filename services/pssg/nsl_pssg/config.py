@@ -134,7 +134,7 @@ class PssgConfig:
     hull_classes: frozenset[int] = LANDABLE  # ... and so do regions of other classes (hazards: their shape
     # does not decide a landing; frozenset(range(NUM_CLASSES)) for hull descriptors everywhere)
     # -- attributes -------------------------------------------------------------------------------
-    clearance_radius_m: float = 2.0  # DESIGN §6 safe disk radius; footprint = pi r^2
+    clearance_radius_m: float = 2.0  # the safe zone's disk radius (docs/DESIGN.md#safe-zone); footprint = pi r^2
     large_factor: float = 1.5  # is_large_area is 0.5 at large_factor * footprint ...
     large_log_scale: float = 0.35  # ... logistic in ln(area) with this scale
     regular_weights: tuple[float, float, float] = (0.5, 0.3, 0.2)  # solidity, rectangularity, compactness
@@ -143,7 +143,7 @@ class PssgConfig:
     texture_g0: float = 18.0  # rgb: mean Sobel gradient (grey levels / work px) where smoothness halves (sim grass ~7)
     texture_scale: float = 4.0
     entropy_weight: float = 0.5  # no rgb: texture factor = 1 - entropy_weight * normalised entropy
-    max_slope_deg: float = 10.0  # DESIGN §6 slope limit (height map given)
+    max_slope_deg: float = 10.0  # the safe zone's slope limit (height map given)
     slope_scale_deg: float = 2.0
     moving_v0_mps: float = 0.8  # is_moving: logistic in speed (walking is 1-1.5 m/s)
     moving_scale_mps: float = 0.2

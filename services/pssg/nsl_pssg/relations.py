@@ -1,4 +1,4 @@
-"""Relations of DESIGN §2 as probabilistic facts, from region geometry. No all-pairs loop.
+"""Relations of the PSSG vocabulary (docs/DESIGN.md#scene-graph) as probabilistic facts, from region geometry. No all-pairs loop.
 
 Candidate pairs come from three pruned sources, never from all N^2 pairs:
 * neighbours: pixel pairs with different region values (shifted arrays) give every pair sharing a

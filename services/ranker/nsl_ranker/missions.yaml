@@ -64,7 +64,7 @@ missions:
     hazard_threshold: 0.3   # P(hazard) >= this in any window frame rejects the region
     min_safe: 0.5           # P(safe) below this in the current frame rejects the region
     min_landable: 0.5       # P(landable) below this in the current frame rejects the region
-    min_clearance_m: 2.0    # the touchdown disk must fit (DESIGN §6 uses 2.0 m)
+    min_clearance_m: 2.0    # the touchdown disk must fit (the safe zone's 2.0 m: docs/DESIGN.md#safe-zone)
     clearance_cap_m: null   # touchdown: maximise clearance (null = no cap)
     # Tuned on val 0-44 (not sil), run 0, the 917-step segmenter: 31 -> 35 of 44 safe (gt 38 -> 39, MOD 80 -> 91 px)
     # against {area .25, clearance .35, safety .30, manoeuvre .10} with clearance_ref_m 6.

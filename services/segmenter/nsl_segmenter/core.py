@@ -148,8 +148,8 @@ class Segmenter:
         x = to_input_tensor(img, self.input_size)
         logits = self._session.run([self._output_name], {self._input_name: x})[0][0]
         post = softmax_posteriors(logits)
-        # argmax + max-prob at 1/4 resolution, then nearest resize: DESIGN §7 measured upsampling all
-        # logits first at ~10x the cost for a boundary-only difference.
+        # argmax + max-prob at 1/4 resolution, then nearest resize: upsampling all logits first costs
+        # ~10x as much for a boundary-only difference (docs/DESIGN.md#perception).
         if self.upsample == "nearest":
             low_labels = post.argmax(axis=0).astype(np.uint8)
             low_conf = np.rint(post.max(axis=0) * 255.0).astype(np.uint8)

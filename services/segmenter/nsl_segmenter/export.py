@@ -7,8 +7,9 @@
 Steps: torch -> ONNX FP32 (opset 17, static input, logits left at 1/4 resolution: no in-graph
 upsample) -> onnxruntime quant_pre_process -> quantize_static (QDQ, per-channel int8 weights, uint8
 activations, MinMax calibration on `val` frames of run 1) with every attention Softmax and the MatMul
-reading it kept in float (DESIGN §7: a QLinearSoftmax is ~8x slower than the float one) -> mIoU of
-both models with the runtime `Segmenter` on `val` frames of run 0 -> optional MODEL_CARD.md.
+reading it kept in float (a QLinearSoftmax is ~8x slower than the float one;
+docs/DESIGN.md#perception) -> mIoU of both models with the runtime `Segmenter` on `val` frames of
+run 0 -> optional MODEL_CARD.md.
 
 Only the FP32 export needs torch; `--fp32` skips it and quantizes an existing FP32 ONNX file.
 """
@@ -85,10 +86,10 @@ def fuse_decode_head(model):
     """The same network with SegFormer's all-MLP decoder rewritten for speed (exact up to rounding).
 
     The decoder computes relu(BN(W_fuse @ concat_i(up(W_i f_i + b_i)))) at 1/4 resolution, where
-    W_fuse is a 1x1 conv from 4 x 256 channels: with the default 384x512 input DESIGN §7 measured, and
-    here, that one conv is ~90 ms, a third of the model. Bilinear upsampling and a per-pixel linear map
-    commute, and BN (eval) is affine, so this equals relu(sum_i up(A_i f_i + c_i)) with
-    A_i = s * W_fuse[:, block i] @ W_i, each applied at its stage's own resolution (C_i -> 256 instead
+    W_fuse is a 1x1 conv from 4 x 256 channels: at the default 384x512 input that one conv is a third
+    of the model's time. Bilinear upsampling and a per-pixel linear map commute, and BN (eval) is
+    affine, so this equals relu(sum_i up(A_i f_i + c_i)) with A_i = s * W_fuse[:, block i] @ W_i,
+    each applied at its stage's own resolution (C_i -> 256 instead
     of 1024 -> 256 at 1/4 resolution). Returns a torch module: pixel_values (1, 3, H, W) -> logits
     (1, NUM_CLASSES, H/4, W/4).
     """

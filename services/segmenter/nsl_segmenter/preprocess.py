@@ -25,9 +25,9 @@ __all__ = [
 MEAN: Final[np.ndarray] = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 STD: Final[np.ndarray] = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 
-# (H, W) of the network input: 4:3 like the camera's 480x640 frames and DESIGN §7's measured design
-# point. The sim's people, dogs and bicycles are only a few px wide at 480x640, so a smaller input
-# (faster) would erase them at the model's 1/4-resolution output.
+# (H, W) of the network input: 4:3 like the camera's 480x640 frames (docs/DESIGN.md#perception). The
+# sim's people, dogs and bicycles are only a few px wide at 480x640, so a smaller input (faster)
+# would erase them at the model's 1/4-resolution output.
 DEFAULT_INPUT_SIZE: Final[tuple[int, int]] = (384, 512)
 
 
