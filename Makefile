@@ -13,7 +13,7 @@ PACKAGES := $(sort $(dir $(wildcard schemas/pyproject.toml engine/pyproject.toml
 INSTALL_ARGS := $(foreach p,$(patsubst %/,%,$(PACKAGES)),-e '$(p)')
 STAMP := $(VENV)/.installed
 
-.PHONY: install install-mavproxy test demo bench lint model clean help
+.PHONY: install install-mavproxy install-train test demo bench lint model clean help
 
 help:
 	@echo "make demo   - run the pipeline on a simulated scenario (sets itself up)"
@@ -38,7 +38,16 @@ $(MAVPROXY_VENV)/.installed: constraints-mavproxy.txt
 
 install-mavproxy: $(MAVPROXY_VENV)/.installed
 
-test: install install-mavproxy
+# The segmenter's training venv (torch, transformers): the tests dry-run the training scripts in it.
+$(TRAIN_VENV)/.installed: constraints.txt constraints-train.txt services/segmenter/pyproject.toml sim/pyproject.toml schemas/pyproject.toml
+	test -x $(TRAIN_VENV)/bin/python || $(PYTHON) -m venv $(TRAIN_VENV)
+	$(TRAIN_VENV)/bin/python -m pip install -q --upgrade pip
+	$(TRAIN_VENV)/bin/pip install -q -c constraints.txt -c constraints-train.txt -e schemas -e services/runtime -e sim -e 'services/segmenter[train]'
+	touch $@
+
+install-train: $(TRAIN_VENV)/.installed
+
+test: install install-mavproxy install-train
 	$(PY) -m pytest -q
 
 demo: install
@@ -50,11 +59,9 @@ bench: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-model: install
-	test -x $(TRAIN_VENV)/bin/python || $(PYTHON) -m venv $(TRAIN_VENV)
-	$(TRAIN_VENV)/bin/pip install -q -c constraints.txt -c constraints-train.txt -e schemas -e sim -e 'services/segmenter[train]'
+model: install install-train
 	$(TRAIN_VENV)/bin/python -m nsl_segmenter.train
 	$(TRAIN_VENV)/bin/python -m nsl_segmenter.export
 
 clean:
-	rm -rf $(VENV) $(MAVPROXY_VENV) out .pytest_cache
+	rm -rf $(VENV) $(MAVPROXY_VENV) $(TRAIN_VENV) out .pytest_cache
