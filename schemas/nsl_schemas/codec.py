@@ -5,21 +5,39 @@ Wire form: one msgpack map holding the envelope (`schema`, `v`, `vehicle`, `fram
 `decode` checks every field against the message's dataclass declaration, so the dataclasses in
 `messages.py` are the single definition of the wire contract. Whatever is wrong with the bytes,
 `decode` raises `SchemaError` and nothing else.
+
+Limits (docs/DESIGN.md#messages): a message is at most `MAX_MESSAGE_BYTES`; every `float` must be
+finite and every `int` must fit in int64; strings, lists and maps are at most `DEFAULT_MAX_LEN`
+long and arrays at most `DEFAULT_MAX_DIM` per dimension unless a field declares its own `Bound`
+(``Annotated[list[Region], Bound(max_len=MAX_REGIONS)]``). A field over its bound is refused with a
+SchemaError naming the field, before anything of its size is built.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import types
 import typing
 from collections.abc import Callable
-from typing import Any, Union, get_args, get_origin, get_type_hints
+from typing import Annotated, Any, Union, get_args, get_origin, get_type_hints
 
 import msgpack
 import numpy as np
 
-__all__ = ["SchemaError", "encode", "decode", "register", "REGISTRY", "ENVELOPE_FIELDS"]
+__all__ = [
+    "SchemaError",
+    "Bound",
+    "encode",
+    "decode",
+    "register",
+    "REGISTRY",
+    "ENVELOPE_FIELDS",
+    "MAX_MESSAGE_BYTES",
+    "DEFAULT_MAX_LEN",
+    "DEFAULT_MAX_DIM",
+]
 
 ENVELOPE_FIELDS = ("schema", "v", "vehicle", "frame_id", "stamp_ns", "produced_ns")
 # Arrays of these dtypes may cross the wire; object arrays never do.
@@ -27,6 +45,28 @@ _ALLOWED_DTYPES = frozenset(
     np.dtype(t).str for t in ("u1", "u2", "u4", "u8", "i1", "i2", "i4", "i8", "f2", "f4", "f8", "?")
 )
 REGISTRY: dict[str, type] = {}
+
+# A 8192 x 8192 RGB frame is 192 MiB; nothing larger is a message.
+MAX_MESSAGE_BYTES = 256 * 2**20
+DEFAULT_MAX_LEN = 4096  # str characters, bytes, list items, map entries, unless a field's Bound says
+DEFAULT_MAX_DIM = 2**24  # per array dimension
+_MAX_NDIM = 8
+_INT64 = (-(2**63), 2**63 - 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Bound:
+    """Decode-time limits of one field, attached as ``Annotated[type, Bound(...)]``.
+
+    max_len: most characters / bytes / items / entries of a str, bytes, list, tuple or dict.
+    max_shape: arrays: the number of dimensions and each one's maximum.
+    finite: floats (scalars: default True) and float arrays (default False) must be finite.
+    Applies to the outermost container; its items keep their own (default) bounds.
+    """
+
+    max_len: int | None = None
+    max_shape: tuple[int, ...] | None = None
+    finite: bool | None = None
 
 
 class SchemaError(ValueError):
@@ -36,8 +76,10 @@ class SchemaError(ValueError):
     (a dotted path such as ``regions[3].area_m2``) and `expected`.
     """
 
-    def __init__(self, schema: str, field: str, expected: str, got: str | None = None) -> None:
+    def __init__(self, schema: str, field: str, expected: str, got: str | None = None, *, internal: bool = False) -> None:
         self.schema, self.field, self.expected, self.got = schema, field, expected, got
+        # True when the decoder itself failed on this input (a bug the fuzz test reports), not a check.
+        self.internal = internal
         msg = f"{schema}: field {field!r}: expected {expected}"
         if got is not None:
             msg += f", got {got}"
@@ -98,14 +140,24 @@ def encode(message: Any) -> bytes:
 
 
 def _describe(value: Any) -> str:
+    # Never the repr of a whole container: it may be deep or millions of items long.
+    if isinstance(value, (list, tuple, dict)):
+        return f"{type(value).__name__} of {len(value)} item(s)"
+    if isinstance(value, (str, bytes, bytearray)) and len(value) > 40:
+        return f"{type(value).__name__} {value[:40]!r}... ({len(value)} long)"
     text = repr(value)
     return f"{type(value).__name__} {text[:40]}{'...' if len(text) > 40 else ''}"
+
+
+def _short(key: Any) -> str:
+    text = str(key)
+    return text if len(text) <= 40 else text[:40] + "..."
 
 
 def _hints(cls: type) -> dict[str, Any]:
     cached = cls.__dict__.get("_nsl_hints")
     if cached is None:
-        cached = get_type_hints(cls, vars(sys.modules[cls.__module__]))
+        cached = get_type_hints(cls, vars(sys.modules[cls.__module__]), include_extras=True)
         cls._nsl_hints = cached  # type: ignore[attr-defined]
     return cached
 
@@ -137,21 +189,73 @@ def _decoder(tp: Any) -> Callable[[Any], Any]:
     return fn
 
 
-def _scalar(kind: type, name: str, accept: tuple[type, ...], convert: Callable[[Any], Any] | None = None):
+def _scalar(kind: type, name: str, accept: tuple[type, ...]):
     def dec(value: Any) -> Any:
         if isinstance(value, accept) and not (kind is not bool and isinstance(value, bool)):
-            return convert(value) if convert is not None else value
+            return value
         raise _Fail(name, _describe(value))
 
     return dec
 
 
+def _int_decoder() -> Callable[[Any], Any]:
+    lo, hi = _INT64
+
+    def dec(value: Any) -> Any:
+        if isinstance(value, int) and not isinstance(value, bool):
+            if lo <= value <= hi:
+                return value
+            raise _Fail("int in the int64 range", _describe(value))
+        raise _Fail("int", _describe(value))
+
+    return dec
+
+
+def _float_decoder(finite: bool) -> Callable[[Any], Any]:
+    def dec(value: Any) -> Any:
+        if isinstance(value, float):
+            if finite and not math.isfinite(value):
+                raise _Fail("finite float", repr(value))
+            return value
+        if isinstance(value, int) and not isinstance(value, bool):
+            return float(value)  # msgpack ints are at most 64 bits: always a finite float
+        raise _Fail("finite float" if finite else "float", _describe(value))
+
+    return dec
+
+
+def _sized(name: str, accept: type, max_len: int) -> Callable[[Any], Any]:
+    def dec(value: Any) -> Any:
+        if not isinstance(value, accept):
+            raise _Fail(name, _describe(value))
+        if len(value) > max_len:
+            raise _Fail(f"{name} of at most {max_len}", f"length {len(value)}")
+        return value
+
+    return dec
+
+
+def _bound_of(tp: Any) -> tuple[Any, Bound]:
+    """(type without Annotated, its Bound or the default one)."""
+    if get_origin(tp) is Annotated:
+        inner, *meta = get_args(tp)
+        bounds = [m for m in meta if isinstance(m, Bound)]
+        return inner, bounds[0] if bounds else Bound()
+    return tp, Bound()
+
+
 def _build_decoder(tp: Any) -> Callable[[Any], Any]:
+    tp, bound = _bound_of(tp)
+    return _build_bounded(tp, bound)
+
+
+def _build_bounded(tp: Any, bound: Bound) -> Callable[[Any], Any]:
     origin = get_origin(tp)
     if origin in (Union, types.UnionType):
         options = get_args(tp)
         nullable = type(None) in options
-        non_none = [_decoder(o) for o in options if o is not type(None)]
+        # A union's bound applies to each of its options (`Annotated[np.ndarray | None, Bound(...)]`).
+        non_none = [_decoder(Annotated[o, bound]) for o in options if o is not type(None)]
         name = _type_name(tp)
         if len(non_none) == 1:
             inner = non_none[0]
@@ -190,21 +294,21 @@ def _build_decoder(tp: Any) -> Callable[[Any], Any]:
     if tp is Any:
         return lambda value: value
     if tp is np.ndarray:
-        return _unpack_array
+        return _array_decoder(bound)
     if tp is bool:
         return _scalar(bool, "bool", (bool,))
     if tp is int:
-        return _scalar(int, "int", (int,))
+        return _int_decoder()
     if tp is float:
-        return _scalar(float, "float", (int, float), float)
+        return _float_decoder(bound.finite is not False)
     if tp is str:
-        return _scalar(str, "str", (str,))
+        return _sized("str", str, bound.max_len or DEFAULT_MAX_LEN)
     if tp is bytes:
-        return _scalar(bytes, "bytes", (bytes,))
+        return _sized("bytes", bytes, bound.max_len or DEFAULT_MAX_LEN)
     if origin in (list, tuple):
-        return _sequence_decoder(tp, origin)
+        return _sequence_decoder(tp, origin, bound.max_len or DEFAULT_MAX_LEN)
     if origin is dict:
-        return _dict_decoder(tp)
+        return _dict_decoder(tp, bound.max_len or DEFAULT_MAX_LEN)
     if dataclasses.is_dataclass(tp):
         return _struct_decoder(tp)
 
@@ -214,7 +318,7 @@ def _build_decoder(tp: Any) -> Callable[[Any], Any]:
     return unsupported
 
 
-def _sequence_decoder(tp: Any, origin: Any) -> Callable[[Any], Any]:
+def _sequence_decoder(tp: Any, origin: Any, max_len: int) -> Callable[[Any], Any]:
     args = get_args(tp)
     name = _type_name(tp)
     if origin is tuple and args and args[-1] is not Ellipsis:
@@ -241,6 +345,8 @@ def _sequence_decoder(tp: Any, origin: Any) -> Callable[[Any], Any]:
     def sequence(value: Any) -> Any:
         if not isinstance(value, list):
             raise _Fail(name, _describe(value))
+        if len(value) > max_len:
+            raise _Fail(f"at most {max_len} items", f"{len(value)} items")
         try:
             out = [item(v) for v in value]
         except _Fail as exc:  # find which item failed only on the error path
@@ -255,7 +361,7 @@ def _sequence_decoder(tp: Any, origin: Any) -> Callable[[Any], Any]:
     return sequence
 
 
-def _dict_decoder(tp: Any) -> Callable[[Any], Any]:
+def _dict_decoder(tp: Any, max_len: int) -> Callable[[Any], Any]:
     kt, vt = get_args(tp) or (Any, Any)
     key_dec, val_dec = _decoder(kt), _decoder(vt)
     name = _type_name(tp)
@@ -263,6 +369,8 @@ def _dict_decoder(tp: Any) -> Callable[[Any], Any]:
     def mapping(value: Any) -> Any:
         if not isinstance(value, dict):
             raise _Fail(name, _describe(value))
+        if len(value) > max_len:
+            raise _Fail(f"at most {max_len} entries", f"{len(value)} entries")
         out = {}
         for k, v in value.items():
             try:
@@ -272,7 +380,7 @@ def _dict_decoder(tp: Any) -> Callable[[Any], Any]:
             try:
                 out[dk] = val_dec(v)
             except _Fail as exc:
-                raise _located(exc, f".{k}") from None
+                raise _located(exc, f".{_short(k)}") from None
         return out
 
     return mapping
@@ -303,30 +411,54 @@ def _struct_decoder(cls: type) -> Callable[[Any], Any]:
                 raise _located(exc, f".{fname}") from None
         try:
             return cls(**kwargs)
-        except (TypeError, ValueError) as exc:  # __post_init__ invariants
-            raise _Fail(f"valid {name}", str(exc)) from None
+        except (TypeError, ValueError, ArithmeticError, IndexError) as exc:  # __post_init__ invariants
+            raise _Fail(f"valid {name}", str(exc)[:300]) from None
 
     return struct
 
 
-def _unpack_array(value: Any) -> np.ndarray:
-    if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
-        raise _Fail("array map {dtype, shape, data}", _describe(value))
-    dtype, shape, data = value["dtype"], value["shape"], value["data"]
-    if not isinstance(dtype, str) or dtype not in _ALLOWED_DTYPES:
-        raise _Fail(f"one of {sorted(_ALLOWED_DTYPES)}", _describe(dtype), ".dtype")
-    if not isinstance(shape, list) or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape):
-        raise _Fail("list of non-negative ints", _describe(shape), ".shape")
-    if not isinstance(data, bytes):
-        raise _Fail("bytes", _describe(data), ".data")
-    dt = np.dtype(dtype)
-    expected = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
-    if len(data) != expected:
-        raise _Fail(f"{expected} bytes for shape {shape} of {dtype}", f"{len(data)} bytes", ".data")
-    return np.frombuffer(data, dtype=dt).reshape(shape)
+def _array_decoder(bound: Bound) -> Callable[[Any], Any]:
+    max_shape = bound.max_shape
+    finite = bool(bound.finite)
+
+    def array(value: Any) -> np.ndarray:
+        if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
+            raise _Fail("array map {dtype, shape, data}", _describe(value))
+        dtype, shape, data = value["dtype"], value["shape"], value["data"]
+        if not isinstance(dtype, str) or dtype not in _ALLOWED_DTYPES:
+            raise _Fail(f"one of {sorted(_ALLOWED_DTYPES)}", _describe(dtype), ".dtype")
+        if not isinstance(shape, list) or len(shape) > _MAX_NDIM or not all(
+            isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape
+        ):
+            raise _Fail(f"list of at most {_MAX_NDIM} non-negative ints", _describe(shape), ".shape")
+        if max_shape is not None:
+            if len(shape) != len(max_shape):
+                raise _Fail(f"{len(max_shape)} dimensions", f"shape {_short(shape)}", ".shape")
+            for i, (d, most) in enumerate(zip(shape, max_shape, strict=True)):
+                if d > most:
+                    raise _Fail(f"dimension {i} of at most {most}", f"shape {_short(shape)}", ".shape")
+        elif any(d > DEFAULT_MAX_DIM for d in shape):
+            raise _Fail(f"dimensions of at most {DEFAULT_MAX_DIM}", f"shape {_short(shape)}", ".shape")
+        if not isinstance(data, bytes):
+            raise _Fail("bytes", _describe(data), ".data")
+        dt = np.dtype(dtype)
+        # Exact integer products: numpy's int64 product of [2**32, 2**32, 3] wraps to 0. The product
+        # over max(d, 1) also bounds the strides numpy derives for an empty array.
+        if math.prod(max(d, 1) for d in shape) * dt.itemsize > MAX_MESSAGE_BYTES:
+            raise _Fail(f"an array of at most {MAX_MESSAGE_BYTES} bytes", f"shape {_short(shape)} of {dtype}", ".shape")
+        expected = math.prod(shape) * dt.itemsize
+        if len(data) != expected:
+            raise _Fail(f"{expected} bytes for shape {shape} of {dtype}", f"{len(data)} bytes", ".data")
+        arr = np.frombuffer(data, dtype=dt).reshape(shape)
+        if finite and dt.kind == "f" and not np.isfinite(arr).all():
+            raise _Fail("finite values", f"{int(arr.size - np.isfinite(arr).sum())} NaN / inf", ".data")
+        return arr
+
+    return array
 
 
 def _type_name(tp: Any) -> str:
+    tp, _ = _bound_of(tp)
     if tp is np.ndarray:
         return "array"
     if isinstance(tp, type):
@@ -335,13 +467,17 @@ def _type_name(tp: Any) -> str:
 
 
 def decode(data: bytes) -> Any:
-    """msgpack bytes -> typed message. Raises only `SchemaError`."""
+    """msgpack bytes -> typed message. Raises only `SchemaError` (see the module's limits)."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise SchemaError("?", "<bytes>", "bytes", _describe(data))
+    size = data.nbytes if isinstance(data, memoryview) else len(data)
+    if size > MAX_MESSAGE_BYTES:
+        raise SchemaError("?", "<bytes>", f"a message of at most {MAX_MESSAGE_BYTES} bytes", f"{size} bytes")
     try:
-        wire = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
+        wire = msgpack.unpackb(data if isinstance(data, bytes) else bytes(data), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types for bad input
-        raise SchemaError("?", "<bytes>", "one complete msgpack map", f"undecodable bytes ({type(exc).__name__}: {exc})") from None
+        raise SchemaError("?", "<bytes>", "one complete msgpack map",
+                          f"undecodable bytes ({type(exc).__name__}: {str(exc)[:80]})") from None
     if not isinstance(wire, dict):
         raise SchemaError("?", "<root>", "msgpack map", _describe(wire))
     schema = wire.get("schema")
@@ -349,14 +485,17 @@ def decode(data: bytes) -> Any:
         raise SchemaError("?", "schema", "schema name string", _describe(schema))
     cls = REGISTRY.get(schema)
     if cls is None:
-        raise SchemaError(schema, "schema", f"one of {sorted(REGISTRY)}", "unknown schema")
+        raise SchemaError(_short(schema), "schema", f"one of {sorted(REGISTRY)}", "unknown schema")
     version = wire.get("v")
     if not isinstance(version, int) or isinstance(version, bool):
         raise SchemaError(schema, "v", "integer major version", _describe(version))
     if version != cls.VERSION:
-        raise SchemaError(schema, "v", f"major version {cls.VERSION}", f"version {version}")
+        raise SchemaError(schema, "v", f"major version {cls.VERSION}", f"version {_short(version)}")
     try:
         return _decoder(cls)(wire)
     except _Fail as exc:
         path = "".join(reversed(exc.segments)).lstrip(".") or "<root>"
         raise SchemaError(schema, path, exc.expected, exc.got) from None
+    except Exception as exc:  # a decoder bug: still only SchemaError, marked so the fuzz test counts it
+        raise SchemaError(schema, "<root>", "a message the decoder can check",
+                          f"{type(exc).__name__}: {str(exc)[:120]}", internal=True) from None

@@ -1,4 +1,4 @@
-"""Typed messages, one per row of DESIGN §3.
+"""Typed messages, one per row of docs/DESIGN.md#messages.
 
 Every message is a keyword-only dataclass: the envelope fields of `Message` plus its body. The
 declarations here ARE the wire contract: `codec.decode` validates incoming maps against them.
@@ -9,17 +9,20 @@ Frames: pixel coordinates are image coordinates (x right, y down, origin top-lef
 are radians in the camera frame (angle_x positive right, angle_y positive down, as MAVLink
 LANDING_TARGET); metric offsets are metres in body FRD (x forward, y right) unless a field says
 otherwise.
+
+Bounds: `Annotated[..., Bound(...)]` on a field is what `decode` enforces for it (sizes in px,
+counts in items); every float must be finite. The limits are the module constants below.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 
-from .codec import register
+from .codec import Bound, register
 from .taxonomy import NUM_CLASSES
 from .vocab import RELATIONS
 
@@ -44,8 +47,29 @@ __all__ = [
     "Mission",
     "Health",
     "MESSAGE_TYPES",
+    "MAX_IMAGE_SIDE",
+    "MAX_REGIONS",
+    "MAX_RELATIONS",
+    "MAX_PROOFS",
+    "MAX_FACTS",
+    "MAX_TEXT",
     "now_ns",
 ]
+
+MAX_IMAGE_SIDE = 8192  # px, any image-grid dimension (frames, labels, posteriors, region maps)
+MAX_REGIONS = 65535  # a region map is uint16 with 0 = no region
+MAX_RELATIONS = 1_000_000
+MAX_PROOFS = 256  # per verdict and tag (top-k proofs keep k of them)
+MAX_FACTS = 1024  # input facts of one proof
+MAX_TEXT = 4096  # characters of any string (reasons, errors, rule-set ids)
+_ID_TEXT = 64  # vehicle ids, stage names, model names
+_SIDE = MAX_IMAGE_SIDE
+_NAMED_FLOATS = 64  # entries of attribute / descriptor / weight maps
+
+_Image = Annotated[np.ndarray, Bound(max_shape=(_SIDE, _SIDE, 3))]
+_Grid = Annotated[np.ndarray, Bound(max_shape=(_SIDE, _SIDE))]
+_ShortText = Annotated[str, Bound(max_len=_ID_TEXT)]
+_Reasons = Annotated[list[str], Bound(max_len=256)]
 
 
 def now_ns() -> int:
@@ -66,12 +90,12 @@ def _require_array(arr: np.ndarray, name: str, ndim: int, dtypes: tuple[str, ...
 
 @dataclass(kw_only=True)
 class Message:
-    """Envelope (DESIGN §3). `stamp_ns` is the capture time of the frame this message derives from."""
+    """Envelope (docs/DESIGN.md#messages). `stamp_ns` is the capture time of the frame this message derives from."""
 
     SCHEMA: ClassVar[str] = ""
     VERSION: ClassVar[int] = 1
 
-    vehicle: str = "uav0"
+    vehicle: _ShortText = "uav0"
     frame_id: int = 0
     stamp_ns: int = 0
     produced_ns: int = field(default_factory=now_ns)
@@ -90,7 +114,8 @@ class Intrinsics:
 
     def __post_init__(self) -> None:
         _require(self.fx > 0 and self.fy > 0, f"focal lengths must be positive, got fx={self.fx} fy={self.fy}")
-        _require(self.width > 0 and self.height > 0, f"size must be positive, got {self.width}x{self.height}")
+        _require(0 < self.width <= MAX_IMAGE_SIDE and 0 < self.height <= MAX_IMAGE_SIDE,
+                 f"size must be 1..{MAX_IMAGE_SIDE} px a side, got {self.width}x{self.height}")
 
     def scaled(self, width: int, height: int) -> Intrinsics:
         sx, sy = width / self.width, height / self.height
@@ -111,11 +136,11 @@ class Attitude:
 class CameraFrame(Message):
     SCHEMA: ClassVar[str] = "nsl.camera.frame"
 
-    image: np.ndarray  # (H, W, 3) uint8 RGB
+    image: _Image  # (H, W, 3) uint8 RGB
     intrinsics: Intrinsics
     altitude_m: float | None = None  # above ground level, when known
     attitude: Attitude | None = None
-    source: str = ""
+    source: Annotated[str, Bound(max_len=1024)] = ""
 
     def __post_init__(self) -> None:
         _require_array(self.image, "image", 3, ("u1",))
@@ -129,17 +154,18 @@ class CameraFrame(Message):
 class SegmenterLabels(Message):
     SCHEMA: ClassVar[str] = "nsl.segmenter.labels"
 
-    labels: np.ndarray  # (H, W) uint8 class ids at frame resolution
-    confidence: np.ndarray  # (H, W) uint8, max posterior * 255
-    posteriors: np.ndarray  # (C, h, w) float32 (or float16) class posteriors at reduced resolution
+    labels: _Grid  # (H, W) uint8 class ids at frame resolution
+    confidence: _Grid  # (H, W) uint8, max posterior * 255
+    # (C, h, w) float32 (or float16) class posteriors at reduced resolution
+    posteriors: Annotated[np.ndarray, Bound(max_shape=(NUM_CLASSES, _SIDE, _SIDE), finite=True)]
     intrinsics: Intrinsics
     altitude_m: float | None = None
     attitude: Attitude | None = None
     inference_ms: float = 0.0
-    model: str = ""
+    model: Annotated[str, Bound(max_len=256)] = ""
     # (h, w) float16/float32 P(not flat) in [0, 1] on the posteriors' grid: slope > 10 deg or a step
     # > 0.1 m near the pixel (nsl_sim.relief.not_flat_mask is its definition); None = no relief cue.
-    relief: np.ndarray | None = None
+    relief: Annotated[np.ndarray | None, Bound(max_shape=(_SIDE, _SIDE))] = None
 
     def __post_init__(self) -> None:
         _require_array(self.labels, "labels", 2, ("u1",))
@@ -163,12 +189,14 @@ class Region:
 
     id: int  # tracking id, stable across frames
     cls: int  # argmax class id
-    posterior: list[float]
+    posterior: Annotated[list[float], Bound(max_len=NUM_CLASSES)]
     area_m2: float
     centroid_px: tuple[float, float]  # (x, y) image px (whatever the region map's grid)
     bbox_px: tuple[int, int, int, int]  # (x0, y0, x1, y1) image px, exclusive end
-    attributes: dict[str, float]  # attribute name (vocab.ATTRIBUTES) -> probability
-    descriptors: dict[str, float] = field(default_factory=dict)  # solidity, rectangularity, ...
+    # attribute name (vocab.ATTRIBUTES) -> probability
+    attributes: Annotated[dict[str, float], Bound(max_len=_NAMED_FLOATS)]
+    # solidity, rectangularity, ...
+    descriptors: Annotated[dict[str, float], Bound(max_len=_NAMED_FLOATS)] = field(default_factory=dict)
     age: int = 1  # frames this track has existed
 
     def __post_init__(self) -> None:
@@ -178,7 +206,7 @@ class Region:
 
 @dataclass(kw_only=True)
 class Relation:
-    name: str  # vocab.RELATIONS
+    name: _ShortText  # vocab.RELATIONS
     a: int  # region id
     b: int  # region id
     p: float
@@ -196,10 +224,10 @@ class RelationTable:
     and `==` against a list of `Relation` work as on a list; `from_relations` builds one from such a list.
     """
 
-    code: np.ndarray  # (M,) uint8: index into vocab.RELATIONS
-    a: np.ndarray  # (M,) int64 region id
-    b: np.ndarray  # (M,) int64 region id
-    p: np.ndarray  # (M,) float64 in [0, 1]
+    code: Annotated[np.ndarray, Bound(max_shape=(MAX_RELATIONS,))]  # (M,) uint8: index into vocab.RELATIONS
+    a: Annotated[np.ndarray, Bound(max_shape=(MAX_RELATIONS,))]  # (M,) int64 region id
+    b: Annotated[np.ndarray, Bound(max_shape=(MAX_RELATIONS,))]  # (M,) int64 region id
+    p: Annotated[np.ndarray, Bound(max_shape=(MAX_RELATIONS,))]  # (M,) float64 in [0, 1]
 
     def __post_init__(self) -> None:
         cols = {"code": self.code, "a": self.a, "b": self.b, "p": self.p}
@@ -273,11 +301,11 @@ class PssgGraph(Message):
     SCHEMA: ClassVar[str] = "nsl.pssg.graph"
     VERSION: ClassVar[int] = 2  # 2: relations as columns (RelationTable), was a list of maps
 
-    regions: list[Region]
+    regions: Annotated[list[Region], Bound(max_len=MAX_REGIONS)]
     relations: RelationTable  # a list of Relation is accepted and converted
     # (h, w) uint16: 0 = no region, else index into `regions` + 1. The image grid or an integer
     # fraction of it (the PSSG's work grid: h = height / s); scale = w / intrinsics.width.
-    region_map: np.ndarray
+    region_map: _Grid
     intrinsics: Intrinsics
     gsd_m: float  # metres per pixel at the image centre
     altitude_m: float | None = None
@@ -295,8 +323,8 @@ class PssgGraph(Message):
 class Fact:
     """An input fact a proof used, e.g. near_to(12, 31) with p = 0.91."""
 
-    pred: str
-    args: list[int | float | str | bool]
+    pred: _ShortText
+    args: Annotated[list[int | float | str | bool], Bound(max_len=16)]
     p: float
     negated: bool = False
 
@@ -304,8 +332,8 @@ class Fact:
 @dataclass(kw_only=True)
 class Proof:
     prob: float
-    rules: list[str]  # names of the rules that fired, outermost first
-    facts: list[Fact]
+    rules: Annotated[list[str], Bound(max_len=256)]  # names of the rules that fired, outermost first
+    facts: Annotated[list[Fact], Bound(max_len=MAX_FACTS)]
 
 
 @dataclass(kw_only=True)
@@ -314,8 +342,8 @@ class RegionVerdict:
     hazard: float
     safe: float
     landable: float
-    hazard_proofs: list[Proof] = field(default_factory=list)
-    safe_proofs: list[Proof] = field(default_factory=list)
+    hazard_proofs: Annotated[list[Proof], Bound(max_len=MAX_PROOFS)] = field(default_factory=list)
+    safe_proofs: Annotated[list[Proof], Bound(max_len=MAX_PROOFS)] = field(default_factory=list)
 
 
 @register
@@ -324,9 +352,9 @@ class Assessment(Message):
     SCHEMA: ClassVar[str] = "nsl.reasoner.assessment"
     VERSION: ClassVar[int] = 2  # 2: its graph's relations as columns
 
-    verdicts: list[RegionVerdict]
+    verdicts: Annotated[list[RegionVerdict], Bound(max_len=MAX_REGIONS)]
     graph: PssgGraph  # the graph it was computed from, so the ranker needs one subscription
-    provenance: str = "topkproofs"
+    provenance: _ShortText = "topkproofs"
     k: int = 3
     rules: str = ""  # rule-set identity (file name and content hash)
     reason_ms: float = 0.0
@@ -337,7 +365,7 @@ class Candidate:
     region_id: int
     score: float
     passed_gate: bool
-    reasons: list[str] = field(default_factory=list)
+    reasons: _Reasons = field(default_factory=list)
 
 
 @register
@@ -346,7 +374,7 @@ class Proposal(Message):
     SCHEMA: ClassVar[str] = "nsl.ranker.proposal"
 
     status: Literal["ok", "no_safe_site"]
-    mission: str
+    mission: _ShortText
     region_id: int | None = None
     touchdown_px: tuple[float, float] | None = None  # (x, y) image px
     angle_x: float | None = None  # rad, positive right of the optical axis
@@ -357,8 +385,8 @@ class Proposal(Message):
     clearance_m: float | None = None
     score: float = 0.0
     valid_until_ns: int = 0
-    reasons: list[str] = field(default_factory=list)
-    candidates: list[Candidate] = field(default_factory=list)
+    reasons: _Reasons = field(default_factory=list)
+    candidates: Annotated[list[Candidate], Bound(max_len=MAX_REGIONS)] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.status == "ok":
@@ -371,10 +399,10 @@ class Proposal(Message):
 class GatewayStatus(Message):
     SCHEMA: ClassVar[str] = "nsl.gateway.status"
 
-    state: str  # e.g. "forwarding", "holding"
+    state: _ShortText  # e.g. "forwarding", "holding"
     reason: str
     forwarding: bool
-    autopilot: str = "unknown"  # "px4", "ardupilot", "unknown"
+    autopilot: _ShortText = "unknown"  # "px4", "ardupilot", "unknown"
     link: str = ""
     targets_sent: int = 0
     last_proposal_frame: int | None = None
@@ -404,7 +432,8 @@ class Mission(Message):
 
     mode: Literal["safe", "emergency", "rescue"]
     target_px: tuple[float, float] | None = None  # emergency centre / rescue target in the image
-    weights: dict[str, float] = field(default_factory=dict)  # overrides of the config's weights
+    # overrides of the config's weights
+    weights: Annotated[dict[str, float], Bound(max_len=_NAMED_FLOATS)] = field(default_factory=dict)
 
 
 @register
@@ -412,7 +441,7 @@ class Mission(Message):
 class Health(Message):
     SCHEMA: ClassVar[str] = "nsl.health"
 
-    stage: str
+    stage: _ShortText
     received: int
     processed: int
     dropped: int
@@ -421,6 +450,7 @@ class Health(Message):
     latency_ms_p95: float | None = None
     uptime_s: float = 0.0
     last_error: str = ""
+    error_kinds: dict[str, int] = field(default_factory=dict)  # errors by kind ("decode", "process:ValueError", ...)
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (

@@ -2,8 +2,9 @@
 
 Zenoh's receive thread only copies bytes into a `LatestQueue`; decoding and the stage's work run
 on the stage's own thread, so a slow stage drops stale frames instead of stalling Zenoh or growing
-memory. A message that fails to decode, has the wrong schema, or makes the core raise is logged
-and counted; the stage keeps serving.
+memory. A message that fails to decode, has the wrong schema or vehicle, or makes the core (or
+anything else on the message's path) raise is counted by kind, logged once per kind and then at
+most every `LOG_PERIOD_S`, and dropped; the stage keeps serving whatever arrives.
 """
 
 from __future__ import annotations
@@ -20,11 +21,11 @@ from typing import Any
 import zenoh
 from nsl_schemas import Keys, Message, SchemaError, decode, encode
 
-from .health import HealthCounters
+from .health import LOG_PERIOD_S, HealthCounters
 from .latest import LatestQueue
 from .zconfig import ZenohOptions, zenoh_config
 
-__all__ = ["Stage", "StageContext", "run_stage", "stop_on_signals"]
+__all__ = ["Stage", "StageContext", "run_stage", "stop_on_signals", "LOG_PERIOD_S"]
 
 log = logging.getLogger("nsl.stage")
 
@@ -38,6 +39,16 @@ class StageContext:
     counters: HealthCounters
     stop: threading.Event
     publishers: dict[str, Any] = field(default_factory=dict)
+
+    def drop(self, kind: str, what: str, exc: BaseException | None = None) -> None:
+        """Counts a dropped input of `kind` and logs it, rate-limited per kind (any thread).
+
+        `exc`: the exception to log with its traceback (a failure in code, not in the input).
+        """
+        unlogged = self.counters.on_error(what, kind)
+        if unlogged is not None:
+            more = f" (+{unlogged} more of this kind since the last line)" if unlogged else ""
+            log.error("%s: dropped input (%s)%s: %s", self.counters.stage, kind, more, what, exc_info=exc)
 
     def publish(self, key: str, message: Message) -> None:
         pub = self.publishers.get(key)
@@ -118,37 +129,37 @@ def run_stage(
 
 
 def _serve(stage: Stage, ctx: StageContext, inbox: LatestQueue[bytes]) -> None:
-    counters = ctx.counters
     while not ctx.stop.is_set():
         raw = inbox.get(timeout=0.1)
         if raw is None:
             continue
-        t0 = time.perf_counter()
         try:
-            msg = decode(raw)
-        except SchemaError as exc:
-            counters.on_error(f"{stage.input_key}: {exc}")
-            log.error("%s: dropped a message on %s: %s", stage.name, stage.input_key, exc)
-            continue
-        if not isinstance(msg, stage.accepts):
-            what = f"{stage.input_key}: schema {msg.SCHEMA} is not one of {[c.SCHEMA for c in stage.accepts]}"
-            counters.on_error(what)
-            log.error("%s: dropped a message: %s", stage.name, what)
-            continue
-        if msg.vehicle != ctx.keys.vehicle:
-            what = f"{stage.input_key}: message for vehicle {msg.vehicle!r} on {ctx.keys.vehicle!r}'s key"
-            counters.on_error(what)
-            log.error("%s: dropped a message: %s", stage.name, what)
-            continue
-        try:
-            out = stage.process(msg, ctx)
-        except Exception as exc:  # the core failed on this input; the stage must keep serving
-            counters.on_error(f"frame {msg.frame_id}: {type(exc).__name__}: {exc}")
-            log.exception("%s: failed on frame %s", stage.name, msg.frame_id)
-            continue
-        if out is not None and stage.output_key:
-            ctx.publish(stage.output_key, out)
-        counters.on_processed((time.perf_counter() - t0) * 1e3)
+            _handle(stage, ctx, raw)
+        except Exception as exc:  # anything a message can trigger; only the process ending stops the loop
+            ctx.drop(f"unexpected:{type(exc).__name__}", f"{stage.input_key}: {type(exc).__name__}: {exc}", exc)
+
+
+def _handle(stage: Stage, ctx: StageContext, raw: bytes) -> None:
+    t0 = time.perf_counter()
+    try:
+        msg = decode(raw)
+    except SchemaError as exc:
+        ctx.drop("decode", f"{stage.input_key}: {exc}")
+        return
+    if not isinstance(msg, stage.accepts):
+        ctx.drop("schema", f"{stage.input_key}: schema {msg.SCHEMA} is not one of {[c.SCHEMA for c in stage.accepts]}")
+        return
+    if msg.vehicle != ctx.keys.vehicle:
+        ctx.drop("vehicle", f"{stage.input_key}: message for vehicle {msg.vehicle!r} on {ctx.keys.vehicle!r}'s key")
+        return
+    try:
+        out = stage.process(msg, ctx)
+    except Exception as exc:  # the core failed on this input; the stage must keep serving
+        ctx.drop(f"process:{type(exc).__name__}", f"frame {msg.frame_id}: {type(exc).__name__}: {exc}", exc)
+        return
+    if out is not None and stage.output_key:
+        ctx.publish(stage.output_key, out)
+    ctx.counters.on_processed((time.perf_counter() - t0) * 1e3)
 
 
 @contextlib.contextmanager
