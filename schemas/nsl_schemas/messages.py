@@ -311,12 +311,21 @@ class PssgGraph(Message):
     altitude_m: float | None = None
     attitude: Attitude | None = None
     build_ms: float = 0.0
+    # (h, w) float16/float32 P(not flat) in [0, 1] on the region map's grid (the relief cue the
+    # PSSG was given, see SegmenterLabels.relief); None = no relief cue.
+    relief: Annotated[np.ndarray | None, Bound(max_shape=(_SIDE, _SIDE))] = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.relations, RelationTable):
             self.relations = RelationTable.from_relations(self.relations)
         _require_array(self.region_map, "region_map", 2, ("u2",))
         _require(self.gsd_m > 0, f"gsd_m must be positive, got {self.gsd_m}")
+        if self.relief is not None:
+            _require_array(self.relief, "relief", 2, ("f2", "f4"))
+            _require(self.relief.shape == self.region_map.shape,
+                     f"relief shape {self.relief.shape} differs from region_map {self.region_map.shape}")
+            _require(bool(np.all((self.relief >= 0) & (self.relief <= 1))),
+                     "relief must hold probabilities in [0, 1] (no NaN)")
 
 
 @dataclass(kw_only=True)
