@@ -51,17 +51,17 @@ test: install install-mavproxy install-train
 	$(PY) -m pytest -q
 
 demo: install
-	$(VENV)/bin/nsl demo
+	$(VENV)/bin/nsl stack demo
 
 bench: install
-	$(VENV)/bin/nsl bench
+	$(VENV)/bin/nsl bench run
 
 lint: install
 	$(VENV)/bin/ruff check .
 
 model: install install-train
-	$(TRAIN_VENV)/bin/python -m nsl_segmenter.train
-	$(TRAIN_VENV)/bin/python -m nsl_segmenter.export
+	$(VENV)/bin/nsl model train
+	$(VENV)/bin/nsl model export
 
 clean:
 	rm -rf $(VENV) $(MAVPROXY_VENV) $(TRAIN_VENV) out .pytest_cache

@@ -1,4 +1,4 @@
-"""Root of the `nsl` command: discovers the area modules in `nsl_cli.commands`."""
+"""Root of the `nsl` command: `nsl NOUN VERB [OPTIONS]`, one noun per module in `nsl_cli.commands`."""
 
 from __future__ import annotations
 
@@ -9,9 +9,31 @@ import typer
 
 from . import commands
 
+GRAMMAR = """NeuroSymLand: neuro-symbolic landing-site assessment for drones.
+
+Every command is `nsl NOUN VERB [OPTIONS]`:
+
+  stage run STAGE          one stage as a Zenoh service
+  stack up|demo|router|show  stages together, the demo, a router, the dataflow
+  ground view              the ground station (Rerun or terminal view)
+  site assess IMAGE...     the in-process pipeline on your own images
+  scallop run PROGRAM      a Scallop program, like Scallop's scli
+  rules check|test|eval|stats|prompt|import   the offline rule workbench
+  pssg build|render        scene graphs from a label map or a simulation
+  sim render|preview       simulated scenarios with ground truth
+  eval sil|sweep|blame|report   the SIL evaluation
+  bench run                per-stage latency, throughput and memory
+  model train|export       train the segmenter, export and quantize it
+
+Shared options: `--json PATH` writes the result document (`-`: stdout; text
+for a person then goes to stderr). `--scenario SUITE[:SEL]` picks simulator
+scenarios (sil:7, sil:0-17, val:3,5,10-12; no SEL: the whole suite).
+User errors exit 2 with one line on stderr.
+"""
+
 app = typer.Typer(
     name="nsl",
-    help="NeuroSymLand: neuro-symbolic landing-site assessment for drones.",
+    help=GRAMMAR,
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -19,11 +41,15 @@ app = typer.Typer(
 
 
 def _register_all() -> None:
+    """Each module's `register(app)` adds exactly one noun group; anything else is a programming error."""
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
             continue
         module = importlib.import_module(f"{commands.__name__}.{info.name}")
+        groups, cmds = len(app.registered_groups), len(app.registered_commands)
         module.register(app)
+        if len(app.registered_groups) != groups + 1 or len(app.registered_commands) != cmds:
+            raise RuntimeError(f"nsl_cli.commands.{info.name}.register must add one `nsl NOUN` group and no bare command")
 
 
 _register_all()

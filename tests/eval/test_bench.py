@@ -18,7 +18,7 @@ def _nsl(*args):
 
 def test_bench_smoke_writes_the_design_keys(tmp_path):
     out, png = tmp_path / "b.json", tmp_path / "b.png"
-    res = _nsl("bench", "--frames", "2", "--warmup", "1", "--regions", "10", "--no-zenoh", "--json", str(out),
+    res = _nsl("bench", "run", "--frames", "2", "--warmup", "1", "--regions", "10", "--no-zenoh", "--json", str(out),
                "--png", str(png))
     assert res.exit_code == 0, res.output
     doc = json.loads(out.read_text())
@@ -36,7 +36,7 @@ def test_bench_smoke_writes_the_design_keys(tmp_path):
                                              (["--areas", "gpu"], "unknown --areas"),
                                              (["--json", "/nonexistent-dir/b.json"], "cannot write")])
 def test_bench_user_errors(args, match):
-    res = _nsl("bench", "--no-zenoh", *args)
+    res = _nsl("bench", "run", "--no-zenoh", *args)
     assert res.exit_code == 2 and match in res.output
 
 

@@ -97,7 +97,7 @@ def test_cli_eval_sil_writes_json_markdown_and_png(tmp_path):
     out = tmp_path / "r.json"
     md = tmp_path / "r.md"
     png = tmp_path / "r.png"
-    res = _nsl("eval", "sil", "--indices", "7", "--runs", "1", "--methods", "safe-mask,flow", "--perception", "gt",
+    res = _nsl("eval", "sil", "--scenario", "sil:7", "--runs", "1", "--methods", "safe-mask,flow", "--perception", "gt",
                "--size", "240x320", "--workers", "1", "--no-progress", "--json", str(out), "--md", str(md), "--png", str(png))
     assert res.exit_code == 0, res.output
     doc = json.loads(out.read_text())
@@ -112,9 +112,9 @@ def test_cli_eval_sil_writes_json_markdown_and_png(tmp_path):
     ("args", "match"),
     [
         (["--methods", "neurosymland,oracle"], "unknown method"),
-        (["--suite", "nope"], "unknown suite"),
-        (["--indices", "99"], "outside suite"),
-        (["--indices", "a,b"], "comma-separated integers"),
+        (["--scenario", "nope"], "unknown suite"),
+        (["--scenario", "sil:99"], "outside suite"),
+        (["--scenario", "sil:a,b"], "not an index"),
         (["--perturb", "rain"], "unknown perturbation"),
         (["--perception", "oracle"], "perception must be"),
         (["--size", "big"], "HxW"),
@@ -141,7 +141,7 @@ def test_cli_eval_sil_with_a_ranker_file_and_pssg_settings(tmp_path):
     cfg = tmp_path / "big_disk.yaml"
     cfg.write_text("missions:\n  safe:\n    min_clearance_m: 20.0\n")
     out = tmp_path / "r.json"
-    args = ["eval", "sil", "--indices", "7", "--runs", "1", "--methods", "neurosymland", "--perception", "gt",
+    args = ["eval", "sil", "--scenario", "sil:7", "--runs", "1", "--methods", "neurosymland", "--perception", "gt",
             "--size", "240x320", "--workers", "1", "--no-progress"]
     res = _nsl(*args, "--json", str(out))
     assert res.exit_code == 0, res.output
@@ -196,9 +196,9 @@ def test_cli_sweep_refuses_a_mismatched_clean_run_and_unknown_perturbations(tmp_
            "methods": {"flow": {}}}
     clean = tmp_path / "clean.json"
     clean.write_text(json.dumps(doc))
-    res = _nsl("sweep", "--indices", "0", "--runs", "1", "--methods", "flow", "--clean", str(clean), "--no-progress")
+    res = _nsl("sweep", "--scenario", "sil:0", "--runs", "1", "--methods", "flow", "--clean", str(clean), "--no-progress")
     assert res.exit_code != 0  # no such top-level command
-    res = _nsl("eval", "sweep", "--indices", "0", "--runs", "1", "--methods", "flow", "--clean", str(clean),
+    res = _nsl("eval", "sweep", "--scenario", "sil:0", "--runs", "1", "--methods", "flow", "--clean", str(clean),
                "--no-progress")  # perception model vs the file's gt
     assert res.exit_code == 2 and "not an unperturbed run" in res.output
     res = _nsl("eval", "sweep", "--perturbs", "rain", "--no-progress")

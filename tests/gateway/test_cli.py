@@ -19,7 +19,7 @@ runner = CliRunner()
 def test_short_run_sends_heartbeats_and_reports() -> None:
     gcs = Peer(None)  # listens where the gateway sends
     try:
-        res = runner.invoke(app, ["gateway", "--mavlink", f"udpout:127.0.0.1:{gcs.port}", "--require", "",
+        res = runner.invoke(app, ["stage", "run", "gateway", "--mavlink", f"udpout:127.0.0.1:{gcs.port}", "--require", "",
                                   "--duration", "1.2", "--listen", f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}",
                                   "--log-level", "warning"])
         assert res.exit_code == 0, res.output
@@ -33,7 +33,7 @@ def test_short_run_sends_heartbeats_and_reports() -> None:
 
 
 def test_run_gateway_is_the_same_command() -> None:
-    res = runner.invoke(app, ["run", "gateway", "--help"])
+    res = runner.invoke(app, ["stage", "run", "gateway", "--help"])
     assert res.exit_code == 0 and "--mavlink" in res.output
 
 
@@ -52,7 +52,7 @@ def test_run_gateway_is_the_same_command() -> None:
     ],
 )
 def test_user_errors_exit_2_with_a_message(args: list[str], message: str) -> None:
-    res = runner.invoke(app, ["gateway", *args])
+    res = runner.invoke(app, ["stage", "run", "gateway", *args])
     assert res.exit_code == 2, res.output
     assert message in res.output
     assert "Traceback" not in res.output

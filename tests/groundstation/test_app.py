@@ -206,20 +206,20 @@ def test_nsl_ground_command(endpoint, tmp_path):
 
     runner = CliRunner()
     out = tmp_path / "cli.rrd"
-    res = runner.invoke(app, ["ground", "--listen", endpoint, "--save", str(out), "--duration", "0.5"])
+    res = runner.invoke(app, ["ground", "view", "--listen", endpoint, "--save", str(out), "--duration", "0.5"])
     assert res.exit_code == 0, res.output
     assert f"rerun {out}" in res.output and out.stat().st_size > 0
 
     # No output asked for and no display: the terminal view, said so.
-    quiet = runner.invoke(app, ["ground", "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration", "0.3"],
+    quiet = runner.invoke(app, ["ground", "view", "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration", "0.3"],
                           env={"DISPLAY": "", "WAYLAND_DISPLAY": ""})
     assert quiet.exit_code == 0 and "no display found: running the terminal view" in quiet.output
 
-    bad = runner.invoke(app, ["ground", "--vehicle", "uav/0", "--headless", "--duration", "0.1"])
+    bad = runner.invoke(app, ["ground", "view", "--vehicle", "uav/0", "--headless", "--duration", "0.1"])
     assert bad.exit_code == 2 and "vehicle id" in bad.output
-    bad = runner.invoke(app, ["ground", "--save", str(tmp_path / "x.txt"), "--duration", "0.1"])
+    bad = runner.invoke(app, ["ground", "view", "--save", str(tmp_path / "x.txt"), "--duration", "0.1"])
     assert bad.exit_code == 2 and ".rrd" in bad.output
-    bad = runner.invoke(app, ["ground", "--cfg", "nonsense", "--headless", "--duration", "0.1"])
+    bad = runner.invoke(app, ["ground", "view", "--cfg", "nonsense", "--headless", "--duration", "0.1"])
     assert bad.exit_code == 2 and "KEY:VALUE" in bad.output
 
 

@@ -28,29 +28,29 @@ def _fails(result, *needles):
 
 
 def test_no_images(runner):
-    _fails(runner.invoke(app, ["assess"]), "no images given")
+    _fails(runner.invoke(app, ["site", "assess"]), "no images given")
 
 
 def test_missing_file(runner, tmp_path):
     a = _png(tmp_path / "a.png")
-    _fails(runner.invoke(app, ["assess", str(a), str(tmp_path / "b.png")]), "b.png: no such file")
+    _fails(runner.invoke(app, ["site", "assess", str(a), str(tmp_path / "b.png")]), "b.png: no such file")
 
 
 def test_unreadable_file(runner, tmp_path):
     a = _png(tmp_path / "a.png")
     bad = tmp_path / "notes.png"
     bad.write_text("this is not an image")
-    _fails(runner.invoke(app, ["assess", str(a), str(bad)]), "notes.png: not a readable image")
+    _fails(runner.invoke(app, ["site", "assess", str(a), str(bad)]), "notes.png: not a readable image")
 
 
 def test_directory_is_not_an_image(runner, tmp_path):
-    _fails(runner.invoke(app, ["assess", str(tmp_path)]), "is a directory")
+    _fails(runner.invoke(app, ["site", "assess", str(tmp_path)]), "is a directory")
 
 
 def test_frames_of_different_sizes(runner, tmp_path):
     a = _png(tmp_path / "a.png")
     b = _png(tmp_path / "b.png", h=40)
-    _fails(runner.invoke(app, ["assess", str(a), str(b)]), "b.png: is 64x40 px but", "a.png is 64x48 px")
+    _fails(runner.invoke(app, ["site", "assess", str(a), str(b)]), "b.png: is 64x40 px but", "a.png is 64x48 px")
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -63,14 +63,14 @@ def test_frames_of_different_sizes(runner, tmp_path):
 ])
 def test_bad_options(runner, tmp_path, args, needle):
     a = _png(tmp_path / "a.png")
-    _fails(runner.invoke(app, ["assess", str(a), *args]), needle)
+    _fails(runner.invoke(app, ["site", "assess", str(a), *args]), needle)
 
 
 def test_gt_labels_must_match(runner, tmp_path):
     a = _png(tmp_path / "a.png")
     lab = tmp_path / "a_labels.png"
     cv2.imwrite(str(lab), np.zeros((10, 10), np.uint8))
-    _fails(runner.invoke(app, ["assess", str(a), "--perception", "gt", "--labels", str(lab)]),
+    _fails(runner.invoke(app, ["site", "assess", str(a), "--perception", "gt", "--labels", str(lab)]),
            "a_labels.png: is 10x10 px but the images are 64x48 px")
 
 
@@ -78,7 +78,7 @@ def test_bad_missions_file(runner, tmp_path):
     a = _png(tmp_path / "a.png")
     m = tmp_path / "m.yaml"
     m.write_text("window:\n  frames: zero\n")
-    _fails(runner.invoke(app, ["assess", str(a), "--missions", str(m)]), "m.yaml: window.frames must be an integer")
+    _fails(runner.invoke(app, ["site", "assess", str(a), "--missions", str(m)]), "m.yaml: window.frames must be an integer")
 
 
 # -- end to end on a rendered SIL scenario --------------------------------------------------------
@@ -90,7 +90,7 @@ SIL_INDEX = 7  # sports ground: open grass with people and goals around it
 def sil_scene(tmp_path_factory):
     out = tmp_path_factory.mktemp("sil")
     # Half the default resolution keeps the render and the pipeline quick; the scene is the same.
-    res = CliRunner().invoke(app, ["sim", "render", "--suite", "sil", "--index", str(SIL_INDEX), "--out", str(out),
+    res = CliRunner().invoke(app, ["sim", "render", "--scenario", f"sil:{SIL_INDEX}", "--out", str(out),
                                    "--width", "320", "--height", "240"])
     assert res.exit_code == 0, res.output
     return out
@@ -111,8 +111,8 @@ def test_assess_on_a_sil_scenario_lands_in_the_safe_zone(runner, sil_scene, tmp_
     doc, frames, labels = _scene_args(sil_scene)
     png = tmp_path / "decision.png"
     alt = f"{doc['frames'][-1]['altitude_m']:.2f}"
-    res = runner.invoke(app, ["assess", *frames, "--perception", "gt", *labels, "--altitude", alt,
-                              "--png", str(png), "--json"])
+    res = runner.invoke(app, ["site", "assess", *frames, "--perception", "gt", *labels, "--altitude", alt,
+                              "--png", str(png), "--json", "-"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     p = out["proposal"]
@@ -127,7 +127,7 @@ def test_assess_on_a_sil_scenario_lands_in_the_safe_zone(runner, sil_scene, tmp_
 
 def test_assess_prints_the_proposal_and_its_reasons(runner, sil_scene):
     doc, frames, labels = _scene_args(sil_scene)
-    res = runner.invoke(app, ["assess", *frames, "--perception", "gt", *labels, "--altitude", "19", "--reasons", "3"])
+    res = runner.invoke(app, ["site", "assess", *frames, "--perception", "gt", *labels, "--altitude", "19", "--reasons", "3"])
     assert res.exit_code == 0, res.output
     lines = res.stdout.splitlines()
     assert lines[4].startswith("frame_04.png: mission safe: land in region ")
@@ -145,7 +145,7 @@ def test_assess_with_the_shipped_model_runs_end_to_end(runner, sil_scene, tmp_pa
 
     _, frames, _ = _scene_args(sil_scene)
     png = tmp_path / "model.png"
-    res = runner.invoke(app, ["assess", *frames[-2:], "--altitude", "19", "--json", "--png", str(png)])
+    res = runner.invoke(app, ["site", "assess", *frames[-2:], "--altitude", "19", "--json", "-", "--png", str(png)])
     assert res.exit_code == 0, res.output
     p = json.loads(res.stdout)["proposal"]
     assert p["status"] in ("ok", "no_safe_site") and p["reasons"]
@@ -156,10 +156,10 @@ def test_label_map_with_unknown_class_ids(runner, tmp_path):
     a = _png(tmp_path / "a.png")
     lab = tmp_path / "a_labels.png"
     cv2.imwrite(str(lab), np.full((48, 64), 77, np.uint8))
-    _fails(runner.invoke(app, ["assess", str(a), "--perception", "gt", "--labels", str(lab), "--altitude", "20"]),
+    _fails(runner.invoke(app, ["site", "assess", str(a), "--perception", "gt", "--labels", str(lab), "--altitude", "20"]),
            "a_labels.png:", "class ids must be in [0, 19]")
 
 
 def test_model_file_that_does_not_exist(runner, tmp_path):
     a = _png(tmp_path / "a.png")
-    _fails(runner.invoke(app, ["assess", str(a), "--model", str(tmp_path / "none.onnx")]), "none.onnx: no such file")
+    _fails(runner.invoke(app, ["site", "assess", str(a), "--model", str(tmp_path / "none.onnx")]), "none.onnx: no such file")

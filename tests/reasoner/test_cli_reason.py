@@ -26,7 +26,7 @@ def _write(tmp_path: Path, text: str, name: str = "p.scl") -> Path:
 def test_text_output_matches_the_reference_interpreter(runner):
     expected = json.loads((VECTORS / "syntax_tour.expected.json").read_text())
     unit = next(e for e in expected if e["provenance"] == "unit")
-    res = runner.invoke(app, ["reason", str(VECTORS / "syntax_tour.scl"), "--provenance", "unit"])
+    res = runner.invoke(app, ["scallop", "run", str(VECTORS / "syntax_tour.scl"), "--provenance", "unit"])
     assert res.exit_code == 0, res.output
     assert res.stdout == unit["text"]
 
@@ -34,7 +34,7 @@ def test_text_output_matches_the_reference_interpreter(runner):
 def test_probabilistic_text_parses_back_to_the_reference(runner):
     expected = json.loads((VECTORS / "v1_000.expected.json").read_text())
     want = next(e for e in expected if e["provenance"] == "topkproofs")
-    res = runner.invoke(app, ["reason", str(VECTORS / "v1_000.scl"), "--k", "3"])
+    res = runner.invoke(app, ["scallop", "run", str(VECTORS / "v1_000.scl"), "--k", "3"])
     assert res.exit_code == 0, res.output
     got_lines, want_lines = res.stdout.splitlines(), want["text"].splitlines()
     assert [ln.split(":")[0] for ln in got_lines] == [ln.split(":")[0] for ln in want_lines]
@@ -45,7 +45,7 @@ def test_probabilistic_text_parses_back_to_the_reference(runner):
 
 
 def test_json_output(runner):
-    res = runner.invoke(app, ["reason", str(VECTORS / "v1_000.scl"), "--json", "-p", "topkproofs", "-k", "1"])
+    res = runner.invoke(app, ["scallop", "run", str(VECTORS / "v1_000.scl"), "--json", "-", "-p", "topkproofs", "-k", "1"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     assert set(out["relations"]) == {"hazard", "safe", "landable", "r_hazard_adjacent_to_water", "any_safe"}
@@ -55,7 +55,7 @@ def test_json_output(runner):
 
 def test_explain_prints_proofs(runner, tmp_path):
     p = _write(tmp_path, "rel 0.9::near(1, 2)  rel 0.8::person(2)\n@name(\"r_near\")\nrel h(x) = near(x, y), person(y)\nquery h\n")
-    res = runner.invoke(app, ["reason", str(p), "--explain"])
+    res = runner.invoke(app, ["scallop", "run", str(p), "--explain"])
     assert res.exit_code == 0, res.output
     assert "h(1) 0.72 because r_near: near(1, 2) 0.90, person(2) 0.80" in res.stdout
 
@@ -70,7 +70,7 @@ def test_explain_prints_proofs(runner, tmp_path):
 ])
 def test_bad_programs_fail_cleanly(runner, tmp_path, text, needle):
     p = _write(tmp_path, text)
-    res = runner.invoke(app, ["reason", str(p), "--iter-limit", "100"])
+    res = runner.invoke(app, ["scallop", "run", str(p), "--iter-limit", "100"])
     assert res.exit_code == 2, res.output
     assert "Traceback" not in res.output
     lines = res.output.strip().splitlines()
@@ -87,7 +87,7 @@ def test_bad_programs_fail_cleanly(runner, tmp_path, text, needle):
 def test_bad_arguments_fail_cleanly(runner, tmp_path, args, needle):
     f = _write(tmp_path, "rel a(1)\n")
     args = [a.replace("{tmp}", str(tmp_path)).replace("{file}", str(f)) for a in args]
-    res = runner.invoke(app, ["reason", *args])
+    res = runner.invoke(app, ["scallop", "run", *args])
     assert res.exit_code == 2, res.output
     assert needle in res.output and "Traceback" not in res.output
 
@@ -95,9 +95,9 @@ def test_bad_arguments_fail_cleanly(runner, tmp_path, args, needle):
 def test_scallopy_backend_absent_or_equal(runner):
     from nsl_engine.scallopy_backend import available
 
-    res = runner.invoke(app, ["reason", str(VECTORS / "v1_003.scl"), "--backend", "scallopy", "-p", "unit"])
+    res = runner.invoke(app, ["scallop", "run", str(VECTORS / "v1_003.scl"), "--backend", "scallopy", "-p", "unit"])
     if not available():
         assert res.exit_code == 2 and "not installed" in res.output
     else:
-        ours = runner.invoke(app, ["reason", str(VECTORS / "v1_003.scl"), "-p", "unit"])
+        ours = runner.invoke(app, ["scallop", "run", str(VECTORS / "v1_003.scl"), "-p", "unit"])
         assert res.stdout == ours.stdout

@@ -1,4 +1,4 @@
-"""`nsl assess IMAGE...`: the in-process pipeline on an image sequence (DESIGN §5).
+"""`nsl site assess IMAGE...`: the in-process pipeline on an image sequence (docs/DESIGN.md#ranking).
 
 The images are one approach sequence, oldest first; together they are the multi-frame window, and
 the proposal printed is the one for the last image.
@@ -6,7 +6,6 @@ the proposal printed is the one for the last image.
 
 from __future__ import annotations
 
-import json
 import math
 import statistics
 from pathlib import Path
@@ -14,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from ..options import fail
+from ..options import JsonOut, check_json_out, fail, say, write_json
 
 DEFAULT_HFOV_DEG = 73.7  # the simulator's camera (nsl_sim.camera.Intrinsics.for_size)
 DEFAULT_ALTITUDE_M = 30.0  # only for scale when --altitude is not given; said so in the output
@@ -96,7 +95,7 @@ def assess(
     images: Annotated[list[Path] | None, typer.Argument(help="image sequence, oldest first (the multi-frame window)")] = None,
     mission: Annotated[str, typer.Option(help="safe, emergency or rescue")] = "safe",
     target: Annotated[str | None, typer.Option(help="X,Y px in the last image: the emergency centre or rescue target")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
+    json_out: JsonOut = None,
     png: Annotated[Path | None, typer.Option(help="write a picture of the decision (last frame) here")] = None,
     altitude: Annotated[float | None, typer.Option(help="height above ground in m (gives the scale and the offsets)")] = None,
     hfov: Annotated[float, typer.Option(help="horizontal field of view of the camera in degrees")] = DEFAULT_HFOV_DEG,
@@ -108,7 +107,7 @@ def assess(
 ) -> None:
     """Assess an image sequence and propose a touchdown point for its last frame, with the reasons."""
     if not images:
-        raise fail("no images given: nsl assess IMAGE... (the sequence, oldest first)")
+        raise fail("no images given: nsl site assess IMAGE... (the sequence, oldest first)")
     if mission not in ("safe", "emergency", "rescue"):
         raise fail(f"--mission must be safe, emergency or rescue; got {mission!r}")
     if perception not in ("model", "gt"):
@@ -117,6 +116,7 @@ def assess(
         raise fail(f"--hfov must be in degrees between 1 and 179; got {hfov}")
     if altitude is not None and not (altitude > 0 and math.isfinite(altitude)):
         raise fail(f"--altitude must be a positive number of metres; got {altitude}")
+    check_json_out(json_out)
     tgt = _parse_target(target)
     frames = _read_frames(images)
     h, w = frames[0].shape[:2]
@@ -180,7 +180,8 @@ def assess(
         if not ok:
             raise fail(f"--png {png}: cannot write (use a .png file name in a writable folder)")
 
-    if as_json:
+    echo = say(json_out)
+    if json_out is not None:
         out = {
             "proposal": _proposal_dict(p),
             "frames": [{"file": str(path), "status": r.proposal.status, "region_id": r.proposal.region_id,
@@ -193,23 +194,22 @@ def assess(
         }
         if png is not None:
             out["png"] = str(png)
-        typer.echo(json.dumps(out, indent=2, default=_json_default))
-        return
+        write_json(out, json_out, default=_json_default, indent=2)
 
     for path, r in zip(images[:-1], results[:-1], strict=False):
-        typer.echo(_summary_line(path.name, r.proposal))
-    typer.echo(_describe(images[-1].name, p, len(last.graph.regions)))
-    typer.echo("reasons:")
+        echo(_summary_line(path.name, r.proposal))
+    echo(_describe(images[-1].name, p, len(last.graph.regions)))
+    echo("reasons:")
     for text in p.reasons[:reasons]:
-        typer.echo(f"  - {text}")
+        echo(f"  - {text}")
     if len(p.reasons) > reasons:
-        typer.echo(f"  ({len(p.reasons) - reasons} more with --reasons N or --json)")
+        echo(f"  ({len(p.reasons) - reasons} more with --reasons N or --json PATH)")
     for n in notes:
-        typer.echo(f"note: {n}")
-    typer.echo("timing (median ms per frame): "
+        echo(f"note: {n}")
+    echo("timing (median ms per frame): "
                + ", ".join(f"{s} {stage_ms[s]:.1f}" for s in (*_stages(), "total")))
     if png is not None:
-        typer.echo(f"picture: {png}")
+        echo(f"picture: {png}")
 
 
 def _stages() -> tuple[str, ...]:
@@ -241,4 +241,6 @@ def _json_default(obj):
 
 
 def register(app: typer.Typer) -> None:
-    app.command("assess")(assess)
+    site = typer.Typer(help="Landing-site assessment of your own images (the in-process pipeline).", no_args_is_help=True)
+    site.command("assess")(assess)
+    app.add_typer(site, name="site")

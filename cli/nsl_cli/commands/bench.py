@@ -1,21 +1,24 @@
-"""`nsl bench`: stage-wise latency, throughput and memory (DESIGN §5, §6)."""
+"""`nsl bench run`: stage-wise latency, throughput and memory (docs/DESIGN.md#evaluation)."""
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ..options import fail
+from ..options import JsonOut, fail, say, write_json
 
 __all__ = ["register"]
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("bench")
+    group = typer.Typer(help="Benchmarks: per-stage latency, throughput, memory, and the per-area benches.",
+                        no_args_is_help=True)
+    app.add_typer(group, name="bench")
+
+    @group.command("run")
     def bench(
         frames: Annotated[int, typer.Option("--frames", help="Measured frames (after the warm-up)")] = 40,
         warmup: Annotated[int, typer.Option("--warmup", help="Frames run first and not measured")] = 5,
@@ -24,7 +27,7 @@ def register(app: typer.Typer) -> None:
         zenoh: Annotated[bool, typer.Option("--zenoh/--no-zenoh", help="Also measure the Zenoh stage processes")] = True,
         areas: Annotated[str, typer.Option("--areas", help="Also run per-area benches: segmenter, pssg, reasoner, sim (comma-separated)")] = "",
         model: Annotated[Path | None, typer.Option("--model", help="Segmenter ONNX model (default: the shipped INT8 one)")] = None,
-        json_out: Annotated[Path | None, typer.Option("--json", help="Write the result document here")] = None,
+        json_out: JsonOut = None,
         md_out: Annotated[Path | None, typer.Option("--md", help="Write the Markdown tables here")] = None,
         png_out: Annotated[Path | None, typer.Option("--png", help="Write the latency / region-count figure here")] = None,
     ) -> None:
@@ -41,7 +44,7 @@ def register(app: typer.Typer) -> None:
         if model is not None and not model.is_file():
             raise fail(f"segmenter model {model} does not exist")
         for p in (json_out, md_out, png_out):
-            if p is not None and not (p.resolve().parent.is_dir() and os.access(p.resolve().parent, os.W_OK)):
+            if p is not None and str(p) != "-" and not (p.resolve().parent.is_dir() and os.access(p.resolve().parent, os.W_OK)):
                 raise fail(f"cannot write {p}: its folder does not exist or is not writable")
         from nsl_eval import bench as b
 
@@ -53,9 +56,8 @@ def register(app: typer.Typer) -> None:
         doc = b.run(frames, warmup, threads, counts, zenoh, str(model) if model else None,
                     log=lambda m: typer.echo(m, err=True), areas=area_list)
         md = b.table(doc)
-        typer.echo(md)
-        if json_out:
-            json_out.write_text(json.dumps(doc, indent=1) + "\n")
+        say(json_out)(md)
+        write_json(doc, json_out)
         if md_out:
             md_out.write_text(md)
         if png_out:

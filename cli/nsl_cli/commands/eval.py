@@ -1,4 +1,4 @@
-"""`nsl eval`: the SIL evaluation (DESIGN §5, §6), the perturbation sweep, failure blame, reports."""
+"""`nsl eval`: the SIL evaluation (docs/DESIGN.md#evaluation), the perturbation sweep, failure blame, reports."""
 
 from __future__ import annotations
 
@@ -9,14 +9,13 @@ from typing import Annotated
 
 import typer
 
-from ..options import fail, parse_size
+from ..options import JsonOut, fail, parse_scenarios, parse_size, say, write_json
 
 __all__ = ["register"]
 
-Suite = Annotated[str, typer.Option("--suite", help="Simulator suite (sil: 72 scenarios, 9 families x 8)")]
 Methods = Annotated[str, typer.Option("--methods", help="Comma-separated: neurosymland, detfol, safe-mask, flow")]
-Scenarios = Annotated[int | None, typer.Option("--scenarios", help="Evaluate the first N scenarios (families cycle with the index); default all")]
-Indices = Annotated[str | None, typer.Option("--indices", help="Comma-separated scenario indices (overrides --scenarios)")]
+Scenario = Annotated[str, typer.Option("--scenario", help="SUITE[:SEL]: e.g. sil (all 72: 9 families x 8), sil:0-17 (the "
+                                                            "first 18; families cycle with the index), val:3,5,10-12")]
 Runs = Annotated[int, typer.Option("--runs", help="Runs (noise seeds) per scenario")]
 Perception = Annotated[str, typer.Option("--perception", help="model: the INT8 segmenter; gt: ground-truth labels")]
 Perturb = Annotated[str, typer.Option("--perturb", help="none, noise, blur, lowlight or haze (applied to the rendered RGB)")]
@@ -29,7 +28,6 @@ Missions = Annotated[Path | None, typer.Option(
 PssgSet = Annotated[list[str] | None, typer.Option(
     "--pssg", help="PSSG setting NAME=VALUE for the pipeline methods (repeatable), e.g. tile_area_m2=150")]
 Workers = Annotated[int, typer.Option("--workers", help="Processes, one scenario run at a time each")]
-JsonOut = Annotated[Path | None, typer.Option("--json", help="Write the result document here")]
 MdOut = Annotated[Path | None, typer.Option("--md", help="Write the Markdown tables here")]
 PngOut = Annotated[Path | None, typer.Option("--png", help="Write the figure here")]
 NoProgress = Annotated[bool, typer.Option("--no-progress", help="No progress bar")]
@@ -42,7 +40,7 @@ _size = parse_size
 
 def _check_out(*paths: Path | None) -> None:
     for p in paths:
-        if p is None:
+        if p is None or str(p) == "-":
             continue
         parent = p.resolve().parent
         if not parent.is_dir():
@@ -86,7 +84,7 @@ def _pssg_settings(items: list[str] | None) -> tuple[tuple[str, object], ...]:
     return tuple(out)
 
 
-def _config(suite: str, methods: str, scenarios: int | None, indices: str | None, runs: int, perception: str,
+def _config(scenario: str, methods: str, runs: int, perception: str,
             perturb: str, strength: float, seed: int, mission: str, model: Path | None, workers: int,
             size: str = "480x640", cache: Path | None = None, missions: Path | None = None,
             pssg: list[str] | None = None):
@@ -97,15 +95,10 @@ def _config(suite: str, methods: str, scenarios: int | None, indices: str | None
     if missions is not None and not missions.is_file():
         raise fail(f"--missions {missions} does not exist")
     pssg_settings = _pssg_settings(pssg)
+    sel = parse_scenarios(scenario)
     try:
-        idx = None
-        if indices:
-            try:
-                idx = [int(s) for s in indices.split(",") if s.strip()]
-            except ValueError:
-                raise fail(f"--indices must be comma-separated integers, got {indices!r}") from None
-        chosen = scenario_indices(suite, scenarios, idx)
-        cfg = SilConfig(suite=suite, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
+        chosen = scenario_indices(sel.suite, None, sel.indices)
+        cfg = SilConfig(suite=sel.suite, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                         scenarios=chosen, runs=runs, perception=perception, perturb=perturb, strength=strength,
                         seed=seed, mission=mission, model_path=str(model) if model else None, workers=workers,
                         size=_size(size), cache_dir=str(cache) if cache else None,
@@ -121,10 +114,11 @@ def _write_outputs(doc: dict, json_out: Path | None, md_out: Path | None, png_ou
     from nsl_eval import report
 
     md = report.markdown_report(doc)
-    typer.echo(md)
+    say(json_out)(md)
     if json_out:
-        json_out.write_text(json.dumps(doc, indent=1) + "\n")
-        typer.echo(f"wrote {json_out}", err=True)
+        write_json(doc, json_out)
+        if str(json_out) != "-":
+            typer.echo(f"wrote {json_out}", err=True)
     if md_out:
         md_out.write_text(md)
         typer.echo(f"wrote {md_out}", err=True)
@@ -138,15 +132,14 @@ def register(app: typer.Typer) -> None:
     app.add_typer(group, name="eval")
 
     @group.command("sil")
-    def sil(suite: Suite = "sil", methods: Methods = "neurosymland,detfol,safe-mask,flow", scenarios: Scenarios = None,
-            indices: Indices = None, runs: Runs = 5, perception: Perception = "model", perturb: Perturb = "none",
+    def sil(scenario: Scenario = "sil", methods: Methods = "neurosymland,detfol,safe-mask,flow", runs: Runs = 5, perception: Perception = "model", perturb: Perturb = "none",
             strength: Strength = 1.0, seed: Seed = 0, mission: MissionOpt = "safe", model: Model = None,
             workers: Workers = 2, size: Size = "480x640", cache: Cache = None, missions: Missions = None,
             pssg: PssgSet = None, json_out: JsonOut = None, md_out: MdOut = None,
             png_out: PngOut = None, no_progress: NoProgress = False) -> None:
         """Every method on every scenario x run of a suite: Safe / Land, Succ, MOD median and P20 (px)."""
         _check_out(json_out, md_out, png_out)
-        cfg = _config(suite, methods, scenarios, indices, runs, perception, perturb, strength, seed, mission, model, workers,
+        cfg = _config(scenario, methods, runs, perception, perturb, strength, seed, mission, model, workers,
                       size, cache, missions, pssg)
         from nsl_eval.sil import evaluate
 
@@ -155,8 +148,7 @@ def register(app: typer.Typer) -> None:
 
     @group.command("sweep")
     def sweep(perturbs: Annotated[str, typer.Option("--perturbs", help="Comma-separated perturbations; none is added first")] = "noise,blur,lowlight,haze",
-              suite: Suite = "sil", methods: Methods = "neurosymland,detfol,safe-mask,flow", scenarios: Scenarios = None,
-              indices: Indices = None, runs: Runs = 5, perception: Perception = "model", strength: Strength = 1.0,
+              scenario: Scenario = "sil", methods: Methods = "neurosymland,detfol,safe-mask,flow", runs: Runs = 5, perception: Perception = "model", strength: Strength = 1.0,
               seed: Seed = 0, mission: MissionOpt = "safe", model: Model = None, workers: Workers = 2,
               size: Size = "480x640", cache: Cache = None, missions: Missions = None, pssg: PssgSet = None,
               clean: Annotated[Path | None, typer.Option("--clean", help="Reuse this result JSON as the unperturbed column")] = None,
@@ -171,7 +163,7 @@ def register(app: typer.Typer) -> None:
         bad = [k for k in kinds if k not in PERTURBATIONS]
         if bad:
             raise fail(f"unknown perturbation {bad[0]!r}; known: {', '.join(PERTURBATIONS[1:])}")
-        base = _config(suite, methods, scenarios, indices, runs, perception, "none", strength, seed, mission, model, workers,
+        base = _config(scenario, methods, runs, perception, "none", strength, seed, mission, model, workers,
                        size, cache, missions, pssg)
         docs: dict[str, dict] = {}
         if clean is not None:
@@ -194,12 +186,12 @@ def register(app: typer.Typer) -> None:
             cfg = SilConfig(**{**base.__dict__, "perturb": k})
             docs[k] = evaluate(cfg, progress=not no_progress)
         table = report.sweep_table(docs)
-        typer.echo(table)
+        say(json_out)(table)
         if json_out:
             out = {"perturbations": list(docs), "strength": strength,
                    "succ": {k: {m: s["succ"] for m, s in d["methods"].items()} for k, d in docs.items()},
                    "documents": docs}
-            json_out.write_text(json.dumps(out, indent=1) + "\n")
+            write_json(out, json_out)
         if md_out:
             md_out.write_text(table + "\n")
         if png_out:

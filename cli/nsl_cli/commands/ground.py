@@ -1,4 +1,4 @@
-"""`nsl ground`: the ground station (Rerun viewer, recording, browser, or terminal view)."""
+"""`nsl ground view`: the ground station (Rerun viewer, recording, browser, or terminal view)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,15 @@ import typer
 
 __all__ = ["register"]
 
+ground_app = typer.Typer(help="The ground station: watch every vehicle's pipeline live, or record it.",
+                         no_args_is_help=True)
+
 
 def _has_display() -> bool:
     return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+@ground_app.command("view")
 def ground(
     vehicle: str = typer.Option("all", "--vehicle", "-v", help="Vehicle id to watch, or 'all' (every nsl/*/**)."),
     connect: list[str] = typer.Option([], "--connect", "-e", help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)."),
@@ -83,9 +87,9 @@ def ground(
         with stop_on_signals() as stop:
             main(config, zopts, stop)
     except (ValueError, OSError) as exc:
-        typer.echo(f"error: nsl ground: {exc}", err=True)
+        typer.echo(f"error: nsl ground view: {exc}", err=True)
         raise typer.Exit(2) from None
 
 
 def register(app: typer.Typer) -> None:
-    app.command("ground")(ground)
+    app.add_typer(ground_app, name="ground")

@@ -1,48 +1,56 @@
-"""`nsl train segmenter`: train SegFormer-B0 on the simulator (needs the segmenter's `train` extra)."""
+"""`nsl model train|export`: train the segmenter on the simulator, export and quantize it (the `train` extra)."""
 
 from __future__ import annotations
 
 import typer
 
 _HELP = (
-    "Train the segmenter from scratch on the simulator's train suite (CPU). Options are those of "
-    "`python -m nsl_segmenter.train --help` (e.g. --steps 3000 --resume). Runs in this environment "
-    "when torch is installed, else in ./.venv-train when that exists."
+    "Options are those of the segmenter's {what} script (`nsl model {verb} --help` shows them). "
+    "Runs in this environment when torch is installed, else in ./.venv-train when that exists."
 )
+
+model_app = typer.Typer(help="The segmenter model: train it (CPU, hours) and export / quantize it to ONNX.",
+                        no_args_is_help=True)
+_PASS_THROUGH = {"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []}
+
+
+def _run(module: str, verb: str, args: list[str]) -> None:
+    """`python -m nsl_segmenter.<module> ARGS` here when torch is importable, else in ./.venv-train."""
+    import importlib
+    import importlib.util
+    import subprocess
+    from pathlib import Path
+
+    if importlib.util.find_spec("torch") is not None and importlib.util.find_spec("transformers") is not None:
+        importlib.import_module(f"nsl_segmenter.{module}").cli(args)
+        return
+    train_py = Path.cwd() / ".venv-train" / "bin" / "python"
+    if not train_py.exists():
+        typer.echo(
+            f"error: nsl model {verb}: torch/transformers are not installed here and there is no {train_py}; "
+            "create it with `make install-train` (or: python3.11 -m venv .venv-train && "
+            ".venv-train/bin/pip install -e schemas -e sim -e 'services/segmenter[train]')",
+            err=True,
+        )
+        raise typer.Exit(2)
+    rc = subprocess.call([str(train_py), "-m", f"nsl_segmenter.{module}", *args])
+    if rc:
+        raise typer.Exit(rc)
+
+
+@model_app.command("train", help="Train SegFormer-B0 from scratch on the simulator's train suite (CPU). "
+                   + _HELP.format(what="training", verb="train"),
+                   context_settings=_PASS_THROUGH, add_help_option=False)
+def train(ctx: typer.Context) -> None:
+    _run("train", "train", list(ctx.args))
+
+
+@model_app.command("export", help="Export the trained checkpoint to ONNX (FP32) and quantize it to the shipped INT8 model. "
+                   + _HELP.format(what="export", verb="export"),
+                   context_settings=_PASS_THROUGH, add_help_option=False)
+def export(ctx: typer.Context) -> None:
+    _run("export", "export", list(ctx.args))
 
 
 def register(app: typer.Typer) -> None:
-    group = typer.Typer(help="Train models.", no_args_is_help=True)
-
-    @group.command(
-        "segmenter",
-        help=_HELP,
-        context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []},
-        add_help_option=False,
-    )
-    def segmenter(ctx: typer.Context) -> None:
-        import importlib.util
-        import subprocess
-        import sys
-        from pathlib import Path
-
-        args = list(ctx.args)
-        if importlib.util.find_spec("torch") is not None and importlib.util.find_spec("transformers") is not None:
-            from nsl_segmenter.train import cli
-
-            cli(args)
-            return
-        train_py = Path(__file__).resolve().parents[3] / ".venv-train" / "bin" / "python"
-        if not train_py.exists():
-            print(
-                "nsl train segmenter: torch/transformers are not installed here and there is no "
-                f"{train_py}; create it with: python3.11 -m venv .venv-train && "
-                ".venv-train/bin/pip install -e schemas -e sim -e 'services/segmenter[train]'",
-                file=sys.stderr,
-            )
-            raise typer.Exit(2)
-        rc = subprocess.call([str(train_py), "-m", "nsl_segmenter.train", *args])
-        if rc:
-            raise typer.Exit(rc)
-
-    app.add_typer(group, name="train")
+    app.add_typer(model_app, name="model")

@@ -1,4 +1,4 @@
-"""`nsl pssg build` and `nsl pssg sim`: build scene graphs from a label image or a simulated scenario."""
+"""`nsl pssg build` and `nsl pssg render`: build scene graphs from a label image or a simulated scenario."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from ..options import JsonOut, ScenarioOpt, parse_scenarios, say, write_json
 
 
 def _fail(msg: str) -> typer.Exit:
@@ -95,7 +97,7 @@ def register(app: typer.Typer) -> None:
         noise: Annotated[float, typer.Option(min=0.0, help="logit noise of the stand-in posteriors")] = 0.0,
         seed: Annotated[int, typer.Option(help="noise seed")] = 0,
         rgb: Annotated[Path | None, typer.Option(help="RGB image of the same size: texture statistics")] = None,
-        json_out: Annotated[Path | None, typer.Option("--json", help="write the graph as JSON")] = None,
+        json_out: JsonOut = None,
         include_map: Annotated[bool, typer.Option(help="include the region map in the JSON")] = False,
         overlay: Annotated[Path | None, typer.Option(help="write a PNG audit overlay")] = None,
         scallop: Annotated[Path | None, typer.Option(help="write the Scallop facts")] = None,
@@ -104,7 +106,7 @@ def register(app: typer.Typer) -> None:
         import cv2
         import numpy as np
         from nsl_pssg import PssgBuilder, PssgConfig, from_labels
-        from nsl_pssg.export import render_overlay, to_json, to_scallop
+        from nsl_pssg.export import render_overlay, to_dict, to_scallop
         from nsl_pssg.synthetic import default_intrinsics
 
         lab = _read_labels(labels)
@@ -130,21 +132,23 @@ def register(app: typer.Typer) -> None:
             graph = builder.build(lab, from_labels(lab, noise=noise, seed=seed), gsd, k, altitude_m=altitude, rgb=img)
         except ValueError as exc:
             raise _fail(str(exc)) from None
-        typer.echo(_summary(graph))
+        echo = say(json_out)
+        echo(_summary(graph))
         if json_out is not None:
-            _write(json_out, to_json(graph, include_map=include_map, indent=1), "JSON")
-            typer.echo(f"json: {json_out}")
+            if str(json_out) != "-":
+                _write(json_out, "", "JSON")  # makes the folder, as for the other outputs
+            write_json(to_dict(graph, include_map=include_map, ndigits=4), json_out)
+            echo(f"json: {json_out}")
         if scallop is not None:
             _write(scallop, to_scallop(graph), "Scallop facts")
-            typer.echo(f"scallop: {scallop}")
+            echo(f"scallop: {scallop}")
         if overlay is not None:
             _write(overlay, render_overlay(graph, rgb=img), "overlay")
-            typer.echo(f"overlay: {overlay}")
+            echo(f"overlay: {overlay}")
 
-    @pssg.command("sim")
-    def sim(
-        suite: Annotated[str, typer.Option(help="train | val | sil")] = "sil",
-        index: Annotated[int, typer.Option(help="scenario index inside the suite")] = 0,
+    @pssg.command("render")
+    def render(
+        scenario: ScenarioOpt = "sil:0",
         run: Annotated[int, typer.Option(help="noise / lighting / agents variant")] = 0,
         frames: Annotated[int, typer.Option(min=1, help="frames of the approach sequence")] = 5,
         work_scale: Annotated[int | None, typer.Option(min=1, help="frame px per work px (default: PssgConfig's)")] = None,
@@ -152,6 +156,8 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option(help="output folder: overlay per frame, JSON + Scallop of the last")] = Path("out/pssg"),
     ) -> None:
         """Build graphs over a simulated approach (ground-truth labels as perception) and write overlays."""
+        sel = parse_scenarios(scenario, single=True)
+        suite, index = sel.suite, sel.indices[0]
         import numpy as np
         from nsl_pssg import PssgBuilder, PssgConfig, from_labels
         from nsl_pssg.export import render_overlay, to_json, to_scallop

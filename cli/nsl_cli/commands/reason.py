@@ -1,7 +1,7 @@
-"""`nsl reason PROGRAM.scl`: run a Scallop program (DESIGN §5).
+"""`nsl scallop run PROGRAM.scl`: run a Scallop program (docs/DESIGN.md#reasoning).
 
-Without `--json` the output is what Scallop's `scli` prints, one `rel: {p::(a, b), ...}` line per
-relation (sorted by name; tuples sorted); with `--json` it is
+The output is what Scallop's `scli` prints, one `rel: {p::(a, b), ...}` line per relation (sorted
+by name; tuples sorted); `--json PATH` (`-` for stdout, which then carries only the JSON) writes
 `{"relations": {"name": [{"tuple": [..], "prob": p, "proofs": [...]}, ...]}}`. Relations printed
 are those named by `query`, else all. A bad program is one line on stderr naming the file and
 `line:col` where it applies, and exit status 2.
@@ -9,13 +9,12 @@ are those named by `query`, else all. A bad program is one line on stderr naming
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ..options import fail
+from ..options import JsonOut, check_json_out, fail, say, write_json
 
 PROVENANCES = ("unit", "minmaxprob", "addmultprob", "topkproofs")
 
@@ -24,7 +23,7 @@ def reason(
     program: Annotated[Path, typer.Argument(help="Scallop program (.scl)")],
     provenance: Annotated[str, typer.Option("--provenance", "-p", help="unit, minmaxprob, addmultprob or topkproofs")] = "topkproofs",
     k: Annotated[int, typer.Option("--k", "-k", help="proofs kept per tuple under topkproofs")] = 3,
-    as_json: Annotated[bool, typer.Option("--json", help="print JSON with probabilities and proofs")] = False,
+    json_out: JsonOut = None,
     backend: Annotated[str, typer.Option("--backend", help="ours (this engine) or scallopy (the reference, if installed)")] = "ours",
     explain: Annotated[bool, typer.Option("--explain", help="after the relations, print each tuple with its proofs")] = False,
     iter_limit: Annotated[int, typer.Option("--iter-limit", help="iterations a recursive stratum may take")] = 5000,
@@ -38,6 +37,7 @@ def reason(
         raise fail(f"--iter-limit must be at least 1; got {iter_limit}")
     if backend not in ("ours", "scallopy"):
         raise fail(f"--backend must be ours or scallopy; got {backend!r}")
+    check_json_out(json_out)
     if not program.exists():
         raise fail(f"{program}: no such file")
     if program.is_dir():
@@ -56,19 +56,21 @@ def reason(
             if not available():
                 raise fail("backend scallopy is not installed (pip install scallopy); use --backend ours")
             result = run_scallopy(source, provenance, k)
-            typer.echo(json.dumps(result.to_json()) if as_json else result.text(), nl=as_json)
+            write_json(result.to_json(), json_out, indent=None)
+            if str(json_out) != "-":
+                typer.echo(result.text(), nl=False)
             return
         from nsl_engine import compile_program, run
 
         result = run(compile_program(source), provenance, k, iter_limit=iter_limit)
-        if as_json:
-            typer.echo(json.dumps(result.to_json()))
-        else:
+        write_json(result.to_json(), json_out, indent=None)
+        echo = say(json_out)
+        if str(json_out) != "-":
             typer.echo(result.text(), nl=False)
-            if explain:
-                for name in sorted(result.outputs):
-                    for d in result.relation(name):
-                        typer.echo(d.render())
+        if explain:
+            for name in sorted(result.outputs):
+                for d in result.relation(name):
+                    echo(d.render())
     except ReasonerError as e:
         raise fail(e.format(str(program))) from None
     except typer.Exit:
@@ -80,4 +82,7 @@ def reason(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("reason")(reason)
+    scallop = typer.Typer(help="Scallop programs: run one with this engine (or the reference), like Scallop's scli.",
+                          no_args_is_help=True)
+    scallop.command("run")(reason)
+    app.add_typer(scallop, name="scallop")

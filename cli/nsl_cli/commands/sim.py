@@ -8,21 +8,12 @@ from pathlib import Path
 
 import typer
 
+from ..options import ScenarioOpt, parse_scenarios
+
 
 def _fail(msg: str) -> None:
     typer.echo(f"nsl sim: {msg}", err=True)
     raise typer.Exit(2)
-
-
-def _check_suite_index(suite: str, index: int | None) -> None:
-    from nsl_sim import SUITES
-
-    if suite not in SUITES:
-        _fail(f"unknown suite {suite!r}; known suites: {', '.join(SUITES)}")
-    n = SUITES[suite]
-    if index is not None and (index < 0 or (n is not None and index >= n)):
-        rng = f"0..{n - 1}" if n is not None else "0 or more"
-        _fail(f"index {index} is outside suite {suite!r} (valid: {rng})")
 
 
 def _writable_dir(out: Path) -> Path:
@@ -54,8 +45,7 @@ def register(app: typer.Typer) -> None:
 
     @sim.command("render")
     def render(
-        suite: str = typer.Option(..., "--suite", help="train | val | sil"),
-        index: int = typer.Option(..., "--index", help="scenario index inside the suite"),
+        scenario: ScenarioOpt,
         run: int = typer.Option(0, "--run", help="noise / lighting / agents variant (SIL uses 0-4)"),
         out: Path = typer.Option(..., "--out", help="output folder"),
         frames: int = typer.Option(5, "--frames", help="frames in the approach sequence"),
@@ -63,7 +53,8 @@ def register(app: typer.Typer) -> None:
         height: int = typer.Option(480, "--height"),
     ) -> None:
         """Write one scenario: frame_XX.png (RGB), labels_XX.png (class ids), final safe / boundary / rescue masks and scenario.json."""
-        _check_suite_index(suite, index)
+        sel = parse_scenarios(scenario, single=True)
+        suite, index = sel.suite, sel.indices[0]
         if run < 0:
             _fail(f"--run must be >= 0, got {run}")
         if frames < 1:
@@ -109,10 +100,9 @@ def register(app: typer.Typer) -> None:
 
     @sim.command("preview")
     def preview(
-        suite: str = typer.Option(..., "--suite", help="train | val | sil"),
+        scenario: str = typer.Option(..., "--scenario",
+                                     help="SUITE:SEL, one row per scenario; e.g. val:0-8 gives one row per family"),
         out: Path = typer.Option(..., "--out", help="output PNG file"),
-        count: int = typer.Option(9, "--count", help="scenarios (rows); the default 9 gives one row per family"),
-        start: int = typer.Option(0, "--start", help="first scenario index"),
         run: int = typer.Option(0, "--run"),
         frames: int = typer.Option(1, "--frames", help="frames rendered per scenario (only the final one is shown)"),
         width: int = typer.Option(320, "--width", help="width of one tile in px"),
@@ -120,10 +110,9 @@ def register(app: typer.Typer) -> None:
         image_height: int = typer.Option(480, "--image-height", help="rendered frame height"),
     ) -> None:
         """Contact sheet: RGB | ground-truth overlay with obstacle boundaries | safe zone, mission centre and rescue target."""
-        _check_suite_index(suite, start)
-        if count < 1:
-            _fail(f"--count must be >= 1, got {count}")
-        _check_suite_index(suite, start + count - 1)
+        sel = parse_scenarios(scenario)
+        if sel.indices is None:
+            _fail(f"--scenario must list the scenarios to show, e.g. {sel.suite}:0-8; got {scenario!r}")
         if out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
             _fail(f"--out must name a .png or .jpg file, got {str(out)!r}")
         _writable_dir(out.parent if str(out.parent) else Path("."))
@@ -132,8 +121,8 @@ def register(app: typer.Typer) -> None:
 
         if image_width < 16 or image_height < 16:
             _fail(f"image size must be at least 16x16, got {image_width}x{image_height}")
-        scs = [render_scenario(suite, start + i, run=run, frames=frames, size=(image_height, image_width)) for i in range(count)]
+        scs = [render_scenario(sel.suite, i, run=run, frames=frames, size=(image_height, image_width)) for i in sel.indices]
         _write_png(out, contact_sheet(scs, width))
-        typer.echo(f"wrote {out} ({count} scenarios of {suite})")
+        typer.echo(f"wrote {out} ({len(scs)} scenarios of {sel.suite})")
 
     app.add_typer(sim, name="sim")

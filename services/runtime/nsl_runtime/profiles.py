@@ -52,7 +52,7 @@ class Profile:
             if only is not None and s.name not in only:
                 continue
             if s.name == "router":
-                argv = python_argv("router", "--listen", self.router_listen or self.router or "tcp/0.0.0.0:7447")
+                argv = python_argv("stack", "router", "--listen", self.router_listen or self.router or "tcp/0.0.0.0:7447")
             else:
                 net: list[str] = []
                 if self.mode == "client":
@@ -66,7 +66,7 @@ class Profile:
                     for other, ep in listens.items():
                         if other != s.name:
                             net += ["--connect", ep]
-                cmd = ["ground"] if s.name == "ground" else ["run", s.name]
+                cmd = ["ground", "view"] if s.name == "ground" else ["stage", "run", s.name]
                 argv = python_argv(*cmd, "--vehicle", self.vehicle, *net, *s.args, *extra.get(s.name, []))
             specs.append(ChildSpec(name=s.name, argv=argv))
         return specs
