@@ -44,8 +44,7 @@ IS_DYNAMIC = _lut(DYNAMIC)
 # every dirt or gravel region a fixed hazard whatever the image showed (dirt 0.6 smooth made
 # r_hazard_rough alone 0.4 > the safe mission's 0.3 gate, so no construction site was ever landable),
 # and since the rules take stable, flat and smooth as independent facts, the class doubt was counted
-# three times over on top of landable(x). Measured on val 0-44 without 28 (run 0, the 917-step segmenter):
-# 24 -> 31 of 44 safe; ground-truth perception unchanged (38).
+# three times over on top of landable(x) (docs/RESULTS.md#what-changed-in-the-second-session).
 DEFAULT_PRIORS: dict[str, dict[str, float]] = {
     "stable": {
         "unlabeled": 0.3, "paved_area": 1.0, "dirt": 1.0, "grass": 1.0, "gravel": 1.0, "rocks": 0.4,

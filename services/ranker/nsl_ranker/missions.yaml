@@ -1,5 +1,5 @@
 # NeuroSymLand ranker configuration: multi-frame gate (seed paper Eq. 1) and mission ranking (Eq. 2).
-# Copy this file, edit it and pass it with `nsl assess --missions FILE` (or RankerConfig.load(path)).
+# Copy this file, edit it and pass it with `nsl site assess --missions FILE` (or RankerConfig.load(path)).
 # Every key is optional in a user file: missing keys keep the values shown here.
 # Units: metres (m), square metres (m2), seconds (s); probabilities in [0, 1].
 
@@ -39,8 +39,8 @@ hazard:
   moving_margin_m: 1.0
   # Pixels of these classes in any window frame, carried into the newest frame by the camera's motion,
   # are kept off like the newest frame's: a person the segmenter sees in 2 frames of 5 is still there.
-  # The small things a segmenter flickers on (val 0-44, 3 runs, model: 110 -> 115 safe runs of 132;
-  # every hazard class: 116, but 113 instead of 115 on ground truth, where big hazards do not flicker).
+  # Only the small things a segmenter flickers on: large hazards do not flicker, and remembering them
+  # only erodes their borders by misregistration (docs/RESULTS.md#what-changed-in-the-third-session).
   memory_classes: [person, dog, car, bicycle, obstacle, fence]
 
 clearance:
@@ -66,8 +66,8 @@ missions:
     min_landable: 0.5       # P(landable) below this in the current frame rejects the region
     min_clearance_m: 2.0    # the touchdown disk must fit (the safe zone's 2.0 m: docs/DESIGN.md#safe-zone)
     clearance_cap_m: null   # touchdown: maximise clearance (null = no cap)
-    # Tuned on val 0-44 (not sil), run 0, the 917-step segmenter: 31 -> 35 of 44 safe (gt 38 -> 39, MOD 80 -> 91 px)
-    # against {area .25, clearance .35, safety .30, manoeuvre .10} with clearance_ref_m 6.
+    # Clearance first: with a weak segmenter the margin is what survives a missed hazard (tuned on
+    # val, not sil: docs/RESULTS.md#what-changed-in-the-second-session).
     weights: {area: 0.10, clearance: 0.60, safety: 0.25, centre: 0.0, rescue: 0.0, manoeuvre: 0.05}
   emergency:            # land soon and near the mission centre; slightly looser gate
     hazard_threshold: 0.45
