@@ -2,7 +2,7 @@
 
 scallopy is optional (it has no wheels for most platforms); `available()` says whether it can be
 imported. The output has the same shape as this engine's (`relation -> [(prob, tuple)]`), without
-proofs, so `nsl reason` prints either backend the same way.
+proofs, so `nsl scallop run` prints either backend the same way.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""`nsl bench` (docs/DESIGN.md#evaluation): stage-wise latency, throughput and memory of the pipeline.
+"""`nsl bench run` (docs/DESIGN.md#evaluation): stage-wise latency, throughput and memory of the pipeline.
 
     python -m nsl_eval.bench [--frames 40] [--warmup 5] [--json OUT] [--png OUT]
 
@@ -9,7 +9,7 @@ Three measurements, each in its own fresh process so one does not inflate anothe
    the end-to-end time, end-to-end latency and sequential FPS, and the process's peak RSS.
 2. **Region count**: PSSG build and reasoning time against the number of regions (10 .. 1000) on
    synthetic label maps whose neighbouring cells never share a class (so every cell is a region).
-3. **Zenoh pipeline** (when the stage services are installed): `nsl up --profile all`-style stage
+3. **Zenoh pipeline** (when the stage services are installed): `nsl stack up --profile all`-style stage
    processes with the camera in lockstep, capture stamp to proposal and per hop, peak RSS per stage
    process. Skipped with a note when the services cannot start.
 
@@ -219,7 +219,7 @@ def area_bench(area: str) -> dict[str, Any]:
 # ------------------------------------------------------------------------------ driver
 def run(frames: int = 40, warmup: int = 5, threads: int = 1, counts: tuple[int, ...] = REGION_COUNTS,
         zenoh: bool = True, model_path: str | None = None, log=print, areas: tuple[str, ...] = ()) -> dict[str, Any]:
-    """All three measurements; the document `nsl bench --json` writes (the keys of docs/DESIGN.md#evaluation at the top)."""
+    """All three measurements; the document `nsl bench run --json` writes (the keys of docs/DESIGN.md#evaluation at the top)."""
     ctx = __import__("multiprocessing").get_context("spawn")
     with tempfile.TemporaryDirectory(prefix="nsl-bench-") as tmp:
         path = Path(tmp) / "frames.npz"

@@ -3,7 +3,7 @@
     python -m nsl_eval.bench_zenoh [--frames 30] [--warmup 5]
 
 Starts the `all` profile's camera, segmenter, pssg, reasoner and ranker as separate supervised
-processes (exactly what `nsl up --profile all --only ...` starts) with the camera in lockstep
+processes (exactly what `nsl stack up --profile all --only ...` starts) with the camera in lockstep
 (the next frame leaves once the ranker answered the last, so nothing is dropped and each frame
 sees an idle pipeline), listens to every stage's output from this process, and reports per frame:
 

@@ -1,4 +1,4 @@
-"""`nsl bench` smoke run (a few frames, one region count, no Zenoh) and its user errors. No timing is asserted."""
+"""`nsl bench run` smoke run (a few frames, one region count, no Zenoh) and its user errors. No timing is asserted."""
 
 from __future__ import annotations
 

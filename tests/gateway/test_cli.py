@@ -1,4 +1,4 @@
-"""`nsl gateway`: a short real run, and user errors that end in a message and exit 2, never a traceback."""
+"""`nsl stage run gateway`: a short real run, and user errors that end in a message and exit 2, never a traceback."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The ground station over real Zenoh on loopback: publish every schema on its key, record to .rrd,
 read the recording back; malformed payloads are counted, not fatal; the terminal view prints the
-proposal's reasons; the `nsl ground` command runs and rejects bad arguments."""
+proposal's reasons; the `nsl ground view` command runs and rejects bad arguments."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""`nsl assess`: user errors name the file and exit non-zero without a traceback."""
+"""`nsl site assess`: user errors name the file and exit non-zero without a traceback."""
 
 from __future__ import annotations
 

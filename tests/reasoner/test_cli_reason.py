@@ -1,4 +1,4 @@
-"""`nsl reason` (DESIGN §5): scli-style text, --json, and one-line errors without tracebacks."""
+"""`nsl scallop run` (DESIGN §5): scli-style text, --json, and one-line errors without tracebacks."""
 
 from __future__ import annotations
 

@@ -34,7 +34,7 @@ log = logging.getLogger("nsl_gateway.service")
 
 @dataclass(kw_only=True)
 class GatewayServiceConfig:
-    """Everything `nsl gateway` configures. Rates in Hz, times in seconds."""
+    """Everything `nsl stage run gateway` configures. Rates in Hz, times in seconds."""
 
     mavlink: str  # pymavlink connection string
     gateway: GatewayConfig = field(default_factory=GatewayConfig)

@@ -345,7 +345,7 @@ def assess(graph: PssgGraph, program: CompiledProgram | str | None = None, prove
 class Reasoner:
     """The reasoner stage core: compile the rule set once, assess each graph.
 
-    rules: path of a `.scl` file (None = the shipped landing.scl). provenance / k: as `nsl reason`.
+    rules: path of a `.scl` file (None = the shipped landing.scl). provenance / k: as `nsl scallop run`.
     deterministic: DetFOL facts (thresholded), normally with provenance="unit" (`Reasoner.detfol()`).
     """
 

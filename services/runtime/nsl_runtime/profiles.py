@@ -1,4 +1,4 @@
-"""Deployment profiles (`deploy/profiles/*.yaml`) -> the processes `nsl up` starts.
+"""Deployment profiles (`deploy/profiles/*.yaml`) -> the processes `nsl stack up` starts.
 
 A profile names the vehicle, the Zenoh mode and, per stage, its listen endpoint and extra
 arguments. In peer mode without a router every stage connects to every other stage's listen
