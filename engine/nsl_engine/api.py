@@ -312,7 +312,7 @@ class Result:
         return "".join(lines)
 
     def to_json(self, relations: Sequence[str] | None = None) -> dict:
-        """DESIGN §5: {"relations": {"name": [{"tuple": [..], "prob": p, "proofs": [...]}, ...]}}."""
+        """As JSON: {"relations": {"name": [{"tuple": [..], "prob": p, "proofs": [...]}, ...]}}."""
         names = relations if relations is not None else self.outputs
         return {"provenance": self.provenance,
                 "relations": {n: [d.to_json() for d in self.relation(n)] for n in names}}

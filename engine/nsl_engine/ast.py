@@ -1,4 +1,4 @@
-"""Syntax tree of the Scallop subset (DESIGN §4). Every node carries `loc = (line, col)`, 1-based."""
+"""Syntax tree of the Scallop subset (docs/DESIGN.md#reasoning). Every node carries `loc = (line, col)`, 1-based."""
 
 from __future__ import annotations
 

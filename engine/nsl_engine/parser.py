@@ -1,4 +1,4 @@
-"""Lexer and recursive-descent parser for the Scallop subset of DESIGN §4.
+"""Lexer and recursive-descent parser for the Scallop subset (docs/DESIGN.md#reasoning).
 
 The grammar follows Scallop's `grammar.lalrpop` (types, `rel` sets / facts / rules with `=` or `:-`,
 `query`, attributes, `and` `,` `or` `not` `~` `implies`, comparisons and arithmetic, aggregates

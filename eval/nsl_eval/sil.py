@@ -39,7 +39,7 @@ from .metrics import RunOutcome, score_run, summarize, summarize_by
 from .perturb import PERTURBATIONS, perturb_rgb, perturb_stream
 
 __all__ = ["METHODS", "PIPELINE_METHODS", "SilConfig", "SilError", "evaluate", "scenario_indices",
-           "render", "run_methods", "Evaluator"]
+           "render", "run_methods", "Evaluator", "run_rule_sets", "RuleSetRun", "RuleSetRecord"]
 
 METHODS: Final[tuple[str, ...]] = ("neurosymland", "detfol", "safe-mask", "flow")
 PIPELINE_METHODS: Final[frozenset[str]] = frozenset({"neurosymland", "detfol"})
@@ -429,10 +429,10 @@ def _opt(obj: Any, name: str) -> Any:
 
 
 # ----------------------------------------------------------------------------------- driver
-_WORKER: Evaluator | None = None
+_WORKER: Any = None  # this process's worker (an Evaluator, or a _RuleSetWorker): see _pool
 
 
-def _init_worker(cfg: SilConfig) -> None:
+def _init_worker(make: Callable[..., Any], args: tuple) -> None:
     # One core per worker: ONNX Runtime already runs with threads=1; keep OpenCV and BLAS there too.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
@@ -440,37 +440,199 @@ def _init_worker(cfg: SilConfig) -> None:
 
     cv2.setNumThreads(1)
     global _WORKER
-    _WORKER = Evaluator(cfg)
+    _WORKER = make(*args)
 
 
-def _work(task: tuple[int, int]) -> RunRecord:
+def _work(task: tuple[int, int]) -> Any:
     assert _WORKER is not None
     return _WORKER.run(*task)
 
 
-def iter_records(cfg: SilConfig, tasks: list[tuple[int, int]]) -> Iterator[RunRecord]:
-    """RunRecords for the (scenario, run) tasks, in completion order, over `cfg.workers` processes."""
-    workers = min(cfg.workers, len(tasks))
+def _pool(make: Callable[..., Any], args: tuple, tasks: Sequence[tuple[int, int]], workers: int) -> Iterator[Any]:
+    """`make(*args).run(index, run)` for every task, in completion order, over `workers` processes."""
+    workers = min(workers, len(tasks))
     if workers <= 1:
-        ev = Evaluator(cfg)
+        w = make(*args)
         for t in tasks:
-            yield ev.run(*t)
+            yield w.run(*t)
         return
     import multiprocessing as mp
 
     # spawn: every worker loads its own ONNX session and rule set; nothing forked mid-initialisation.
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(cfg,)) as pool:
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(make, args)) as pool:
         yield from pool.imap_unordered(_work, tasks, chunksize=1)
+
+
+def iter_records(cfg: SilConfig, tasks: list[tuple[int, int]]) -> Iterator[RunRecord]:
+    """RunRecords for the (scenario, run) tasks, in completion order, over `cfg.workers` processes."""
+    yield from _pool(Evaluator, (cfg,), tasks, cfg.workers)
+
+
+# ----------------------------------------------------------------------------------- rule sets
+@dataclass
+class RuleSetRun:
+    """One rule set's pass over one rendered approach, as `run_rule_sets` hands it to `inspect`.
+
+    scenario: the rendered scenario (`frames`, final-frame `safe_mask` / `obstacle_boundary`, `family`);
+    labels: the (H, W) uint8 class map each frame was given, oldest first; frames: the pipeline's
+    `FrameResult` per frame (graph, assessment, proposal); reasoner: the bridge `Reasoner` that ran
+    the rules; outcome: the final frame's touchdown scored (`metrics.RunOutcome`).
+    """
+
+    name: str
+    index: int
+    run: int
+    scenario: Any
+    labels: list[np.ndarray]
+    frames: list[Any]
+    reasoner: Any
+    outcome: RunOutcome
+
+
+@dataclass
+class RuleSetRecord:
+    """Every rule set on one (scenario, run): outcome and `inspect`'s result per rule-set name.
+
+    error: the run could not be rendered or assessed ("Type: message (file:line)"); then outcomes
+    and details are empty.
+    """
+
+    index: int
+    run: int
+    family: str
+    outcomes: dict[str, RunOutcome] = field(default_factory=dict)
+    details: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+
+class _RecordingPssg:
+    """The real PSSG builder for the first rule set; keeps each graph for the others."""
+
+    def __init__(self, builder: Any) -> None:
+        self.builder = builder
+        self.graphs: list[Any] = []
+
+    def build(self, *args: Any, **kwargs: Any) -> Any:
+        g = self.builder.build(*args, **kwargs)
+        self.graphs.append(g)
+        return g
+
+    def reset(self) -> None:
+        self.builder.reset()
+
+
+class _ReplayPssg:
+    def __init__(self, graphs: list[Any]) -> None:
+        self._queue = list(graphs)
+
+    def build(self, *args: Any, **kwargs: Any) -> Any:
+        return self._queue.pop(0)
+
+    def reset(self) -> None:
+        pass
+
+
+class _RuleSetWorker:
+    """Per-process state of `run_rule_sets`: each rule set compiled once, the segmenter loaded once."""
+
+    def __init__(self, cfg: SilConfig, rules: tuple[tuple[str, str | None], ...],
+                 inspect: Callable[[RuleSetRun], Any] | None) -> None:
+        from nsl_reasoner.bridge import Reasoner
+
+        self.cfg = cfg
+        self.reasoners = {name: Reasoner(path) for name, path in rules}
+        self.inspect = inspect
+        self.segmenter = None
+        if cfg.perception == "model":
+            from nsl_segmenter import Segmenter
+
+            self.segmenter = Segmenter(cfg.model_path, threads=1)
+        self.ranker_cfg = cfg.ranker_config()
+        self.pssg_cfg = cfg.pssg_config()
+
+    def run(self, index: int, run: int) -> RuleSetRecord:
+        try:
+            return self._run(index, run)
+        except Exception as e:  # reported per run; the other runs go on
+            import traceback
+
+            where = traceback.extract_tb(e.__traceback__)[-1]
+            msg = str(e).strip().splitlines()[-1][:300] if str(e).strip() else ""
+            return RuleSetRecord(index, run, "?", error=f"{type(e).__name__}: {msg} ({Path(where.filename).name}:"
+                                 f"{where.lineno})")
+
+    def _run(self, index: int, run: int) -> RuleSetRecord:
+        from nsl_pssg import PssgBuilder
+
+        from .pipeline import Pipeline
+
+        cfg = self.cfg
+        sc, rgbs = render(cfg, index, run)
+        if self.segmenter is not None:
+            segs = [self.segmenter.segment(rgb) for rgb in rgbs]
+            labels = [s.labels for s in segs]
+        else:
+            segs = None
+            labels = [np.asarray(f.labels, dtype=np.uint8) for f in sc.frames]
+        family = str(sc.family)
+        safe = np.asarray(sc.safe_mask, dtype=bool)
+        boundary = np.asarray(sc.obstacle_boundary)
+        rec = RuleSetRecord(index, run, family)
+        graphs: list[Any] | None = None  # built by the first rule set, replayed to the others
+        for name, reasoner in self.reasoners.items():
+            replay = None
+            if segs is not None:
+                replay = _Replay()
+                replay.load(segs)
+            pssg: Any = (_RecordingPssg(PssgBuilder(self.pssg_cfg) if self.pssg_cfg is not None else PssgBuilder())
+                         if graphs is None else _ReplayPssg(graphs))
+            pipe = Pipeline(perception=cfg.perception, mission=cfg.mission, segmenter=replay, reasoner=reasoner,
+                            ranker_config=self.ranker_cfg, pssg=pssg)
+            frames = []
+            for k, f in enumerate(sc.frames):
+                frames.append(pipe.process(rgbs[k], intrinsics=f.intrinsics, labels=labels[k],
+                                           altitude_m=_opt(f, "altitude_m"), attitude=_attitude(f), frame_id=k,
+                                           stamp_ns=int(getattr(f, "stamp_ns", k * 500_000_000))))
+            if graphs is None:
+                graphs = pssg.graphs
+            prop = frames[-1].proposal
+            ok = prop.status == "ok" and prop.touchdown_px is not None
+            touch = (float(prop.touchdown_px[0]), float(prop.touchdown_px[1])) if ok else None
+            outcome = score_run(name, index, run, family, touch, safe, boundary)
+            rec.outcomes[name] = outcome
+            if self.inspect is not None:
+                rec.details[name] = self.inspect(RuleSetRun(name, index, run, sc, labels, frames, reasoner, outcome))
+        return rec
+
+
+def run_rule_sets(cfg: SilConfig, rules: Sequence[tuple[str, str | None]], tasks: Sequence[tuple[int, int]], *,
+                  inspect: Callable[[RuleSetRun], Any] | None = None) -> Iterator[RuleSetRecord]:
+    """Each rule set through the `neurosymland` pipeline on each (scenario, run), in completion order.
+
+    rules: (name, rule file) pairs, None = the shipped landing.scl. Per task the approach is rendered
+    (`render`), segmented and turned into PSSG graphs once; every rule set then runs on the *same*
+    graphs, so a difference in outcome comes from the rules alone. The frames are fed as `evaluate`
+    feeds them (attitude, altitude, stamps). `inspect(run)` runs inside the worker for each rule set
+    and its (picklable) result lands in `RuleSetRecord.details`; with `cfg.workers` > 1 it must be
+    picklable itself (a module-level function or an instance of a module-level class). A run that
+    raises becomes a record with `error` set. Only `cfg`'s suite, perception, frames, size, mission,
+    model_path, workers, cache_dir, missions_path and pssg are used.
+    """
+    cfg.validate()
+    names = [n for n, _ in rules]
+    if not names or len(set(names)) != len(names):
+        raise SilError(f"rule sets need distinct names, got {names}")
+    yield from _pool(_RuleSetWorker, (cfg, tuple(rules), inspect), tasks, cfg.workers)
 
 
 def model_identity(cfg: SilConfig) -> dict[str, Any]:
     """Which segmenter model the numbers come from (path and SHA-256), or the ground truth."""
     if cfg.perception == "gt":
         return {"perception": "gt"}
-    from nsl_segmenter.core import _resolve_model_path
+    from nsl_segmenter.core import resolve_model_path
 
-    path = _resolve_model_path(cfg.model_path)
+    path = resolve_model_path(cfg.model_path)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     return {"path": str(path), "sha256": digest}
 

@@ -3,19 +3,18 @@
     doc = evaluate_rules(EvalConfig(candidate="cand.scl", scenarios=(0, 1, 2), runs=1, perception="gt"))
     doc["baseline"]["summary"]["succ"], doc["candidate"]["summary"]["succ"], doc["changed"]
 
-Per (scenario, run) the approach is rendered once (`nsl_eval.sil.render`, the SIL harness's
-renderer), segmented once (perception "model": the shipped INT8 segmenter; "gt": the simulator's
-labels) and the PSSG is built once; then each rule set runs through the in-process pipeline
-(`nsl_eval.pipeline.Pipeline`: bridge Reasoner -> Ranker) on the *same* graphs, so every difference
-in the outcome comes from the rules. The final frame's touchdown pixel is scored with
-`nsl_eval.metrics` (DESIGN §6: Safe, Land, Succ, MOD). Rule statistics (`stats.RuleStats`) cover
-every frame of every run. For each run a rule set failed, the report keeps a *failure case*: the
-touchdown pixel and what the ground truth has within the 2.0 m clearance disk there, the proposal's
-reasons, the proofs and the PSSG facts of the regions involved, as the bridge feeds them to the
-rules. That is what `nsl rules prompt --failures` puts in front of the drafting LLM.
+The runs are the evaluator's (`nsl_eval.sil.run_rule_sets`): per (scenario, run) the approach is
+rendered, segmented (perception "model": the shipped INT8 segmenter; "gt": the simulator's labels)
+and turned into PSSG graphs once, then each rule set runs through the in-process pipeline on the
+*same* graphs, so every difference in the outcome comes from the rules; the final frame's touchdown
+pixel is scored with `nsl_eval.metrics` (docs/DESIGN.md#evaluation: Safe, Land, Succ, MOD). Inside
+the evaluator's workers `_Inspect` adds what the workbench needs: rule statistics
+(`stats.RuleStats`) over every frame of every run and, for each run a rule set failed, a *failure
+case*: the touchdown pixel and what the ground truth has within the 2.0 m clearance disk there, the
+proposal's reasons, the proofs and the PSSG facts of the regions involved, as the bridge feeds them
+to the rules. That is what `nsl rules prompt --failures` puts in front of the drafting LLM.
 
-Scenarios are spread over `workers` spawned processes; results are sorted, so the document (but
-its "meta" block) does not depend on the number of workers.
+Results are sorted, so the document (but its "meta" block) does not depend on the number of workers.
 """
 
 from __future__ import annotations
@@ -23,9 +22,8 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from .stats import RuleStats
@@ -33,7 +31,7 @@ from .stats import RuleStats
 __all__ = ["EvalConfig", "EvalError", "evaluate_rules", "ROLES", "CLEARANCE_M"]
 
 ROLES = ("baseline", "candidate")
-CLEARANCE_M = 2.0  # DESIGN §6: the ground-truth safe zone's disk radius
+CLEARANCE_M = 2.0  # the ground-truth safe zone's disk radius (docs/DESIGN.md#safe-zone)
 
 
 class EvalError(ValueError):
@@ -62,146 +60,49 @@ class EvalConfig:
     max_failures: int = 50  # failure cases kept per rule set (the first by scenario)
 
 
-# ----------------------------------------------------------------------------------- replay stages
-
-
-class _ReplaySegmenter:
-    """Hands the pipeline segmentations computed once for this run."""
-
-    def __init__(self, segs: list[Any]) -> None:
-        self._queue = list(segs)
-
-    def segment(self, rgb: Any) -> Any:
-        return self._queue.pop(0)
-
-
-class _RecordingPssg:
-    """The real PSSG builder for the first rule set; keeps each graph for the second one."""
-
-    def __init__(self) -> None:
-        from nsl_pssg import PssgBuilder
-
-        self.builder = PssgBuilder()
-        self.graphs: list[Any] = []
-
-    def build(self, *args: Any, **kwargs: Any) -> Any:
-        g = self.builder.build(*args, **kwargs)
-        self.graphs.append(g)
-        return g
-
-    def reset(self) -> None:
-        self.builder.reset()
-
-
-class _ReplayPssg:
-    def __init__(self, graphs: list[Any]) -> None:
-        self._queue = list(graphs)
-
-    def build(self, *args: Any, **kwargs: Any) -> Any:
-        return self._queue.pop(0)
-
-    def reset(self) -> None:
-        pass
-
-
 # ----------------------------------------------------------------------------------- one run
 
 
 @dataclass
-class _RunResult:
-    index: int
-    run: int
-    family: str
-    outcomes: dict[str, Any]  # role -> nsl_eval.metrics.RunOutcome
-    proposals: dict[str, dict]
-    stats: dict[str, RuleStats]
-    failures: dict[str, dict] = field(default_factory=dict)
+class _RoleResult:
+    """What the worker keeps of one rule set's run (`_Inspect`), sent back to the driver."""
+
+    proposal: dict
+    stats: RuleStats
+    failure: dict | None = None
     records: list[str] = field(default_factory=list)
-    error: str | None = None  # the run could not be rendered or assessed: left out of every number
 
 
-def _sil_config(cfg: EvalConfig):
-    from nsl_eval.sil import SilConfig
+@dataclass(frozen=True)
+class _Inspect:
+    """Runs inside the evaluator's workers (`nsl_eval.sil.run_rule_sets`): statistics, the proposal,
+    the failure case and the JSON-lines records of one rule set's run."""
 
-    return SilConfig(suite=cfg.suite, methods=("neurosymland",), runs=cfg.runs, perception=cfg.perception,
-                     frames=cfg.frames, size=tuple(cfg.size), mission=cfg.mission, model_path=cfg.model_path,
-                     workers=1)
+    cfg: EvalConfig
 
-
-class _Worker:
-    """Per-process state: both rule sets compiled once, the segmenter loaded once."""
-
-    def __init__(self, cfg: EvalConfig) -> None:
-        from nsl_reasoner.bridge import Reasoner
-
-        self.cfg = cfg
-        self.sil = _sil_config(cfg)
-        self.roles = _roles(cfg)
-        self.reasoners = {"baseline": Reasoner(cfg.baseline)}
-        if "candidate" in self.roles:
-            self.reasoners["candidate"] = Reasoner(cfg.candidate)
-        self.segmenter = None
-        if cfg.perception == "model":
-            from nsl_segmenter import Segmenter
-
-            self.segmenter = Segmenter(cfg.model_path, threads=1)
-
-    def run(self, index: int, run: int) -> _RunResult:
-        import numpy as np
-        from nsl_eval.metrics import score_run
-        from nsl_eval.pipeline import Pipeline
-        from nsl_eval.sil import render
-
-        from .record import RecordingReasoner, assessment_to_dict
-
+    def __call__(self, run: Any) -> _RoleResult:
         cfg = self.cfg
-        sc, rgbs = render(self.sil, index, run)
-        if self.segmenter is not None:
-            segs = [self.segmenter.segment(rgb) for rgb in rgbs]
-            labels = [s.labels for s in segs]
-        else:
-            segs = None
-            labels = [np.asarray(f.labels, dtype=np.uint8) for f in sc.frames]
-        family = str(sc.family)
-        safe_mask = np.asarray(sc.safe_mask, dtype=bool)
-        boundary = np.asarray(sc.obstacle_boundary)
-        res = _RunResult(index, run, family, {}, {}, {})
-        graphs: list[Any] | None = None
-        for role in self.roles:
-            stats = RuleStats(min_weight=cfg.min_weight)
-            assessments: list[Any] = []
-            reasoner = RecordingReasoner(self.reasoners[role], assessments.append)
-            pssg: Any = _RecordingPssg() if graphs is None else _ReplayPssg(graphs)
-            pipe = Pipeline(perception=cfg.perception, mission=cfg.mission,
-                            segmenter=_ReplaySegmenter(segs) if segs is not None else None, pssg=pssg,
-                            reasoner=reasoner)
-            out = None
-            for k, f in enumerate(sc.frames):
-                alt = getattr(f, "altitude_m", None)
-                out = pipe.process(rgbs[k], intrinsics=f.intrinsics, labels=labels[k],
-                                   altitude_m=None if alt is None else float(alt), frame_id=k,
-                                   stamp_ns=int(getattr(f, "stamp_ns", k * 500_000_000)))
-            if graphs is None:
-                graphs = pssg.graphs
-            for k, a in enumerate(assessments):
-                stats.add(a)
-                if cfg.record:
-                    import json
+        stats = RuleStats(min_weight=cfg.min_weight)
+        records: list[str] = []
+        for k, fr in enumerate(run.frames):
+            stats.add(fr.assessment)
+            if cfg.record:
+                import json
 
-                    ctx = {"suite": cfg.suite, "scenario": index, "run": run, "frame": k, "role": role}
-                    res.records.append(json.dumps(assessment_to_dict(a, ctx, with_graph=cfg.record_graphs)))
-            prop = out.proposal
-            ok = prop.status == "ok" and prop.touchdown_px is not None
-            touch = (float(prop.touchdown_px[0]), float(prop.touchdown_px[1])) if ok else None
-            outcome = score_run(role, index, run, family, touch, safe_mask, boundary)
-            res.outcomes[role] = outcome
-            res.stats[role] = stats
-            res.proposals[role] = {"status": prop.status, "region_id": prop.region_id,
-                                   "touchdown_px": None if touch is None else [round(v, 1) for v in touch],
-                                   "score": round(float(prop.score), 4), "reasons": list(prop.reasons[:3])}
-            if not outcome.safe:
-                res.failures[role] = _failure_case(cfg, sc, labels[-1], out, self.reasoners[role], outcome)
-        return res
+                from .record import assessment_to_dict
+
+                ctx = {"suite": cfg.suite, "scenario": run.index, "run": run.run, "frame": k, "role": run.name}
+                records.append(json.dumps(assessment_to_dict(fr.assessment, ctx, with_graph=cfg.record_graphs)))
+        out = run.frames[-1]
+        prop = out.proposal
+        touch = run.outcome.touchdown_px
+        proposal = {"status": prop.status, "region_id": prop.region_id,
+                    "touchdown_px": None if touch is None else [round(v, 1) for v in touch],
+                    "score": round(float(prop.score), 4), "reasons": list(prop.reasons[:3])}
+        failure = None
+        if not run.outcome.safe:
+            failure = _failure_case(cfg, run.scenario, run.labels[-1], out, run.reasoner, run.outcome)
+        return _RoleResult(proposal, stats, failure, records)
 
 
 # ----------------------------------------------------------------------------------- failure cases
@@ -209,7 +110,7 @@ class _Worker:
 
 def _ground_truth_at(sc: Any, labels: Any, touch: tuple[float, float] | None) -> dict:
     """What the simulator says about the touchdown point: class there, hazards inside the 2.0 m disk,
-    the nearest hazard pixel and the steepest slope in the disk (DESIGN §6)."""
+    the nearest hazard pixel and the steepest slope in the disk (docs/DESIGN.md#safe-zone)."""
     import numpy as np
     from nsl_schemas.taxonomy import CLASS_NAMES, HAZARD, LANDABLE
 
@@ -362,53 +263,10 @@ def _failure_case(cfg: EvalConfig, sc: Any, labels: Any, out: Any, reasoner: Any
 
 # ----------------------------------------------------------------------------------- driver
 
-_WORKER: _Worker | None = None
-
-
-def _init_worker(cfg: EvalConfig) -> None:
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
-    import cv2
-
-    cv2.setNumThreads(1)
-    global _WORKER
-    _WORKER = _Worker(cfg)
-
-
-def _work(task: tuple[int, int]) -> _RunResult:
-    assert _WORKER is not None
-    return _safe_run(_WORKER, *task)
-
-
-def _safe_run(w: _Worker, index: int, run: int) -> _RunResult:
-    """One run; an exception inside the simulator or a stage becomes an error record, not a crash."""
-    try:
-        return w.run(index, run)
-    except Exception as e:  # reported per run in the document's "errors"
-        import traceback
-
-        where = traceback.extract_tb(e.__traceback__)[-1]
-        return _RunResult(index, run, "?", {}, {}, {}, error=f"{type(e).__name__}: {str(e).strip().splitlines()[-1][:300]}"
-                          f" ({Path(where.filename).name}:{where.lineno})")
-
-
-def _iter_results(cfg: EvalConfig, tasks: list[tuple[int, int]]) -> Iterator[_RunResult]:
-    workers = min(cfg.workers, len(tasks))
-    if workers <= 1:
-        w = _Worker(cfg)
-        for t in tasks:
-            yield _safe_run(w, *t)
-        return
-    import multiprocessing as mp
-
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(cfg,)) as pool:
-        yield from pool.imap_unordered(_work, tasks, chunksize=1)
-
 
 def _validate(cfg: EvalConfig) -> tuple[int, ...]:
     from nsl_engine.errors import ReasonerError
-    from nsl_eval.sil import SilError, scenario_indices
+    from nsl_eval.sil import SilError, model_identity, scenario_indices
     from nsl_reasoner.bridge import Reasoner
 
     if cfg.perception not in ("gt", "model"):
@@ -425,17 +283,29 @@ def _validate(cfg: EvalConfig) -> tuple[int, ...]:
             Reasoner(path)
         except ReasonerError as e:
             raise EvalError(f"{role} {path or 'landing.scl'}: {e}") from None
+    try:
+        sil = _sil_config(cfg)
+        sil.validate()
+    except SilError as e:
+        raise EvalError(str(e)) from None
     if cfg.perception == "model":
         try:
-            from nsl_segmenter.core import _resolve_model_path
-
-            _resolve_model_path(cfg.model_path)
-        except Exception as e:
+            model_identity(sil)
+        except Exception as e:  # the segmenter's own error names the path
             raise EvalError(f"--perception model needs a segmenter model: {e}; use --perception gt") from None
     try:
         return scenario_indices(cfg.suite, None, cfg.scenarios)
     except SilError as e:
         raise EvalError(str(e)) from None
+
+
+def _sil_config(cfg: EvalConfig) -> Any:
+    """The evaluator's configuration for these runs (`nsl_eval.sil.SilConfig`)."""
+    from nsl_eval.sil import SilConfig
+
+    return SilConfig(suite=cfg.suite, methods=("neurosymland",), runs=cfg.runs, perception=cfg.perception,
+                     frames=cfg.frames, size=tuple(cfg.size), mission=cfg.mission, model_path=cfg.model_path,
+                     workers=cfg.workers)
 
 
 def evaluate_rules(cfg: EvalConfig, *, progress: bool | Callable[[int, int], None] = False,
@@ -458,8 +328,12 @@ def evaluate_rules(cfg: EvalConfig, *, progress: bool | Callable[[int, int], Non
 
         bar = tqdm(total=len(tasks), unit="run", desc=f"rules eval {cfg.suite} ({cfg.perception})", dynamic_ncols=True)
     t0 = time.time()
-    results: list[_RunResult] = []
-    for res in _iter_results(cfg, tasks):
+    from nsl_eval.sil import run_rule_sets
+
+    roles = _roles(cfg)
+    rules = [(role, cfg.baseline if role == "baseline" else cfg.candidate) for role in roles]
+    results = []
+    for res in run_rule_sets(_sil_config(cfg), rules, tasks, inspect=_Inspect(cfg)):
         results.append(res)
         if bar is not None and res.error is not None:
             bar.set_postfix_str(f"#{res.index} r{res.run} ERROR", refresh=False)
@@ -480,8 +354,9 @@ def evaluate_rules(cfg: EvalConfig, *, progress: bool | Callable[[int, int], Non
         raise EvalError("every run failed: " + "; ".join(f"#{e['index']} r{e['run']}: {e['error']}" for e in errors[:3]))
     if record_sink is not None:
         for r in results:
-            for line in r.records:
-                record_sink(line)
+            for role in roles:
+                for line in r.details[role].records:
+                    record_sink(line)
 
     done = sorted({r.index for r in results})
     doc: dict[str, Any] = {"suite": cfg.suite, "scenarios": len(done), "scenario_indices": done,
@@ -490,7 +365,6 @@ def evaluate_rules(cfg: EvalConfig, *, progress: bool | Callable[[int, int], Non
     from nsl_eval.sil import model_identity
 
     doc["model"] = model_identity(_sil_config(cfg))  # {"perception": "gt"} or the ONNX file and its SHA-256
-    roles = _roles(cfg)
     doc["roles"] = list(roles)
     for role in roles:
         path = cfg.baseline if role == "baseline" else cfg.candidate
@@ -499,15 +373,15 @@ def evaluate_rules(cfg: EvalConfig, *, progress: bool | Callable[[int, int], Non
         names = hazard_rule_names(report.program) if report.program is not None else []
         stats = RuleStats(min_weight=cfg.min_weight)
         for r in results:
-            stats.merge(r.stats[role])
+            stats.merge(r.details[role].stats)
         summary = summarize([r.outcomes[role] for r in results])[role]
-        failures = [r.failures[role] for r in results if role in r.failures][:cfg.max_failures]
+        failures = [r.details[role].failure for r in results if r.details[role].failure is not None][:cfg.max_failures]
         doc[role] = {"file": str(path) if path else "landing.scl (shipped)", "rules_id": ident,
                      "summary": summary, "rule_names": names, "rule_stats": stats.to_json(names),
                      "failures": failures}
         doc[role]["_stats"] = stats  # removed before JSON; the CLI prints the table from it
     changed = []
-    by_index: dict[int, list[_RunResult]] = {}
+    by_index: dict[int, list[Any]] = {}
     for r in results:
         by_index.setdefault(r.index, []).append(r)
     for i, runs in by_index.items():
@@ -522,7 +396,7 @@ def evaluate_rules(cfg: EvalConfig, *, progress: bool | Callable[[int, int], Non
         verdict = "improved" if cs and not bs else "regressed" if bs and not cs else "changed"
         changed.append({"index": i, "family": runs[0].family, "baseline_safe": bs, "candidate_safe": cs,
                         "verdict": verdict,
-                        "runs": [{"run": r.run, **{role: {**_outcome_json(r.outcomes[role]), **r.proposals[role]}
+                        "runs": [{"run": r.run, **{role: {**_outcome_json(r.outcomes[role]), **r.details[role].proposal}
                                                    for role in ROLES}} for r in diff]})
     doc["changed"] = changed
     doc["errors"] = errors  # runs left out of every number above

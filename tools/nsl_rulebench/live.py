@@ -2,7 +2,7 @@
 
 Subscribes to `nsl/{vehicle}/reasoner/assessment` (`nsl_schemas.Keys`), decodes each message with
 `nsl_schemas.decode` and adds it to a `RuleStats`; a payload that does not decode is counted and
-skipped, as every receiver does (DESIGN §3). Runs until `duration_s`, `max_frames` or `stop`.
+skipped, as every receiver does (docs/DESIGN.md#messages). Runs until `duration_s`, `max_frames` or `stop`.
 This is the thin Zenoh shell of the workbench; the statistics themselves are `stats.RuleStats`.
 """
 

@@ -23,7 +23,7 @@ from nsl_schemas.taxonomy import NUM_CLASSES
 
 from .preprocess import SegmenterError, as_rgb_uint8, to_input_tensor
 
-__all__ = ["Segmenter", "Segmentation", "SegmenterError", "DEFAULT_MODEL_PATH", "softmax_posteriors"]
+__all__ = ["Segmenter", "Segmentation", "SegmenterError", "DEFAULT_MODEL_PATH", "softmax_posteriors", "resolve_model_path"]
 
 def _shipped_model() -> Path:
     """The INT8 model shipped as package data (`nsl_segmenter.models`; `services/segmenter/models/`)."""
@@ -76,7 +76,9 @@ def softmax_posteriors(logits: np.ndarray) -> np.ndarray:
     return z
 
 
-def _resolve_model_path(model_path: str | os.PathLike[str] | None) -> Path:
+def resolve_model_path(model_path: str | os.PathLike[str] | None) -> Path:
+    """The ONNX file a `Segmenter(model_path)` loads (None = $NSL_SEGMENTER_MODEL or the shipped
+    model); SegmenterError naming the path when it is not a file."""
     if model_path is None:
         model_path = os.environ.get(MODEL_ENV) or DEFAULT_MODEL_PATH
     path = Path(model_path)
@@ -106,7 +108,7 @@ class Segmenter:
         if upsample not in ("nearest", "bilinear"):
             raise SegmenterError(f"upsample must be 'nearest' or 'bilinear', got {upsample!r}")
         self.upsample = upsample
-        self.model_path = _resolve_model_path(model_path)
+        self.model_path = resolve_model_path(model_path)
         opts = ort.SessionOptions()
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         opts.intra_op_num_threads = threads
