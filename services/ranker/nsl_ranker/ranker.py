@@ -44,6 +44,7 @@ from .geometry import (
     to_image,
     to_map,
 )
+from .mission import check_mission
 from .validation import KINDS, Failure, GateResult, Window, observe
 
 __all__ = ["Ranker", "RegionEvaluation", "Evaluation"]
@@ -130,14 +131,14 @@ class Ranker:
         rescue target in the current image (image px); its `weights` override the config's.
         footprint: optional (H, W) bool mask of the rescue target's footprint in image px, added
         to the disk of `target_radius_m` around `target_px`.
-        Raises ConfigError for an unknown mode or weight.
+        Raises ConfigError for an unknown mode or weight, and its MissionRejected for a target or
+        weights `check_mission` refuses; the mission in force is then unchanged.
         """
         if isinstance(mission, str):
             if mission not in self.config.missions:
                 raise ConfigError(f"unknown mission {mission!r}; known: {', '.join(self.config.missions)}")
             mission = Mission(mode=mission)  # type: ignore[arg-type]
-        if mission.mode not in self.config.missions:
-            raise ConfigError(f"unknown mission {mission.mode!r}; known: {', '.join(self.config.missions)}")
+        check_mission(mission, self.config, allow_zero_weights=True)
         self._mcfg = self.config.mission(mission.mode).with_weights(mission.weights or {})
         self._mission = mission
         if footprint is not None and (footprint.ndim != 2):
@@ -169,9 +170,14 @@ class Ranker:
         boxes = self._boxes.tolist()
         nadir = nadir_px(intr_map, graph.attitude)
         target = None
-        if self._mission.target_px is not None:
-            target = to_map(self._mission.target_px[0], self._mission.target_px[1], scale)
         notes: list[str] = []
+        if self._mission.target_px is not None:
+            tx, ty = self._mission.target_px
+            if 0 <= tx <= graph.intrinsics.width and 0 <= ty <= graph.intrinsics.height:
+                target = to_map(tx, ty, scale)
+            else:  # checked against the frame seen when it arrived; this one may be smaller
+                notes.append(f"mission target ({tx:.0f}, {ty:.0f}) px is off this "
+                             f"{graph.intrinsics.width}x{graph.intrinsics.height} px image: ignored")
         if len(self.window) < self.config.window.frames:
             notes.append(f"validated over {len(self.window)} of {self.config.window.frames} window frames"
                          + (" (window restarted: frame gap)" if self.window.restarted else ""))

@@ -1,7 +1,9 @@
 """Ranker stage shell: `nsl/{v}/reasoner/assessment` -> `nsl/{v}/ranker/proposal`.
 
 Also serves the mission: a `Mission` put on `nsl/{v}/mission` switches it at the next frame, and a
-query on that key answers the current one. When an upstream stage loses liveliness the window is
+query on that key answers the current one. A mission `check_mission` refuses (another vehicle, a
+target that is not a finite point on the latest frame, weights that are not finite and > 0) is
+counted by kind (``mission:target``, ...) and logged; the mission in force stays. When an upstream stage loses liveliness the window is
 cleared and an explicit `no_safe_site` proposal says why, so nothing downstream keeps acting on
 assessments from a pipeline that is no longer whole.
 """
@@ -16,7 +18,8 @@ import zenoh
 from nsl_runtime import Stage, StageContext
 from nsl_schemas import Assessment, Keys, Mission, Proposal, SchemaError, decode, encode
 
-from .config import ConfigError, RankerConfig
+from .config import RankerConfig
+from .mission import MissionRejected, check_mission
 from .ranker import Ranker
 
 __all__ = ["ranker_stage", "UPSTREAM"]
@@ -30,9 +33,12 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
     ranker = Ranker(config, mission)
     lock = threading.Lock()  # mission and liveliness change from Zenoh's threads while a frame is ranked
     alive: set[str] = set()
+    image_size: list[tuple[int, int]] = []  # (width, height) px of the latest frame, once one was ranked
 
     def process(assessment: Assessment, _ctx: StageContext) -> Proposal:
         with lock:
+            intr = assessment.graph.intrinsics
+            image_size[:] = [(intr.width, intr.height)]
             missing = [s for s in UPSTREAM if s not in alive]
             if missing:
                 # An assessment still in flight from a pipeline that is no longer whole.
@@ -48,11 +54,15 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
                 if not isinstance(msg, Mission):
                     raise SchemaError(getattr(msg, "SCHEMA", "?"), "schema", Mission.SCHEMA)
                 with lock:
+                    check_mission(msg, ranker.config, vehicle=vehicle, image_size=image_size[0] if image_size else None)
                     ranker.set_mission(msg)
                 log.info("ranker: mission is now %s", msg.mode)
-            except (SchemaError, ConfigError, ValueError) as exc:
-                ctx.counters.on_error(f"{keys.mission}: {exc}")
-                log.error("ranker: rejected a mission: %s", exc)
+            except SchemaError as exc:
+                ctx.drop("mission:decode", f"{keys.mission}: refused a mission: {exc}")
+            except MissionRejected as exc:
+                ctx.drop(f"mission:{exc.kind}", f"{keys.mission}: refused a mission: {exc}")
+            except Exception as exc:  # whatever else a mission triggers, the mission in force stays
+                ctx.drop(f"mission:{type(exc).__name__}", f"{keys.mission}: refused a mission: {type(exc).__name__}: {exc}", exc)
 
         def on_mission_query(query: zenoh.Query) -> None:
             with lock:
