@@ -1,4 +1,4 @@
-"""`nsl scallop run` (DESIGN §5): scli-style text, --json, and one-line errors without tracebacks."""
+"""`nsl scallop run` (docs/DESIGN.md#reasoning): scli-style text, --json, and one-line errors without tracebacks."""
 
 from __future__ import annotations
 
