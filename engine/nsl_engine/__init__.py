@@ -10,10 +10,10 @@ Main entry points (all pure, no I/O):
 from __future__ import annotations
 
 from .api import (
+    Derivation,
     DerivedTuple,
-    Fact,
     FactRef,
-    Proof,
+    InputFact,
     Result,
     compile_program,
     format_prob,
@@ -38,9 +38,9 @@ __all__ = [
     "run_source",
     "Result",
     "DerivedTuple",
-    "Proof",
+    "Derivation",
     "FactRef",
-    "Fact",
+    "InputFact",
     "format_prob",
     "format_tuple",
     "PROVENANCES",

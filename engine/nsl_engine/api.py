@@ -6,7 +6,7 @@
     'b: {0.9::(1)}\\n'
 
 `Result.relation(name)` gives `DerivedTuple`s (tuple, prob, proofs); under `topkproofs` each proof
-names the rules that produced it and the input facts it used (`Proof.render()` prints it for a
+names the rules that produced it and the input facts it used (`Derivation.render()` prints it for a
 person, e.g. "hazard(12) 0.83 because r_hazard_near_person: near_to(12, 31) 0.91, person(31) 0.92").
 """
 
@@ -31,17 +31,17 @@ __all__ = [
     "run_source",
     "Result",
     "DerivedTuple",
-    "Proof",
+    "Derivation",
     "FactRef",
     "format_prob",
     "format_value",
     "format_tuple",
-    "Fact",
+    "InputFact",
 ]
 
 
-class Fact(NamedTuple):
-    """An input fact given from Python (bridge, ScallopContext): `prob::relation(values)`.
+class InputFact(NamedTuple):
+    """An input fact given from Python (a caller's bridge, ScallopContext): `prob::relation(values)`.
 
     `group` puts facts in a mutually exclusive set (any hashable id other than an int); None =
     independent. `prob` None = a certain fact.
@@ -53,7 +53,7 @@ class Fact(NamedTuple):
     group: object = None
 
 
-def compile_program(source: str | Sequence[A.Item], facts: Iterable[Fact] = (),
+def compile_program(source: str | Sequence[A.Item], facts: Iterable[InputFact] = (),
                     types: dict[str, list[str]] | None = None) -> CompiledProgram:
     """Parse (when given text) and compile; raises ReasonerError (with line:col where it applies)."""
     items = parse(source).items if isinstance(source, str) else list(source)
@@ -81,7 +81,7 @@ def _family(v) -> str:
 
 def run(program: CompiledProgram, provenance: str = "topkproofs", k: int = 3, *,
         iter_limit: int = DEFAULT_ITER_LIMIT, outputs: Sequence[str] | None = None,
-        facts: Iterable[Fact] | dict = (), check: bool = True, track_rules: set[int] | None = None) -> Result:
+        facts: Iterable[InputFact] | dict = (), check: bool = True, track_rules: set[int] | None = None) -> Result:
     """Evaluate a compiled program. Only what `outputs` (default: the program's queries) needs is computed.
 
     facts: input facts added to this run only (the program is not recompiled); their relations must
@@ -112,7 +112,7 @@ _PY_TYPE_OK = {
 }
 
 
-def check_facts(program: CompiledProgram, facts: Iterable[Fact]) -> list[FactSpec]:
+def check_facts(program: CompiledProgram, facts: Iterable[InputFact]) -> list[FactSpec]:
     """Type-check run-time facts against the program's relation types -> FactSpecs for the runtime."""
     from .compiler import _FAMILY_OF
 
@@ -145,7 +145,7 @@ def check_facts(program: CompiledProgram, facts: Iterable[Fact]) -> list[FactSpe
     return out
 
 
-def run_source(source: str, provenance: str = "topkproofs", k: int = 3, *, facts: Iterable[Fact] = (),
+def run_source(source: str, provenance: str = "topkproofs", k: int = 3, *, facts: Iterable[InputFact] = (),
                iter_limit: int = DEFAULT_ITER_LIMIT) -> Result:
     """Parse, compile and run program text in one call."""
     return run(compile_program(source, facts), provenance, k, iter_limit=iter_limit)
@@ -199,8 +199,8 @@ class FactRef:
 
 
 @dataclass(frozen=True, slots=True)
-class Proof:
-    """A conjunction of input facts that derives a tuple, with the rules that fired.
+class Derivation:
+    """One proof of a derived tuple: a conjunction of input facts, with the rules that fired.
 
     rules: the explicitly named rules (`@name` / `// rule:`) among those that fired, outermost first,
     or every rule that fired when none is named; chain: every rule that fired, outermost first.
@@ -226,7 +226,7 @@ class DerivedTuple:
     relation: str
     tuple: tuple
     prob: float
-    proofs: tuple[Proof, ...] = field(default=())
+    proofs: tuple[Derivation, ...] = field(default=())
 
     def render(self) -> str:
         """'hazard(12) 0.83 because r_hazard_near_person: near_to(12, 31) 0.91, person(31) 0.92'."""
@@ -269,7 +269,7 @@ class Result:
         prov = self.db.provenance
         return {t: prov.recover(tag) for t, tag in self.db.tuples(name)}
 
-    def _proofs(self, tag) -> tuple[Proof, ...]:
+    def _proofs(self, tag) -> tuple[Derivation, ...]:
         prov = self.db.provenance
         if not prov.tracks_proofs:
             return ()
@@ -292,7 +292,7 @@ class Result:
                     chain.append(n)
                     if explicit[rid]:
                         named.append(n)
-            proofs.append(Proof(p, tuple(named or chain), tuple(facts), tuple(chain)))
+            proofs.append(Derivation(p, tuple(named or chain), tuple(facts), tuple(chain)))
         return tuple(proofs)
 
     def text(self, relations: Sequence[str] | None = None) -> str:

@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 
 from . import ast as A
-from .api import Fact, Result, compile_program, run
+from .api import InputFact, Result, compile_program, run
 from .compiler import KNOWN_TYPES, normalize_type
 from .errors import ReasonerError
 from .parser import parse, parse_rule
@@ -53,7 +53,7 @@ class ScallopContext:
         self.iter_limit = iter_limit
         self._items: list[A.Item] = []
         self._types: dict[str, list[str]] = {}
-        self._facts: list[Fact] = []
+        self._facts: list[InputFact] = []
         self._groups = 0
         self._result: Result | None = None
 
@@ -92,7 +92,7 @@ class ScallopContext:
                 tup = (e,)
             if not probabilistic:
                 prob = None
-            self._facts.append(Fact(relation, tuple(tup), prob, group_of.get(i)))
+            self._facts.append(InputFact(relation, tuple(tup), prob, group_of.get(i)))
         self._result = None
 
     def add_rule(self, rule: str, tag: float | None = None) -> None:

@@ -216,7 +216,7 @@ query t
 
 
 def _deferred_facts(seed: int) -> list:
-    from nsl_engine import Fact
+    from nsl_engine import InputFact
 
     rng = random.Random(seed)
     vals = [0.5, 0.25, 0.9, 0.1, 0.75]
@@ -224,10 +224,10 @@ def _deferred_facts(seed: int) -> list:
     def p() -> float:
         return rng.choice(vals) if rng.random() < 0.6 else rng.random()
 
-    facts = [Fact("region", (x,)) for x in range(6) if rng.random() < 0.7]
-    facts += [Fact("a", (x,), p(), ("g", x % 2)) for x in range(6) if rng.random() < 0.8]
-    facts += [Fact("b", (x,), p()) for x in range(5) if rng.random() < 0.8]
-    facts += [Fact("c", (x, y), p()) for x in range(6) for y in range(6) if rng.random() < 0.3]
+    facts = [InputFact("region", (x,)) for x in range(6) if rng.random() < 0.7]
+    facts += [InputFact("a", (x,), p(), ("g", x % 2)) for x in range(6) if rng.random() < 0.8]
+    facts += [InputFact("b", (x,), p()) for x in range(5) if rng.random() < 0.8]
+    facts += [InputFact("c", (x, y), p()) for x in range(6) for y in range(6) if rng.random() < 0.3]
     return facts
 
 

@@ -40,7 +40,7 @@ def test_ingest_relation_is_dict_of_pairs_unless_a_tuple_repeats(rows):
 
 
 def test_repeated_facts_same_relations_with_and_without_the_accelerator(monkeypatch):
-    from nsl_engine import Fact, compile_program, run
+    from nsl_engine import InputFact, compile_program, run
 
     src = """
     type a(x: i32), b(x: i32)
@@ -49,7 +49,7 @@ def test_repeated_facts_same_relations_with_and_without_the_accelerator(monkeypa
     query a
     query b
     """
-    facts = [Fact("a", (1,), 0.5), Fact("a", (3,), 0.1), Fact("a", (3,), 0.2), Fact("a", (2,))]
+    facts = [InputFact("a", (1,), 0.5), InputFact("a", (3,), 0.1), InputFact("a", (3,), 0.2), InputFact("a", (2,))]
     prog = compile_program(src)
     monkeypatch.setenv("NSL_REASONER_PURE", "1")
     pure = run(prog, "topkproofs", 3, facts=facts)
@@ -92,7 +92,7 @@ def test_comparisons_in_c_rules_same_relations_as_python(monkeypatch, k):
     generated Python gives."""
     import random
 
-    from nsl_engine import Fact, compile_program, run
+    from nsl_engine import InputFact, compile_program, run
     from nsl_engine.runtime import executable
 
     prog = compile_program(_CMP_RULES)
@@ -100,11 +100,11 @@ def test_comparisons_in_c_rules_same_relations_as_python(monkeypatch, k):
     assert all(p.c_spec is not None for p in plans)  # every rule runs in C under topkproofs
     rng = random.Random(k)
     for _ in range(5):
-        facts = [Fact("a", (x, rng.randrange(10)), rng.choice([0.5, 0.25, rng.random()])) for x in range(8)]
-        facts += [Fact("b", (x,), rng.random()) for x in range(8) if rng.random() < 0.6]
-        facts += [Fact("s", (x, rng.choice("abc")), rng.random()) for x in range(8)]
-        facts += [Fact("w", (x, rng.random()), rng.random()) for x in range(8)]
-        facts += [Fact("lim", (rng.randrange(3, 7),))]
+        facts = [InputFact("a", (x, rng.randrange(10)), rng.choice([0.5, 0.25, rng.random()])) for x in range(8)]
+        facts += [InputFact("b", (x,), rng.random()) for x in range(8) if rng.random() < 0.6]
+        facts += [InputFact("s", (x, rng.choice("abc")), rng.random()) for x in range(8)]
+        facts += [InputFact("w", (x, rng.random()), rng.random()) for x in range(8)]
+        facts += [InputFact("lim", (rng.randrange(3, 7),))]
         monkeypatch.setenv("NSL_REASONER_PURE", "1")
         pure = run(prog, "topkproofs", k, facts=facts)
         monkeypatch.delenv("NSL_REASONER_PURE")

@@ -184,15 +184,15 @@ def test_negated_facts_in_proofs():
 
 
 def test_compiled_program_runs_with_run_time_facts():
-    from nsl_engine import Fact
+    from nsl_engine import InputFact
 
     prog = compile_program("type a(x: i32)  rel b(x) = a(x)  query b")
-    res = run(prog, "minmaxprob", facts=[Fact("a", (3,), 0.4)])
+    res = run(prog, "minmaxprob", facts=[InputFact("a", (3,), 0.4)])
     assert res.probabilities("b") == {(3,): 0.4}
     with pytest.raises(ReasonerError, match="not a i32"):
-        run(prog, "minmaxprob", facts=[Fact("a", ("x",), 0.4)])
+        run(prog, "minmaxprob", facts=[InputFact("a", ("x",), 0.4)])
     with pytest.raises(ReasonerError, match="does not declare"):
-        run(prog, "minmaxprob", facts=[Fact("zz", (1,), 0.4)])
+        run(prog, "minmaxprob", facts=[InputFact("zz", (1,), 0.4)])
 
 
 # ------------------------------------------------------------------ bad programs

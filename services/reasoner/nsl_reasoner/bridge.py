@@ -28,13 +28,11 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-from nsl_engine.api import Fact, Result, compile_program, run
+from nsl_engine.api import InputFact, Result, compile_program, run
 from nsl_engine.compiler import BNeg, CompiledProgram
 from nsl_engine.errors import ReasonerError
 from nsl_engine.provenance import _topk, accelerator, flatten_rules
-from nsl_schemas.messages import Assessment, PssgGraph, RegionVerdict, RelationTable
-from nsl_schemas.messages import Fact as FactMsg
-from nsl_schemas.messages import Proof as ProofMsg
+from nsl_schemas.messages import Assessment, Fact, Proof, PssgGraph, RegionVerdict, RelationTable
 from nsl_schemas.taxonomy import CLASS_NAMES, LANDABLE
 from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
 
@@ -64,7 +62,7 @@ def _plain_dataclass(cls: type, names: tuple[str, ...]) -> bool:
             and cls.__new__ is object.__new__ and cls.__setattr__ is object.__setattr__)
 
 
-_PLAIN_MESSAGES = _plain_dataclass(ProofMsg, _PROOF_FIELDS) and _plain_dataclass(FactMsg, _FACT_FIELDS)
+_PLAIN_MESSAGES = _plain_dataclass(Proof, _PROOF_FIELDS) and _plain_dataclass(Fact, _FACT_FIELDS)
 _VERDICT_FIELDS = ("id", "hazard", "safe", "landable", "hazard_proofs", "safe_proofs")
 _PLAIN_VERDICT = _plain_dataclass(RegionVerdict, _VERDICT_FIELDS)
 
@@ -140,10 +138,10 @@ def _arity(rels, name: str) -> int:
 
 
 def graph_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: bool = False,
-                config: BridgeConfig | None = None, info: _ProgramInfo | None = None) -> list[Fact]:
-    """The input facts of one graph for a rule set (see the module docstring), as `Fact`s."""
+                config: BridgeConfig | None = None, info: _ProgramInfo | None = None) -> list[InputFact]:
+    """The input facts of one graph for a rule set (see the module docstring), as `InputFact`s."""
     grouped = grouped_facts(graph, program, deterministic=deterministic, config=config, info=info)
-    return [Fact(*f) for facts in grouped.values() for f in facts]
+    return [InputFact(*f) for facts in grouped.values() for f in facts]
 
 
 def grouped_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: bool = False,
@@ -255,7 +253,7 @@ class _ProofBuilder:
         self.db = db
         self.names = db.program.rule_names
         self.probs = db.provenance.fact_probs
-        self.facts: dict[tuple[int, bool], FactMsg] = {}
+        self.facts: dict[tuple[int, bool], Fact] = {}
         self.rules: dict[tuple, list[str]] = {}
         # C accelerator: the same messages, built from per-literal caches indexed by fact id
         self._c = _topk if db.provenance.accelerated else None
@@ -264,12 +262,12 @@ class _ProofBuilder:
             self._fpos: list = [None] * n
             self._fneg: list = [None] * n
 
-    def fact(self, fid: int, negated: bool) -> FactMsg:
+    def fact(self, fid: int, negated: bool) -> Fact:
         key = (fid, negated)
         msg = self.facts.get(key)
         if msg is None:
             rel, values = self.db.fact(fid)
-            msg = self.facts[key] = FactMsg(pred=rel, args=list(values), p=self.probs[fid], negated=negated)
+            msg = self.facts[key] = Fact(pred=rel, args=list(values), p=self.probs[fid], negated=negated)
         return msg
 
     def rule_names(self, chain) -> list[str]:
@@ -285,16 +283,16 @@ class _ProofBuilder:
         """The accelerator's proofs(tag, *c_args()) arguments after the tag."""
         db = self.db
         return (self._fpos, self._fneg, db.fact_rel, db.fact_values, self.probs, self.rules, self.rule_names,
-                ProofMsg, _PROOF_FIELDS, FactMsg, _FACT_FIELDS, _PLAIN_MESSAGES)
+                Proof, _PROOF_FIELDS, Fact, _FACT_FIELDS, _PLAIN_MESSAGES)
 
-    def proofs(self, tag) -> list[ProofMsg]:
+    def proofs(self, tag) -> list[Proof]:
         if self._c is not None:
             return self._c.proofs(tag, *self.c_args())
         out = []
         for p, pos, neg, _g, chain in tag:
             facts = [self.fact(f, f in neg) for f in sorted(pos | neg)] if neg else [self.fact(f, False)
                                                                                    for f in sorted(pos)]
-            out.append(ProofMsg(prob=p, rules=self.rule_names(chain), facts=facts))
+            out.append(Proof(prob=p, rules=self.rule_names(chain), facts=facts))
         return out
 
 
@@ -378,7 +376,7 @@ class Reasoner:
         """The DetFOL ablation: same rules, facts thresholded at the rule file's threshold, `unit`."""
         return cls(rules, provenance="unit", deterministic=True, **kwargs)
 
-    def facts(self, graph: PssgGraph) -> list[Fact]:
+    def facts(self, graph: PssgGraph) -> list[InputFact]:
         """The input facts this reasoner feeds the rules for `graph`."""
         return graph_facts(graph, self.program, deterministic=self.deterministic, config=self.config,
                            info=self._info)
