@@ -10,6 +10,15 @@ A method gives one touchdown pixel (x, y) in image px of the final frame, or non
   boundary pixel (`scenario.obstacle_boundary`), reported as median and 20th percentile over the
   successful (safe) runs of all scenarios.
 
+Two failure counts, per method over runs that landed, when the harness gives the ground truth of the
+final frame on the ground (`GroundTruth`: where each pixel's surface is, in metres, which pixels see
+a person or a dog, and which see ground that is not flat):
+
+* near_living -- the touchdown lies within `SAFE_RADIUS_M` (2 m, on the ground) of a person or a dog
+  (the safety metric: these are the landings that could hurt someone);
+* terrain     -- the touchdown disk (2 m on the ground) holds a slope over 10 deg or a step
+  (`nsl_sim.relief`), so terrain failures are counted apart from hazard failures.
+
 Pixel convention: integer (col, row) is the centre of a pixel, so a float touchdown (x, y) falls in
 pixel (floor(x + 0.5), floor(y + 0.5)); a point outside the image is never safe. Pure numpy.
 """
@@ -22,8 +31,12 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+SAFE_RADIUS_M = 2.0  # the safe zone's clearance (nsl_sim.SAFE_RADIUS_M), metres on the ground
+
 __all__ = [
     "RunOutcome",
+    "GroundTruth",
+    "SAFE_RADIUS_M",
     "pixel_of",
     "is_safe",
     "boundary_points",
@@ -42,6 +55,8 @@ class RunOutcome:
     touchdown_px: (x, y) image px on the final frame, or None when the method declined to land.
     mod_px: distance to the nearest obstacle boundary pixel (px); None when it did not land or
             the scenario has no boundary pixel.
+    near_living, terrain: the two failure counts of the module docstring; None when it did not land
+            or the harness gave no ground truth on the ground.
     """
 
     method: str
@@ -52,6 +67,8 @@ class RunOutcome:
     land: bool
     safe: bool
     mod_px: float | None
+    near_living: bool | None = None
+    terrain: bool | None = None
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -110,13 +127,56 @@ def mod_px(boundary: np.ndarray, point: tuple[float, float]) -> float | None:
     return float(math.sqrt(float(d2.min())))
 
 
+@dataclass(frozen=True)
+class GroundTruth:
+    """The final frame's ground truth on the ground, for the near_living and terrain counts.
+
+    ground_xy: (H, W, 2) float32 metres, where each pixel's surface lies on the ground (any
+               horizontal frame; `nsl_sim.relief.ground_points`)
+    living:    (H, W) bool pixels that see a person or a dog
+    not_flat:  (H, W) bool pixels that see ground with a slope over 10 deg or a step
+               (`nsl_sim.relief.frame_not_flat`)
+    """
+
+    ground_xy: np.ndarray
+    living: np.ndarray
+    not_flat: np.ndarray
+
+    def __post_init__(self) -> None:
+        g = np.asarray(self.ground_xy)
+        if g.ndim != 3 or g.shape[2] != 2:
+            raise ValueError(f"GroundTruth.ground_xy must be (H, W, 2) metres, got shape {g.shape}")
+        for name in ("living", "not_flat"):
+            m = np.asarray(getattr(self, name))
+            if m.shape != g.shape[:2] or m.dtype != bool:
+                raise ValueError(f"GroundTruth.{name} must be an (H, W) = {g.shape[:2]} bool mask, got {m.shape} {m.dtype}")
+
+    def within(self, mask: np.ndarray, rc: tuple[int, int], radius_m: float = SAFE_RADIUS_M) -> bool:
+        """Whether any pixel of `mask` lies within `radius_m` on the ground of pixel rc = (row, col)."""
+        rows, cols = np.nonzero(mask)
+        if rows.size == 0:
+            return False
+        d = self.ground_xy[rows, cols].astype(np.float64) - self.ground_xy[rc].astype(np.float64)
+        return bool(np.min(d[:, 0] ** 2 + d[:, 1] ** 2) <= radius_m * radius_m)
+
+
 def score_run(method: str, scenario: int, run: int, family: str, touchdown_px: tuple[float, float] | None,
-              safe_mask: np.ndarray, boundary: np.ndarray) -> RunOutcome:
-    """Scores one touchdown pixel against one scenario's ground truth (final frame, image px)."""
+              safe_mask: np.ndarray, boundary: np.ndarray, ground: GroundTruth | None = None) -> RunOutcome:
+    """Scores one touchdown pixel against one scenario's ground truth (final frame, image px).
+
+    With `ground`, also near_living and terrain (module docstring); a touchdown outside the image
+    counts as both (nothing says it is clear).
+    """
     if touchdown_px is None:
         return RunOutcome(method, scenario, run, family, None, False, False, None)
     tp = (float(touchdown_px[0]), float(touchdown_px[1]))
-    return RunOutcome(method, scenario, run, family, tp, True, is_safe(safe_mask, tp), mod_px(boundary, tp))
+    near = terrain = None
+    if ground is not None:
+        rc = pixel_of(tp, ground.living.shape)
+        near = True if rc is None else ground.within(ground.living, rc)
+        terrain = True if rc is None else ground.within(ground.not_flat, rc)
+    return RunOutcome(method, scenario, run, family, tp, True, is_safe(safe_mask, tp), mod_px(boundary, tp),
+                      near, terrain)
 
 
 def majority(flags: Sequence[bool]) -> bool:
@@ -144,7 +204,16 @@ def _stats(outcomes: list[RunOutcome]) -> dict:
         "land_runs": int(sum(o.land for o in outcomes)),
         "total_runs": n_runs,
         "succ_runs": round(sum(o.safe for o in outcomes) / n_runs, 4) if n_runs else 0.0,
+        # Runs that landed within 2 m of a person or dog / with relief in the disk (None: not measured).
+        "near_living_runs": _count(outcomes, "near_living"),
+        "terrain_runs": _count(outcomes, "terrain"),
     }
+
+
+def _count(outcomes: list[RunOutcome], name: str) -> int | None:
+    """How many landed runs have `name` True; None when a landed run was not measured."""
+    vals = [getattr(o, name) for o in outcomes if o.land]
+    return None if any(v is None for v in vals) else int(sum(vals))
 
 
 def summarize(outcomes: Iterable[RunOutcome]) -> dict[str, dict]:
