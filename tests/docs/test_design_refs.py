@@ -32,6 +32,8 @@ _MAX_BYTES = 4_000_000
 
 # docs/NAME.md#anchor anywhere in the tree (code, comments, READMEs).
 _REPO_REF = re.compile(r"docs/([A-Za-z0-9_]+\.md)#([A-Za-z0-9_-]+)")
+# A section named in prose: "see docs/DESIGN.md, Safe zone" (a docstring's form of the link).
+_NAMED_REF = re.compile(r"docs/DESIGN\.md, ([A-Z][a-z]+(?: [a-z]+)?)")
 # Markdown link targets inside docs/*.md: (NAME.md#anchor) or (#anchor).
 _MD_LINK = re.compile(r"\]\((?![a-z]+://)([A-Za-z0-9_./-]*?\.md)?#([^)\s]+)\)")
 _HEADING = re.compile(r"^(#{1,6})\s+(.*?)\s*#*\s*$")
@@ -130,6 +132,18 @@ def test_every_docs_anchor_reference_resolves():
                 bad.append(f"{_where(path, text, m.start())}: docs/{m.group(1)} does not exist")
             elif m.group(2) not in anchors(doc):
                 bad.append(f"{_where(path, text, m.start())}: docs/{m.group(1)} has no section #{m.group(2)}")
+    assert not bad, "\n".join(bad)
+
+
+def test_every_named_design_section_exists():
+    have = anchors(DOCS / "DESIGN.md")
+    bad = []
+    for path in _files():
+        text = _text(path)
+        for m in _NAMED_REF.finditer(text):
+            words = m.group(1)  # "Safe zone", or "Reasoning and" where the name is one word
+            if slug(words) not in have and slug(words.split()[0]) not in have:
+                bad.append(f"{_where(path, text, m.start())}: docs/DESIGN.md has no section {m.group(1)!r}")
     assert not bad, "\n".join(bad)
 
 
