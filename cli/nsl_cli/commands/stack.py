@@ -17,6 +17,7 @@ stack_app = typer.Typer(help="Several stages at once: a deployment profile, the 
 def up(
     profile: Annotated[str, typer.Option("--profile", "-p", help="all, edge, ground, or a profile YAML file")] = "all",
     only: Annotated[list[str] | None, typer.Option("--only", help="start only these stages (repeatable)")] = None,
+    port_offset: Annotated[int | None, typer.Option(help="add this to every port of the profile (a second deployment on this host)")] = None,
     log_level: LogLevel = "info",
 ) -> None:
     """Start a profile's stages as separate processes; restart crashed ones; Ctrl-C stops all."""
@@ -27,17 +28,21 @@ def up(
     setup_logging(log_level)
     try:
         prof = load_profile(profile)
+        if port_offset is not None:
+            prof.port_offset = port_offset
         specs = prof.children(only=set(only) if only else None)
     except ProfileError as exc:
         raise fail(str(exc)) from None
     if not specs:
         raise fail(f"profile {prof.name} has none of the stages {only}")
     typer.echo(f"profile {prof.name} ({prof.path}): vehicle {prof.vehicle}, zenoh {prof.mode}"
-               + (f" via router {prof.router}" if prof.mode == "client" else ""))
+               + (f" via router {prof.endpoint(prof.router)}" if prof.mode == "client" else "")
+               + (f", ports +{prof.port_offset}" if prof.port_offset else ""))
+    typer.echo(f"  security: {prof.security()}")
     for s in prof.stages:
         if only and s.name not in only:
             continue
-        where = s.listen or (f"client of {prof.router}" if prof.mode == "client" else "peer")
+        where = prof.endpoint(s.listen) or (f"client of {prof.endpoint(prof.router)}" if prof.mode == "client" else "peer")
         typer.echo(f"  {s.name:<10} {where}")
     sup = Supervisor(specs, on_event=lambda text: typer.echo(f"[up] {text}"))
     with stop_on_signals() as stop:
@@ -106,18 +111,25 @@ def router(
     log_level: LogLevel = "info",
 ) -> None:
     """Run a Zenoh router (Python API, mode "router"). For production use zenohd (deploy/README.md)."""
-    import zenoh
+    import json
+
     from nsl_runtime import zenoh_config as build
     from nsl_runtime.stage import stop_on_signals
+    from nsl_runtime.zconfig import open_session, security_summary
 
     setup_logging(log_level)
-    opts = zenoh_options("router", connect, listen or ["tcp/0.0.0.0:7447"], zenoh_config, cfg)
+    # Loopback unless told otherwise: a router on every interface must be asked for by address.
+    default = [] if zenoh_config is not None else ["tcp/127.0.0.1:7447"]
+    opts = zenoh_options("router", connect, listen or default, zenoh_config, cfg)
     try:
         conf = build(opts)
+        session = open_session(conf)
     except ValueError as exc:
         raise fail(str(exc)) from None
-    with stop_on_signals() as stop, zenoh.open(conf) as session:
-        typer.echo(f"zenoh router {session.zid()} listening on {', '.join(opts.listen)}")
+    with stop_on_signals() as stop, session:
+        eps = json.loads(conf.get_json("listen/endpoints"))
+        eps = eps.get("router", []) if isinstance(eps, dict) else eps
+        typer.echo(f"zenoh router {session.zid()} listening on {', '.join(eps)} ({security_summary(conf)})")
         stop.wait()
 
 

@@ -23,7 +23,7 @@ from nsl_schemas import Keys, Message, SchemaError, decode, encode
 
 from .health import LOG_PERIOD_S, HealthCounters
 from .latest import LatestQueue
-from .zconfig import ZenohOptions, zenoh_config
+from .zconfig import ZenohOptions, open_session, zenoh_config
 
 __all__ = ["Stage", "StageContext", "run_stage", "stop_on_signals", "LOG_PERIOD_S"]
 
@@ -103,7 +103,7 @@ def run_stage(
         query.reply(keys.health(stage.name), encode(counters.snapshot()))
 
     with contextlib.ExitStack() as stack:
-        session = stack.enter_context(zenoh.open(conf))
+        session = stack.enter_context(open_session(conf))
         ctx = StageContext(session=session, keys=keys, counters=counters, stop=stop)
         stack.enter_context(session.declare_queryable(keys.health(stage.name), on_health))
         if stage.output_key:

@@ -1,0 +1,268 @@
+"""Credentials for one vehicle + ground pair: a CA, one certificate per identity, the Zenoh configs
+that use them (TLS with client certificates, access control on the router) and a MAVLink 2
+signing key. See docs/SECURITY.md for what each piece stops.
+
+Layout written under `out` (directories 0700, files 0600)::
+
+    ca/       ca.pem, ca.key            the CA: only needed to issue more; keep it offline
+    vehicle/  ca.pem, {stage}.pem/.key, {stage}.json5 for camera .. gateway, mavlink.key
+    ground/   ca.pem, router.pem/.key, router.json5, ground.pem/.key, ground.json5
+
+Each identity's certificate carries its role in the common name (`nsl-{v}-{stage}`, `nsl-ground`,
+`nsl-router`); the router's access-control list grants rights by that name, so a key expression is
+writable only by the one identity that owns it (the proposal key by the ranker's certificate alone).
+Certificates are made with the `openssl` command-line tool (EC P-256, SHA-256).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from nsl_schemas import Keys
+
+__all__ = ["VEHICLE_IDENTITIES", "GROUND", "ROUTER", "Provisioned", "ProvisionError", "common_name",
+           "access_control", "router_config", "client_config", "provision", "default_secrets_dir",
+           "SECRETS_ENV"]
+
+VEHICLE_IDENTITIES = ("camera", "segmenter", "pssg", "reasoner", "ranker", "gateway")
+GROUND = "ground"
+ROUTER = "router"
+SECRETS_ENV = "NSL_SECRETS"
+DEFAULT_PORT = 7447
+
+# Every message kind Zenoh's access control knows (zenoh 1.x AclMessage).
+_ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
+_READ = ["declare_subscriber", "query", "liveliness_query", "declare_liveliness_subscriber"]
+_SERVE = ["put", "delete", "declare_queryable", "reply"]
+
+
+class ProvisionError(RuntimeError):
+    """Provisioning could not finish (openssl missing or failing, output directory not empty)."""
+
+
+def default_secrets_dir() -> Path:
+    """`$NSL_SECRETS`, else `~/.config/nsl/secrets`: where `nsl secure provision` writes by default
+    and where the edge / ground profiles look."""
+    env = os.environ.get(SECRETS_ENV)
+    return Path(env).expanduser() if env else Path.home() / ".config" / "nsl" / "secrets"
+
+
+def common_name(vehicle: str, identity: str) -> str:
+    """The certificate common name of an identity: `nsl-{v}-{stage}`, `nsl-ground`, `nsl-router`."""
+    if identity in (GROUND, ROUTER):
+        return f"nsl-{identity}"
+    if identity not in VEHICLE_IDENTITIES:
+        raise ValueError(f"unknown identity {identity!r}; known: {', '.join((*VEHICLE_IDENTITIES, GROUND, ROUTER))}")
+    return f"nsl-{Keys(vehicle).vehicle}-{identity}"
+
+
+def command_keys(vehicle: str) -> list[str]:
+    """Key expressions only the ground may write or query: the mission and rule sets."""
+    root = Keys(vehicle).root
+    return [f"{root}/mission/**", f"{root}/rules/**"]
+
+
+def access_control(vehicle: str) -> dict:
+    """The router's Zenoh `access_control` section for one vehicle and its ground station.
+
+    Default deny. Every identity of the pair may subscribe and query anything under `nsl/**` but is
+    sent only `nsl/{v}/**`; vehicle stage S may publish, serve queries and reply only under
+    `nsl/{v}/S/**` (the gateway also `nsl/{v}/vehicle/**`, the ranker also serves the mission
+    query) and declare only its own liveliness token; the ground alone may put or query the
+    command keys (`nsl/{v}/mission/**`, `nsl/{v}/rules/**`), which are denied to every vehicle
+    identity. A certificate with any other common name, or none, gets nothing.
+    """
+    keys = Keys(vehicle)
+    root, v = keys.root, keys.vehicle
+    rules: list[dict] = [
+        {"id": f"{v}_receive", "permission": "allow", "flows": ["egress"], "messages": _ALL_MESSAGES,
+         "key_exprs": [f"{root}/**"]},
+        {"id": f"{v}_read", "permission": "allow", "flows": ["ingress"], "messages": _READ, "key_exprs": ["nsl/**"]},
+        {"id": f"{v}_no_commands", "permission": "deny", "flows": ["ingress"], "messages": ["put", "delete", "query"],
+         "key_exprs": command_keys(vehicle)},
+        {"id": f"{v}_ground_commands", "permission": "allow", "flows": ["ingress"],
+         "messages": ["put", "delete", "query"], "key_exprs": command_keys(vehicle)},
+        {"id": f"{v}_ground_own", "permission": "allow", "flows": ["ingress"], "messages": _SERVE + ["liveliness_token"],
+         "key_exprs": [f"{root}/ground/**"]},
+    ]
+    subjects = [{"id": f"{v}_ground", "cert_common_names": [common_name(vehicle, GROUND)]}]
+    policies = [{"id": f"{v}_ground", "subjects": [f"{v}_ground"],
+                 "rules": [f"{v}_receive", f"{v}_read", f"{v}_ground_commands", f"{v}_ground_own"]}]
+    for stage in VEHICLE_IDENTITIES:
+        own = [f"{root}/{stage}/**"] + ([f"{root}/vehicle/**"] if stage == "gateway" else [])
+        serve = {"id": f"{v}_{stage}_serve", "permission": "allow", "flows": ["ingress"], "messages": _SERVE,
+                 "key_exprs": own}
+        alive = {"id": f"{v}_{stage}_alive", "permission": "allow", "flows": ["ingress"],
+                 "messages": ["liveliness_token"], "key_exprs": [keys.alive(stage)]}
+        rules += [serve, alive]
+        mine = [serve["id"], alive["id"]]
+        if stage == "ranker":  # the ranker answers `nsl/{v}/mission` queries with the mission it runs
+            rules.append({"id": f"{v}_ranker_mission", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["declare_queryable", "reply"], "key_exprs": [keys.mission]})
+            mine.append(f"{v}_ranker_mission")
+        subjects.append({"id": f"{v}_{stage}", "cert_common_names": [common_name(vehicle, stage)]})
+        policies.append({"id": f"{v}_{stage}", "subjects": [f"{v}_{stage}"],
+                         "rules": [f"{v}_receive", f"{v}_read", f"{v}_no_commands", *mine]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def _tls(**paths: str) -> dict:
+    return {"link": {"protocols": ["tls"], "tls": {**paths, "enable_mtls": True, "verify_name_on_connect": True,
+                                                  "close_link_on_expiration": True}}}
+
+
+def router_config(vehicle: str, listen: Sequence[str]) -> dict:
+    """The router's Zenoh config: TLS only, client certificates required, `access_control(vehicle)`.
+    Certificate paths are relative to the file (`zenoh_config` resolves them)."""
+    return {
+        "mode": "router",
+        "listen": {"endpoints": list(listen)},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": _tls(root_ca_certificate="ca.pem", listen_certificate="router.pem",
+                          listen_private_key="router.key"),
+        "access_control": access_control(vehicle),
+    }
+
+
+def client_config(identity: str, connect: Sequence[str]) -> dict:
+    """A stage's (or the ground's) Zenoh config: a TLS client of the router with its own certificate."""
+    return {
+        "mode": "client",
+        "connect": {"endpoints": list(connect)},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": _tls(root_ca_certificate="ca.pem", connect_certificate=f"{identity}.pem",
+                          connect_private_key=f"{identity}.key"),
+    }
+
+
+@dataclass
+class Provisioned:
+    """What `provision` wrote: directory -> [(file, what it is)]."""
+
+    root: Path
+    files: dict[str, list[tuple[str, str]]] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        lines = [f"credentials in {self.root} (directories 0700, files 0600):"]
+        for sub, items in self.files.items():
+            lines.append(f"  {self.root / sub}/")
+            lines += [f"    {name:<16} {what}" for name, what in items]
+        return "\n".join(lines)
+
+
+def _openssl(*args: str, cwd: Path) -> None:
+    exe = shutil.which("openssl")
+    if exe is None:
+        raise ProvisionError("the openssl command is needed to make certificates and is not on PATH")
+    proc = subprocess.run([exe, *args], cwd=cwd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+        raise ProvisionError(f"openssl {args[0]} failed: {last}")
+
+
+def _san(hosts: Sequence[str]) -> str:
+    import ipaddress
+
+    out = []
+    for h in hosts:
+        try:
+            ipaddress.ip_address(h)
+            out.append(f"IP:{h}")
+        except ValueError:
+            out.append(f"DNS:{h}")
+    return ",".join(out)
+
+
+def _issue(work: Path, name: str, cn: str, san: str, days: int) -> None:
+    _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout", f"{name}.key",
+             "-out", f"{name}.csr", "-subj", f"/CN={cn}", cwd=work)
+    (work / f"{name}.ext").write_text(f"subjectAltName={san}\nbasicConstraints=critical,CA:FALSE\n"
+                                      "keyUsage=critical,digitalSignature\nextendedKeyUsage=serverAuth,clientAuth\n")
+    _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+             "-sha256", "-days", str(days), "-out", f"{name}.pem", "-extfile", f"{name}.ext", cwd=work)
+
+
+def _write(path: Path, data: str | bytes) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data.encode() if isinstance(data, str) else data)
+    os.chmod(path, 0o600)
+
+
+def provision(out: Path, vehicle: str = "uav0", router_hosts: Sequence[str] = ("127.0.0.1",),
+              port: int = DEFAULT_PORT, days: int = 825, force: bool = False) -> Provisioned:
+    """Writes a CA, the vehicle's and the ground's certificates and Zenoh configs and a MAVLink
+    signing key under `out` (layout in the module docstring).
+
+    `router_hosts`: the addresses (IP or DNS names) the router is reached at and listens on; they
+    go into the router certificate, which clients verify against the address they connect to, and
+    the first is the listen / connect address written into the configs. `port`: the router's TCP
+    port. Refuses a non-empty `out` unless `force`. Raises ProvisionError or ValueError with one line.
+    """
+    vehicle = Keys(vehicle).vehicle  # validates the id
+    hosts = [h.strip() for h in router_hosts if h.strip()]
+    if not hosts:
+        raise ValueError("at least one router address is needed")
+    if hosts[0] in ("0.0.0.0", "::"):
+        raise ValueError("the router address must be the interface it serves, not 0.0.0.0 / ::")
+    if not 0 < port < 65536:
+        raise ValueError(f"port must be 1..65535, got {port}")
+    out = Path(out).expanduser()
+    if out.exists() and any(out.iterdir()) and not force:
+        raise ProvisionError(f"{out} is not empty; pass --force to replace its credentials")
+    endpoint = f"tls/{_bracket(hosts[0])}:{port}"
+    old = os.umask(0o077)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        os.chmod(out, 0o700)
+        with tempfile.TemporaryDirectory(prefix="nsl-provision-") as tmp:
+            work = Path(tmp)
+            _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+                     "-keyout", "ca.key", "-out", "ca.pem", "-sha256", "-days", str(days + 365),
+                     "-subj", f"/CN=nsl-ca-{vehicle}", "-addext", "basicConstraints=critical,CA:TRUE",
+                     "-addext", "keyUsage=critical,keyCertSign,cRLSign", cwd=work)
+            _issue(work, ROUTER, common_name(vehicle, ROUTER), _san([*hosts, "localhost"]), days)
+            for ident in (*VEHICLE_IDENTITIES, GROUND):
+                cn = common_name(vehicle, ident)
+                _issue(work, ident, cn, f"DNS:{cn}", days)
+            result = Provisioned(out)
+            dirs = {"ca": out / "ca", "vehicle": out / "vehicle", "ground": out / "ground"}
+            for d in dirs.values():
+                d.mkdir(exist_ok=True)
+                os.chmod(d, 0o700)
+            ca = (work / "ca.pem").read_bytes()
+            _write(dirs["ca"] / "ca.pem", ca)
+            _write(dirs["ca"] / "ca.key", (work / "ca.key").read_bytes())
+            result.files["ca"] = [("ca.pem", "CA certificate"), ("ca.key", "CA private key: keep offline")]
+            for sub, idents in (("vehicle", VEHICLE_IDENTITIES), ("ground", (ROUTER, GROUND))):
+                d = dirs[sub]
+                _write(d / "ca.pem", ca)
+                items = [("ca.pem", "CA certificate (verifies every peer)")]
+                for ident in idents:
+                    _write(d / f"{ident}.pem", (work / f"{ident}.pem").read_bytes())
+                    _write(d / f"{ident}.key", (work / f"{ident}.key").read_bytes())
+                    conf = router_config(vehicle, [endpoint]) if ident == ROUTER else client_config(ident, [endpoint])
+                    _write(d / f"{ident}.json5", json.dumps(conf, indent=2) + "\n")
+                    items += [(f"{ident}.pem", f"certificate CN={common_name(vehicle, ident)}"),
+                              (f"{ident}.key", "its private key"),
+                              (f"{ident}.json5", "Zenoh config: " + ("TLS router with access control" if ident == ROUTER
+                                                                     else f"TLS client of {endpoint}"))]
+                result.files[sub] = items
+            _write(dirs["vehicle"] / "mavlink.key", secrets.token_hex(32) + "\n")
+            result.files["vehicle"].append(("mavlink.key", "MAVLink 2 signing key (64 hex digits): set the same on the autopilot"))
+            return result
+    finally:
+        os.umask(old)
+
+
+def _bracket(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
