@@ -46,14 +46,17 @@ def make_proposal(frame_id: int, produced_ns: int, *, status: str = "ok", angle_
                   angle_y: float | None = -0.03, vehicle: str = "uav0", valid_until_ns: int = 0,
                   stamp_ns: int | None = None, distance_m: float | None = 20.0,
                   size_rad: tuple[float, float] | None = (0.1, 0.08)) -> Proposal:
+    """A proposal captured 50 ms before it was produced (never before the clock's zero) unless `stamp_ns` says."""
+    if stamp_ns is None:
+        stamp_ns = max(0, produced_ns - 50_000_000)
     if status == "ok":
         return Proposal(vehicle=vehicle, frame_id=frame_id, produced_ns=produced_ns,
-                        stamp_ns=produced_ns - 50_000_000 if stamp_ns is None else stamp_ns,
+                        stamp_ns=stamp_ns,
                         status="ok", mission="safe", region_id=7, touchdown_px=(320.0, 240.0), angle_x=angle_x,
                         angle_y=angle_y, distance_m=distance_m, size_rad=size_rad, score=0.9,
                         valid_until_ns=valid_until_ns)
     return Proposal(vehicle=vehicle, frame_id=frame_id, produced_ns=produced_ns,
-                    stamp_ns=produced_ns - 50_000_000 if stamp_ns is None else stamp_ns,
+                    stamp_ns=stamp_ns,
                     status="no_safe_site", mission="safe", valid_until_ns=valid_until_ns)
 
 

@@ -86,24 +86,101 @@ def test_decision_table(events: list, now_s: float, code: str, mav_state: int) -
 
 
 @pytest.mark.parametrize(
-    ("produced_s", "received_s", "valid_until_s", "now_s", "forwarding"),
+    ("stamp_s", "produced_s", "received_s", "valid_until_s", "now_s", "forwarding"),
     [
-        (0.0, 0.0, None, 0.999, True),
-        (0.0, 0.0, None, 1.0, False),  # TTL from produced_ns
-        (0.0, 0.0, 0.4, 0.39, True),
-        (0.0, 0.0, 0.4, 0.4, False),  # a shorter validity window wins
-        (0.0, 0.0, 5.0, 1.0, False),  # a longer one never stretches the TTL
-        (0.0, 0.8, None, 1.0, False),  # late delivery does not extend life past produced + TTL
-        (10.0, 0.0, None, 1.0, False),  # sender clock ahead: bounded by receive time + TTL
-        (10.0, 0.0, None, 0.9, True),
+        (1.0, 1.5, 1.5, None, 2.49, True),
+        (1.0, 1.5, 1.5, None, 2.5, False),  # TTL from produced_ns, not from capture
+        # the ranker's window (capture + 1 s) counts from production: 0.5 s of latency does not eat it
+        (1.0, 1.5, 1.5, 2.0, 2.2, True),
+        (1.0, 1.5, 1.5, 2.0, 2.5, False),
+        (1.0, 1.5, 1.5, 1.3, 1.79, True),  # a shorter window wins ...
+        (1.0, 1.5, 1.5, 1.3, 1.8, False),
+        (1.0, 1.5, 1.5, 6.0, 2.5, False),  # ... a longer one never stretches the TTL
+        (1.0, 1.5, 1.5, 1.0, 1.5, False),  # a window that is already over
+        (1.0, 1.0, 1.8, None, 2.0, False),  # late delivery does not extend life past produced + TTL
+        (1.35, 1.4, 1.0, None, 2.39, True),  # sender clock 0.4 s ahead (within the skew) ...
+        (1.35, 1.4, 1.0, None, 2.4, False),  # ... is bounded by arrival + skew + TTL
     ],
 )
-def test_expiry_is_the_earliest_bound(produced_s: float, received_s: float, valid_until_s: float | None,
-                                      now_s: float, forwarding: bool) -> None:
+def test_lifetime_counts_from_production(stamp_s: float, produced_s: float, received_s: float,
+                                         valid_until_s: float | None, now_s: float, forwarding: bool) -> None:
     c = alive_core()
     vu = 0 if valid_until_s is None else int(valid_until_s * S)
-    assert c.on_proposal(make_proposal(1, int(produced_s * S), valid_until_ns=vu), received_ns=int(received_s * S))
-    assert c.decide(int(now_s * S)).forwarding is forwarding
+    p = make_proposal(1, int(produced_s * S), stamp_ns=int(stamp_s * S), valid_until_ns=vu)
+    assert c.on_proposal(p, received_ns=int(received_s * S))
+    d = c.decide(int(now_s * S))
+    assert d.forwarding is forwarding, d.reason
+    if not forwarding:  # the age the status reports is the one the rule compared
+        assert d.age_s == pytest.approx(now_s - produced_s) and d.age_s >= d.lifetime_s  # type: ignore[operator]
+
+
+@pytest.mark.parametrize(("ahead_s", "accepted"), [(0.0, True), (0.49, True), (0.51, False), (3600.0, False)])
+def test_clock_skew_bound(ahead_s: float, accepted: bool) -> None:
+    c = alive_core(max_clock_skew_s=0.5)
+    now = 10 * S
+    assert c.on_proposal(make_proposal(1, now + int(ahead_s * S)), received_ns=now) is accepted
+    assert c.counters.rejected_future == (0 if accepted else 1)
+
+
+def test_a_proposal_from_the_future_never_displaces_a_valid_one_nor_locks_the_gateway() -> None:
+    # "one proposal stamped an hour ahead locks the gateway": it must be refused, counted, reported
+    c = alive_core()
+    t = 100 * S
+    assert c.on_proposal(make_proposal(1, t), received_ns=t)
+    hour_ahead = make_proposal(99, t + 3600 * S)
+    assert not c.on_proposal(hour_ahead, received_ns=t + S // 10)
+    d = c.decide(t + S // 5)
+    assert d.forwarding and d.proposal is not None and d.proposal.frame_id == 1
+    # the real proposals that follow are all taken
+    for k in range(2, 12):
+        now = t + k * S // 5
+        assert c.on_proposal(make_proposal(k, now), received_ns=now), c.counters.last_rejected
+        assert c.decide(now).proposal.frame_id == k  # type: ignore[union-attr]
+    assert (c.counters.rejected_future, c.counters.rejected_stale, c.counters.proposals) == (1, 0, 11)
+    st = c.status(c.decide(t + 2 * S), t + 2 * S)
+    assert st.rejected == {"vehicle": 0, "invalid": 0, "future": 1, "stale": 0}
+    assert st.last_rejected.startswith("future: frame 99: produced_ns is 3599.900 s ahead of the gateway's clock")
+    # a capture stamp from the future is refused too, even with a sane production time
+    assert not c.on_proposal(make_proposal(50, t + 3 * S, stamp_ns=t + 3 * S + 10 * S), received_ns=t + 3 * S)
+    assert c.counters.rejected_invalid == 1 and "after it was produced" in c.counters.last_rejected
+
+
+_INSANE = [
+    ("angle_x", float("nan")), ("angle_x", float("inf")), ("angle_y", float("-inf")), ("angle_x", 1.6),
+    ("angle_y", -math.pi / 2), ("touchdown_px", (float("nan"), 1.0)), ("offset_m", (float("inf"), 0.0)),
+    ("distance_m", float("nan")), ("distance_m", float("inf")), ("distance_m", -3.0), ("distance_m", 0.0),
+    ("size_rad", (float("nan"), 0.1)), ("size_rad", (-0.1, 0.1)), ("clearance_m", float("nan")),
+    ("clearance_m", -1.0), ("score", float("nan")), ("stamp_ns", -1), ("produced_ns", 2**63),
+    ("valid_until_ns", -5), ("region_id", -1),
+]
+
+
+@pytest.mark.parametrize(("field_", "value"), _INSANE, ids=[f"{f}={v}" for f, v in _INSANE])
+def test_a_proposal_with_an_insane_number_is_refused_and_the_held_one_kept(field_: str, value: object) -> None:
+    import dataclasses
+
+    c = alive_core(autopilot="ardupilot")
+    # full telemetry, so an infinite bearing would reach the geometry if it got through
+    c.telemetry.attitude(0.0, 0.0, 0.0, S)
+    c.telemetry.local_position(0.0, 0.0, -10.0, S)
+    c.telemetry.distance_sensor(10.0, 0.2, 40.0, 25, S)
+    assert c.on_proposal(make_proposal(1, S), received_ns=S)
+    bad = dataclasses.replace(make_proposal(2, S + S // 10), **{field_: value})
+    assert not c.on_proposal(bad, received_ns=S + S // 10)
+    assert c.counters.rejected_invalid == 1 and field_ in c.counters.last_rejected
+    assert c.counters.last_rejected.startswith("invalid: frame 2: ")
+    now = S + S // 5
+    d = c.decide(now)
+    assert d.forwarding and d.proposal.frame_id == 1  # type: ignore[union-attr]
+    lt = c.landing_target(d, now)
+    assert lt is not None and all(math.isfinite(v) for v in (lt.angle_x, lt.angle_y, lt.distance, lt.x, lt.y, lt.z))
+
+
+def test_geometry_refuses_a_bearing_that_is_not_one_with_a_clear_error() -> None:
+    # an infinite bearing used to raise "math domain error" from deep inside the projection
+    for ax in (float("inf"), float("nan"), math.pi / 2):
+        with pytest.raises(ValueError, match="angle_x = .* is not a bearing"):
+            landing_target_from(make_proposal(7, S, angle_x=ax), "ardupilot", altitude_m=10.0, attitude=Attitude())
 
 
 def test_ttl_is_configurable() -> None:
@@ -120,6 +197,7 @@ def test_older_and_foreign_proposals_are_rejected_and_counted() -> None:
     assert not c.on_proposal(make_proposal(6, 3 * S, vehicle="uav9"), received_ns=3 * S)
     assert c.proposal is not None and c.proposal.frame_id == 5
     assert (c.counters.proposals, c.counters.rejected_stale, c.counters.rejected_vehicle) == (1, 1, 1)
+    assert c.counters.last_rejected == "vehicle: frame 6 is for vehicle 'uav9', not 'uav0'"
 
 
 def test_no_safe_site_replaces_a_forwarded_proposal_at_once() -> None:
@@ -152,7 +230,8 @@ def test_required_stages_can_be_empty_and_unknown_ones_refused() -> None:
 
 
 @pytest.mark.parametrize("field_, value", [("ttl_s", 0.0), ("target_rate_hz", -1.0), ("heartbeat_rate_hz", 0.0),
-                                           ("telemetry_max_age_s", 0.0), ("autopilot", "inav")])
+                                           ("telemetry_max_age_s", 0.0), ("autopilot", "inav"),
+                                           ("max_clock_skew_s", -0.1), ("max_clock_skew_s", float("nan"))])
 def test_config_validation_names_the_field(field_: str, value: object) -> None:
     with pytest.raises(ValueError, match=field_):
         GatewayConfig(**{field_: value})  # type: ignore[arg-type]
@@ -280,6 +359,53 @@ def test_angles_only_when_position_cannot_be_known(ap: str, kw: dict, frame: int
     t = landing_target_from(p, ap, **kw)  # type: ignore[arg-type]
     assert (t.frame, t.position_valid, t.x, t.y, t.z) == (frame, 0, 0.0, 0.0, 0.0)
     assert (t.angle_x, t.angle_y, t.distance) == pytest.approx((0.1, 0.2, 12.0))
+
+
+@pytest.mark.parametrize(
+    ("ap", "feed", "att", "expected"),
+    [
+        # rangefinder and attitude: the ray to the ground plane (ArduPilot also gets the position)
+        ("ardupilot", lambda t: (t.attitude(0.0, 0.0, 0.0, 0), t.distance_sensor(10.0, 0.2, 40.0, 25, 0)), Attitude(),
+         10.0 * math.sqrt(1.25)),
+        # nose down 0.3 rad, bearing on the optical axis: slant range alt / cos(0.3) along the tilted ray
+        ("px4", lambda t: (t.attitude(0.0, -0.3, 0.0, 0), t.global_position(47.0, 8.0, 500.0, 10.0, 0)), None,
+         10.0 / math.cos(0.3)),
+        ("unknown", lambda t: (t.attitude(0.0, 0.0, 0.0, 0), t.distance_sensor(10.0, 0.2, 40.0, 25, 0)), Attitude(),
+         10.0 * math.sqrt(1.25)),
+        # altitude without attitude: altitude / cos(off-nadir angle), as if level
+        ("ardupilot", lambda t: t.global_position(47.0, 8.0, 500.0, 10.0, 0), None, 10.0 * math.sqrt(1.25)),
+    ],
+)
+def test_a_proposal_without_distance_is_completed_from_telemetry(ap: str, feed, att, expected: float) -> None:  # noqa: ANN001
+    c = alive_core(autopilot="auto" if ap == "unknown" else ap)
+    feed(c.telemetry)
+    ax = 0.0 if ap == "px4" else math.atan(0.5)
+    c.on_proposal(make_proposal(1, 0, angle_x=ax, angle_y=0.0, distance_m=None), received_ns=0)
+    d = c.decide(int(0.1 * S))
+    assert d.forwarding and d.warning == "" and "no distance" not in d.reason
+    t = c.landing_target(d, int(0.1 * S))
+    assert t is not None and t.distance == pytest.approx(expected)
+    if ap == "ardupilot" and att is not None:
+        assert t.position_valid == 1 and (t.x, t.y, t.z) == pytest.approx((0.0, 5.0, 10.0))
+    assert c.counters.targets_without_distance == 0
+
+
+def test_no_distance_and_no_telemetry_is_reported_not_sent_silently() -> None:
+    c = alive_core(autopilot="ardupilot")
+    c.on_proposal(make_proposal(4, 0, distance_m=None), received_ns=0)
+    d = c.decide(int(0.1 * S))
+    assert d.forwarding and d.warning == core.NO_DISTANCE and c.changed(d)
+    assert statustext_for(d) == (core.MAV_SEVERITY_WARNING, "NSL fwd, no distance: region 7 frame 4")
+    st = c.status(d, int(0.1 * S))
+    assert st.forwarding and "angles only, no distance" in st.reason and "range the target itself" in st.reason
+    t = c.landing_target(d, int(0.1 * S))
+    assert t is not None and (t.distance, t.position_valid) == (0.0, 0)
+    assert c.counters.targets_without_distance == 1
+    # telemetry arrives: completed, and that is a change worth announcing
+    c.telemetry.distance_sensor(8.0, 0.2, 40.0, 25, int(0.2 * S))
+    d2 = c.decide(int(0.2 * S))
+    assert d2.warning == "" and c.changed(d2) and statustext_for(d2)[0] == core.MAV_SEVERITY_INFO
+    assert c.landing_target(d2, int(0.2 * S)).distance > 0  # type: ignore[union-attr]
 
 
 def test_unknown_distance_is_zero_and_missing_bearing_raises() -> None:

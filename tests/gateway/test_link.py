@@ -118,8 +118,9 @@ def test_heartbeat_identity_stream_requests_and_statustext() -> None:
         # it asked the autopilot for the four telemetry messages at 10 Hz
         reqs = {(int(c.param1), int(c.param2)) for c in ap.of_type("COMMAND_LONG")
                 if c.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL}
-        assert reqs == {(mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100000), (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100000),
-                        (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100000), (mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR, 100000)}
+        # ATTITUDE and LOCAL_POSITION_NED at twice the target rate: each repeat re-projects from a newer sample
+        assert reqs == {(mavlink2.MAVLINK_MSG_ID_ATTITUDE, 50000), (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100000),
+                        (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50000), (mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR, 100000)}
         assert gl.core.autopilot == "ardupilot"
         # a state change is announced with a STATUSTEXT
         gl.core.on_proposal(make_proposal(3, time.time_ns()), time.time_ns())
@@ -161,7 +162,9 @@ def test_landing_target_frame_follows_the_autopilots_heartbeat(autopilot: int, f
         assert (lt.angle_x, lt.angle_y, lt.distance) == pytest.approx((0.0, 0.0, 20.0))
         assert (lt.size_x, lt.size_y) == pytest.approx((0.2, 0.1))
         assert list(lt.q) == [1.0, 0.0, 0.0, 0.0]
-        assert lt.time_usec == (now - 50_000_000) // 1000  # the capture time of the frame
+        # re-projected from the newest ATTITUDE / LOCAL_POSITION_NED: stamped with their arrival, after the capture
+        pose = gl.core.telemetry.pose_now(time.time_ns())
+        assert pose is not None and lt.time_usec == pose[2] // 1000 > (now - 50_000_000) // 1000
     finally:
         gl.link.close()
         ap.close()

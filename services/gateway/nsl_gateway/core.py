@@ -6,7 +6,7 @@ What it decides, from the newest proposal, upstream liveliness, autopilot teleme
 * the MAV_STATE the companion computer reports in its HEARTBEAT;
 * the LANDING_TARGET fields (`LandingTarget`) in the frame the autopilot expects.
 
-Frames and conventions (DESIGN §3, `nsl_schemas.messages`):
+Frames and conventions (docs/DESIGN.md#messages, `nsl_schemas.messages`):
 
 * Bearings `angle_x` / `angle_y` are radians from the optical axis of a downward camera whose image
   top points to the vehicle's nose: `angle_x` positive to the right (body +y), `angle_y` positive
@@ -19,6 +19,12 @@ Frames and conventions (DESIGN §3, `nsl_schemas.messages`):
 * Times are integer nanoseconds on the gateway's clock (`time.time_ns()` in production, anything
   monotonic in tests).
 
+What reaches the autopilot (docs/DESIGN.md#gateway): a proposal is held only if every number in it
+is finite and in range and none of its stamps lies more than `max_clock_skew_s` ahead of the
+gateway's clock (`check_proposal`); refusals are counted by reason and reported in the status. A
+held proposal is forwarded until `produced_ns` + its lifetime (the TTL, shortened to the sender's
+own validity window), and the status text reports the age that rule compares.
+
 The MAVLink enum values used here are declared below, not imported from pymavlink, so that the core
 stays free of it; `tests/gateway/test_core.py` checks them against pymavlink's dialect.
 """
@@ -30,6 +36,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Final, Literal
 
+from nsl_schemas.dataflow import pipeline
 from nsl_schemas.keys import STAGES
 from nsl_schemas.messages import Attitude, GatewayStatus, Proposal, VehicleTelemetry
 
@@ -61,6 +68,11 @@ __all__ = [
     "TelemetryTracker",
     "GatewayCore",
     "Ticker",
+    "CoreCounters",
+    "RejectReason",
+    "REJECT_REASONS",
+    "NO_DISTANCE",
+    "check_proposal",
     "autopilot_from_heartbeat",
     "rotation_body_to_ned",
     "los_body_from_angles",
@@ -90,7 +102,7 @@ MAV_SEVERITY_NOTICE: Final = 5
 MAV_SEVERITY_INFO: Final = 6
 STATUSTEXT_MAX_CHARS: Final = 50  # one STATUSTEXT without chunking
 
-DEFAULT_REQUIRED_STAGES: Final[tuple[str, ...]] = tuple(s for s in STAGES if s != "gateway")
+DEFAULT_REQUIRED_STAGES: Final[tuple[str, ...]] = pipeline().requires("gateway")  # the pipeline definition
 
 AutopilotKind = Literal["px4", "ardupilot", "unknown"]
 ReasonCode = Literal[
@@ -102,6 +114,9 @@ ReasonCode = Literal[
     "expired",  # the newest proposal is past its TTL / validity window
     "unusable",  # the newest proposal carries no bearing to send
 ]
+RejectReason = Literal["vehicle", "invalid", "future", "stale"]
+REJECT_REASONS: Final[tuple[RejectReason, ...]] = ("vehicle", "invalid", "future", "stale")
+NO_DISTANCE: Final = "no distance"  # Decision.warning: angles only, distance unknown to the gateway
 
 _NS_PER_S: Final = 1_000_000_000
 
@@ -115,7 +130,9 @@ class GatewayConfig:
     """Gateway behaviour. Rates in Hz, durations in seconds."""
 
     vehicle: str = "uav0"
-    ttl_s: float = 1.0  # a proposal is never forwarded longer than this after it was produced / received
+    ttl_s: float = 1.0  # a proposal is never forwarded longer than this after it was produced
+    # how far ahead of the gateway's clock a proposal's stamps may be (clocks of different machines)
+    max_clock_skew_s: float = 0.5
     target_rate_hz: float = 10.0
     heartbeat_rate_hz: float = 1.0
     required_stages: tuple[str, ...] = DEFAULT_REQUIRED_STAGES
@@ -123,8 +140,10 @@ class GatewayConfig:
     telemetry_max_age_s: float = 1.0  # older attitude / altitude is treated as unknown
 
     def __post_init__(self) -> None:
-        if not self.ttl_s > 0:
+        if not (self.ttl_s > 0 and math.isfinite(self.ttl_s)):
             raise ValueError(f"ttl_s must be positive, got {self.ttl_s}")
+        if not (0 <= self.max_clock_skew_s and math.isfinite(self.max_clock_skew_s)):
+            raise ValueError(f"max_clock_skew_s must be zero or positive, got {self.max_clock_skew_s}")
         if not self.target_rate_hz > 0:
             raise ValueError(f"target_rate_hz must be positive, got {self.target_rate_hz}")
         if not self.heartbeat_rate_hz > 0:
@@ -151,6 +170,9 @@ class Decision:
     mav_state: int
     proposal: Proposal | None = None
     stages: tuple[str, ...] = ()  # the stages a liveliness reason names
+    warning: str = ""  # forwarding, but degraded: NO_DISTANCE
+    age_s: float | None = None  # "expired": the proposal's age since production, as the expiry rule measures it
+    lifetime_s: float | None = None  # "expired": the lifetime that age was compared with
 
     @property
     def forwarding(self) -> bool:
@@ -161,8 +183,8 @@ class Decision:
         return "forwarding" if self.forwarding else "holding"
 
     @property
-    def key(self) -> tuple[str, tuple[str, ...]]:
-        return (self.code, self.stages)
+    def key(self) -> tuple[str, tuple[str, ...], str]:
+        return (self.code, self.stages, self.warning)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -226,6 +248,30 @@ def los_body_from_angles(angle_x: float, angle_y: float) -> tuple[float, float, 
     return (v[0] / n, v[1] / n, v[2] / n)
 
 
+_MAX_BEARING: Final = math.pi / 2  # a bearing must be strictly inside this (the camera looks down)
+_MIN_DOWN: Final = 1e-3  # a line of sight needs this much downward component to meet the ground
+_MAX_INT: Final = 2**63  # stamps and ids are int64 on the wire
+
+
+def _bearing(proposal: Proposal) -> tuple[float, float]:
+    """(angle_x, angle_y) of `proposal`, rad; ValueError naming the frame when missing or not a bearing."""
+    if proposal.angle_x is None or proposal.angle_y is None:
+        raise ValueError(f"proposal of frame {proposal.frame_id} has no bearing (angle_x / angle_y)")
+    for name, a in (("angle_x", proposal.angle_x), ("angle_y", proposal.angle_y)):
+        if not (_finite(a) and abs(a) < _MAX_BEARING):
+            raise ValueError(f"proposal of frame {proposal.frame_id}: {name} = {a!r} is not a bearing "
+                             "(finite, |angle| < pi/2 rad)")
+    return float(proposal.angle_x), float(proposal.angle_y)
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _capture_usec(proposal: Proposal) -> int:
+    return (proposal.stamp_ns or proposal.produced_ns) // 1000
+
+
 def landing_target_from(
     proposal: Proposal,
     autopilot: AutopilotKind,
@@ -247,32 +293,42 @@ def landing_target_from(
       `local_ned_m` (PX4 publishes it as `landing_target_pose.x_abs/y_abs/z_abs`).
     * unknown autopilot: angles only, frame MAV_FRAME_BODY_FRD.
 
-    Without position fields `distance` is the proposal's own slant distance, or 0 when unknown
-    (both autopilots then fall back to their rangefinder).
+    Without position fields `distance` is the proposal's own slant distance; a proposal without
+    one is completed from telemetry: the ray to the ground plane with altitude and attitude, else
+    `altitude_m` / cos(off-nadir angle of the bearing), which assumes a level vehicle. With
+    neither it stays 0: the autopilot then needs its own rangefinder (ArduPilot drops the
+    measurement silently without one), so `GatewayCore` reports it (`NO_DISTANCE`).
+
+    `time_usec` is the frame's capture time: these angles are what the camera saw then.
+    Raises ValueError (naming the frame) when the bearing is missing, not finite or not below the
+    horizon of the camera (|angle| >= pi/2).
     """
-    if proposal.angle_x is None or proposal.angle_y is None:
-        raise ValueError(f"proposal of frame {proposal.frame_id} has no bearing (angle_x / angle_y)")
+    ax, ay = _bearing(proposal)
     size_x, size_y = proposal.size_rad if proposal.size_rad is not None else (0.0, 0.0)
     frame = MAV_FRAME_LOCAL_NED if autopilot == "px4" else MAV_FRAME_BODY_FRD
-    distance = proposal.distance_m if proposal.distance_m is not None and proposal.distance_m > 0 else 0.0
+    given = proposal.distance_m
+    distance = float(given) if given is not None and _finite(given) and given > 0 else 0.0
     target = LandingTarget(
-        time_usec=(proposal.stamp_ns or proposal.produced_ns) // 1000,
+        time_usec=_capture_usec(proposal),
         frame=frame,
-        angle_x=float(proposal.angle_x),
-        angle_y=float(proposal.angle_y),
-        distance=float(distance),
+        angle_x=ax,
+        angle_y=ay,
+        distance=distance,
         size_x=float(size_x),
         size_y=float(size_y),
     )
-    if autopilot == "unknown" or altitude_m is None or attitude is None or altitude_m <= 0:
+    if altitude_m is None or not _finite(altitude_m) or altitude_m <= 0:
         return target
-    if autopilot == "px4" and local_ned_m is None:
-        return target
-    u_body = los_body_from_angles(target.angle_x, target.angle_y)
+    u_body = los_body_from_angles(ax, ay)
+    if attitude is None:
+        # level assumption: u_body z is the cosine of the bearing's off-nadir angle
+        return target if distance > 0 or u_body[2] < _MIN_DOWN else replace(target, distance=altitude_m / u_body[2])
     u_ned = _mul(rotation_body_to_ned(attitude), u_body)
-    if u_ned[2] < 1e-3:  # ray at or above the horizon: it never meets the ground
+    if u_ned[2] < _MIN_DOWN:  # ray at or above the horizon: it never meets the ground
         return target
     rng = altitude_m / u_ned[2]
+    if autopilot == "unknown" or (autopilot == "px4" and local_ned_m is None):
+        return target if distance > 0 else replace(target, distance=float(rng))
     if autopilot == "ardupilot":
         x, y, z = (rng * c for c in u_body)
     else:
@@ -297,33 +353,37 @@ def anchor_target_ned(angle_x: float, angle_y: float, *, altitude_m: float, atti
     Intersects the line of sight with flat ground `altitude_m` below the camera; None when the ray
     does not reach the ground.
     """
-    if altitude_m <= 0:
+    if not (_finite(altitude_m) and altitude_m > 0):
         return None
     u_ned = _mul(rotation_body_to_ned(attitude), los_body_from_angles(angle_x, angle_y))
-    if u_ned[2] < 1e-3:
+    if u_ned[2] < _MIN_DOWN:
         return None
     rng = altitude_m / u_ned[2]
     return (local_ned_m[0] + rng * u_ned[0], local_ned_m[1] + rng * u_ned[1], local_ned_m[2] + rng * u_ned[2])
 
 
 def landing_target_from_anchor(proposal: Proposal, autopilot: AutopilotKind, target_ned: tuple[float, float, float], *,
-                               attitude: Attitude, local_ned_m: tuple[float, float, float]) -> LandingTarget | None:
-    """LANDING_TARGET for a touchdown point fixed in local NED, seen from the vehicle's current state.
+                               attitude: Attitude, local_ned_m: tuple[float, float, float],
+                               state_ns: int | None = None) -> LandingTarget | None:
+    """LANDING_TARGET for a touchdown point fixed in local NED, seen from the vehicle state `attitude`, `local_ned_m`.
 
     The gateway repeats a proposal at `target_rate_hz` for up to a TTL; re-projecting its
     ground point keeps the repeats true while the vehicle moves and turns. Angles and (for
-    ArduPilot) the body FRD vector are recomputed; PX4 gets the fixed point itself. None when the
-    point is not below the camera (the caller then falls back to the proposal's own bearing).
+    ArduPilot) the body FRD vector are recomputed; PX4 gets the fixed point itself. `time_usec` is
+    `state_ns` // 1000, the time of the telemetry the state comes from (default: the capture time):
+    the autopilot takes each repeat as the new measurement it is (ArduPilot ignores one whose time
+    equals the last one's). None when the point is not below the camera (the caller then falls
+    back to the proposal's own bearing).
     """
     v_ned = tuple(t - p for t, p in zip(target_ned, local_ned_m, strict=True))
     v_body = _mul_t(rotation_body_to_ned(attitude), v_ned)  # type: ignore[arg-type]
-    if v_body[2] < 1e-3:
+    if not all(math.isfinite(c) for c in v_body) or v_body[2] < _MIN_DOWN:
         return None
     rng = math.sqrt(v_body[0] ** 2 + v_body[1] ** 2 + v_body[2] ** 2)
     size_x, size_y = proposal.size_rad if proposal.size_rad is not None else (0.0, 0.0)
     xyz = v_body if autopilot == "ardupilot" else target_ned
     return LandingTarget(
-        time_usec=(proposal.stamp_ns or proposal.produced_ns) // 1000,
+        time_usec=state_ns // 1000 if state_ns is not None else _capture_usec(proposal),
         frame=MAV_FRAME_LOCAL_NED if autopilot == "px4" else MAV_FRAME_BODY_FRD,
         angle_x=math.atan2(v_body[1], v_body[2]),
         angle_y=math.atan2(-v_body[0], v_body[2]),
@@ -367,10 +427,14 @@ class TelemetryTracker:
         self.updates += 1
 
     def _get(self, name: str, now_ns: int) -> object | None:
+        s = self._sample(name, now_ns)
+        return None if s is None else s.value
+
+    def _sample(self, name: str, now_ns: int) -> _Sample | None:
         h = self._h.get(name)
         if not h or now_ns - h[-1].t_ns > self.max_age_ns:
             return None
-        return h[-1].value
+        return h[-1]
 
     def _at(self, name: str, t_ns: int) -> object | None:
         h = self._h.get(name)
@@ -428,6 +492,13 @@ class TelemetryTracker:
         v = self._get("local_ned", now_ns)
         return v if isinstance(v, tuple) else None
 
+    def pose_now(self, now_ns: int) -> tuple[Attitude, tuple[float, float, float], int] | None:
+        """(attitude, local NED position in m, the newer of the two samples' arrival times in ns), both fresh; else None."""
+        a, p = self._sample("attitude", now_ns), self._sample("local_ned", now_ns)
+        if a is None or p is None or not isinstance(a.value, Attitude) or not isinstance(p.value, tuple):
+            return None
+        return a.value, p.value, max(a.t_ns, p.t_ns)
+
     def altitude_now(self, now_ns: int) -> float | None:
         """Height above ground (m): the downward rangefinder corrected for tilt, else relative altitude."""
         return self._height(self._get("rangefinder", now_ns), self._get("relative_alt", now_ns), self.attitude_now(now_ns))
@@ -470,12 +541,74 @@ class TelemetryTracker:
 # -- the state machine ----------------------------------------------------------------------------
 
 
+def check_proposal(proposal: Proposal, now_ns: int, *, max_clock_skew_ns: int) -> tuple[RejectReason, str] | None:
+    """Why `proposal` must not reach the autopilot at `now_ns` (gateway clock), or None when it is sane.
+
+    "invalid": a number that is not finite or out of range (bearings |angle| < pi/2 rad, pixel
+    points and offsets finite, `distance_m` > 0, `size_rad` in [0, pi), `clearance_m` >= 0, stamps
+    and ids in [0, 2**63)) or a capture stamp more than the skew after `produced_ns`. "future":
+    `produced_ns` or `stamp_ns` more than `max_clock_skew_ns` ahead of `now_ns`. The text is one
+    line naming the frame and the field.
+    """
+    f = proposal.frame_id if isinstance(proposal.frame_id, int) else -1
+
+    def bad(what: str) -> tuple[RejectReason, str]:
+        return "invalid", f"frame {f}: {what}"
+
+    for name in ("frame_id", "stamp_ns", "produced_ns", "valid_until_ns"):
+        v = getattr(proposal, name)
+        if not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v < _MAX_INT):
+            return bad(f"{name} = {v!r} is not a stamp / id in [0, 2**63)")
+    if proposal.region_id is not None and not (isinstance(proposal.region_id, int) and 0 <= proposal.region_id < _MAX_INT):
+        return bad(f"region_id = {proposal.region_id!r} is not an id")
+    for name in ("angle_x", "angle_y"):
+        a = getattr(proposal, name)
+        if a is not None and not (_finite(a) and abs(a) < _MAX_BEARING):
+            return bad(f"{name} = {a!r} is not a bearing (finite, |angle| < pi/2 rad)")
+    for name in ("touchdown_px", "offset_m"):
+        v = getattr(proposal, name)
+        if v is not None and not all(_finite(c) for c in v):
+            return bad(f"{name} = {v!r} is not finite")
+    if proposal.distance_m is not None and not (_finite(proposal.distance_m) and proposal.distance_m > 0):
+        return bad(f"distance_m = {proposal.distance_m!r} is not a positive distance (None when unknown)")
+    if proposal.size_rad is not None and not all(_finite(c) and 0 <= c < math.pi for c in proposal.size_rad):
+        return bad(f"size_rad = {proposal.size_rad!r} is not an angular size in [0, pi)")
+    if proposal.clearance_m is not None and not (_finite(proposal.clearance_m) and proposal.clearance_m >= 0):
+        return bad(f"clearance_m = {proposal.clearance_m!r} is not a clearance >= 0")
+    if not _finite(proposal.score):
+        return bad(f"score = {proposal.score!r} is not finite")
+    if proposal.stamp_ns > proposal.produced_ns + max_clock_skew_ns:
+        return bad(f"captured (stamp_ns) {(proposal.stamp_ns - proposal.produced_ns) / _NS_PER_S:.3f} s after it was produced")
+    for name in ("produced_ns", "stamp_ns"):
+        ahead = getattr(proposal, name) - now_ns
+        if ahead > max_clock_skew_ns:
+            return "future", (f"frame {f}: {name} is {ahead / _NS_PER_S:.3f} s ahead of the gateway's clock "
+                              f"(max skew {max_clock_skew_ns / _NS_PER_S:g} s)")
+    return None
+
+
 @dataclass
 class CoreCounters:
     proposals: int = 0  # accepted
     rejected_vehicle: int = 0  # for another vehicle
+    rejected_invalid: int = 0  # a number not finite / out of range (check_proposal)
+    rejected_future: int = 0  # stamped beyond the clock-skew bound ahead of the gateway's clock
     rejected_stale: int = 0  # older than the one held
     state_changes: int = 0
+    targets_without_distance: int = 0  # LANDING_TARGETs built with distance 0 (NO_DISTANCE)
+    last_rejected: str = ""  # "<reason>: <what>" of the last refused proposal
+
+    def reject(self, reason: RejectReason, text: str) -> None:
+        setattr(self, f"rejected_{reason}", getattr(self, f"rejected_{reason}") + 1)
+        self.last_rejected = f"{reason}: {text}"
+
+    def rejected(self) -> dict[str, int]:
+        """Refused proposals by reason ("vehicle", "invalid", "future", "stale")."""
+        return {r: getattr(self, f"rejected_{r}") for r in REJECT_REASONS}
+
+
+_NO_DISTANCE_TEXT: Final = ("angles only, no distance (no altitude telemetry and none in the proposal): "
+                            "the autopilot must range the target itself")
 
 
 class GatewayCore:
@@ -488,38 +621,53 @@ class GatewayCore:
     def __init__(self, config: GatewayConfig | None = None) -> None:
         self.config = config or GatewayConfig()
         self.ttl_ns = _s_to_ns(self.config.ttl_s)
+        self.skew_ns = _s_to_ns(self.config.max_clock_skew_s)
         self.telemetry = TelemetryTracker(self.config.telemetry_max_age_s)
         self.counters = CoreCounters()
         self._proposal: Proposal | None = None
-        self._expires_ns = 0
+        self._lifetime_ns = 0
         self._alive: set[str] = set()
         self._seen: set[str] = set()
         self.detected_autopilot: AutopilotKind | None = None
-        self._last_key: tuple[str, tuple[str, ...]] | None = None
+        self._last_key: tuple[str, tuple[str, ...], str] | None = None
         # the held proposal's touchdown point in local NED, fixed once from the state at capture
         self._anchor: tuple[tuple[int, int], tuple[float, float, float] | None] | None = None
 
     # events
     def on_proposal(self, proposal: Proposal, received_ns: int) -> bool:
-        """Hold `proposal` as the newest one; False (and counted) when it is for another vehicle or older.
+        """Hold `proposal` as the newest one; False (and counted by reason) when it is refused.
 
-        Its expiry is the earliest of `valid_until_ns` (when set), `produced_ns + ttl` and
-        `received_ns + ttl`: the receive-time bound keeps a sender whose clock runs ahead from
-        stretching the TTL.
+        Refused: for another vehicle; `check_proposal` fails at `received_ns` (a number not
+        finite or out of range, a stamp more than `max_clock_skew_s` ahead of the gateway's clock);
+        or produced before the one held. A refused proposal never replaces the one held, so one
+        stamped in the future cannot lock out the real ones that follow it.
+
+        Its lifetime counts from `produced_ns`: the TTL, shortened to the sender's own window
+        `valid_until_ns - stamp_ns` when it sets `valid_until_ns` (the ranker's is measured from
+        capture; counting it from production keeps a pipeline's latency from eating it). As
+        `produced_ns` is at most the skew ahead of arrival, nothing is forwarded longer than
+        TTL + skew after it arrived.
         """
+        c = self.counters
         if proposal.vehicle != self.config.vehicle:
-            self.counters.rejected_vehicle += 1
+            c.reject("vehicle", f"frame {proposal.frame_id} is for vehicle {str(proposal.vehicle)[:64]!r}, "
+                                f"not {self.config.vehicle!r}")
+            return False
+        problem = check_proposal(proposal, received_ns, max_clock_skew_ns=self.skew_ns)
+        if problem is not None:
+            c.reject(*problem)
             return False
         held = self._proposal
         if held is not None and proposal.produced_ns < held.produced_ns:
-            self.counters.rejected_stale += 1
+            c.reject("stale", f"frame {proposal.frame_id} was produced "
+                              f"{(held.produced_ns - proposal.produced_ns) / _NS_PER_S:.3f} s before frame {held.frame_id} held")
             return False
-        expires = min(proposal.produced_ns + self.ttl_ns, received_ns + self.ttl_ns)
+        lifetime = self.ttl_ns
         if proposal.valid_until_ns > 0:
-            expires = min(expires, proposal.valid_until_ns)
+            lifetime = min(lifetime, proposal.valid_until_ns - (proposal.stamp_ns or proposal.produced_ns))
         self._proposal = proposal
-        self._expires_ns = expires
-        self.counters.proposals += 1
+        self._lifetime_ns = lifetime
+        c.proposals += 1
         return True
 
     def on_liveliness(self, stage: str, alive: bool) -> None:
@@ -549,6 +697,10 @@ class GatewayCore:
     def alive(self) -> frozenset[str]:
         return frozenset(self._alive)
 
+    def age_ns(self, now_ns: int) -> int | None:
+        """The held proposal's age at `now_ns` since it was produced: what the expiry rule compares."""
+        return None if self._proposal is None else now_ns - self._proposal.produced_ns
+
     # decisions
     def decide(self, now_ns: int) -> Decision:
         """The decision at `now_ns`, most severe reason first."""
@@ -564,20 +716,25 @@ class GatewayCore:
         p = self._proposal
         if p is None:
             return Decision(code="no_proposal", reason="no proposal received", mav_state=MAV_STATE_STANDBY)
-        if now_ns >= self._expires_ns:
-            age_s = (now_ns - p.produced_ns) / _NS_PER_S
+        age = now_ns - p.produced_ns
+        if age >= self._lifetime_ns:
+            age_s, life_s = age / _NS_PER_S, self._lifetime_ns / _NS_PER_S
             return Decision(code="expired",
-                            reason=f"proposal of frame {p.frame_id} expired ({age_s:.2f} s old, ttl {self.config.ttl_s:g} s)",
-                            mav_state=MAV_STATE_STANDBY, proposal=p)
+                            reason=f"proposal of frame {p.frame_id} expired: {age_s:.2f} s since it was produced, "
+                                   f"lifetime {life_s:.2f} s (ttl {self.config.ttl_s:g} s)",
+                            mav_state=MAV_STATE_STANDBY, proposal=p, age_s=age_s, lifetime_s=life_s)
         if p.status == "no_safe_site":
             return Decision(code="no_safe_site", reason="ranker reports no safe site",
                             mav_state=MAV_STATE_STANDBY, proposal=p)
         if p.angle_x is None or p.angle_y is None:
             return Decision(code="unusable", reason=f"proposal of frame {p.frame_id} has no bearing",
                             mav_state=MAV_STATE_STANDBY, proposal=p)
-        return Decision(code="forwarding",
-                        reason=f"region {p.region_id} score {p.score:.2f} frame {p.frame_id}",
-                        mav_state=MAV_STATE_ACTIVE, proposal=p)
+        reason = f"region {p.region_id} score {p.score:.2f} frame {p.frame_id}"
+        target = self._target(p, now_ns)
+        if target is None or target.distance > 0:
+            return Decision(code="forwarding", reason=reason, mav_state=MAV_STATE_ACTIVE, proposal=p)
+        return Decision(code="forwarding", reason=f"{reason}; {_NO_DISTANCE_TEXT}", mav_state=MAV_STATE_ACTIVE,
+                        proposal=p, warning=NO_DISTANCE)
 
     def changed(self, decision: Decision) -> bool:
         """True the first time and whenever `decision.key` differs from the previous call's."""
@@ -592,23 +749,36 @@ class GatewayCore:
 
         With local position, attitude and altitude known both at the frame's capture time and
         now, the touchdown point is fixed in local NED once and re-projected into the current
-        state on every send (`landing_target_from_anchor`); otherwise the proposal's own bearing
-        goes out with whatever fresh telemetry allows (`landing_target_from`).
+        state on every send (`landing_target_from_anchor`), stamped with the time of the telemetry
+        used; otherwise the proposal's own bearing goes out with whatever fresh telemetry allows
+        (`landing_target_from`), stamped with the capture time. A distance the gateway cannot know
+        goes out as 0 and is counted (`targets_without_distance`); `decide` reports it.
         """
         if not decision.forwarding or decision.proposal is None:
             return None
-        p, t = decision.proposal, self.telemetry
+        target = self._target(decision.proposal, now_ns)
+        if target is not None and target.distance <= 0:
+            self.counters.targets_without_distance += 1
+        return target
+
+    def _target(self, p: Proposal, now_ns: int) -> LandingTarget | None:
+        if p.angle_x is None or p.angle_y is None:
+            return None
+        t = self.telemetry
         key = (p.frame_id, p.produced_ns)
         if self._anchor is None or self._anchor[0] != key:
             self._anchor = (key, self._anchor_for(p))
         target_ned = self._anchor[1]
-        att, pos = t.attitude_now(now_ns), t.local_ned_now(now_ns)
-        if target_ned is not None and att is not None and pos is not None:
-            lt = landing_target_from_anchor(p, self.autopilot, target_ned, attitude=att, local_ned_m=pos)
+        pose = t.pose_now(now_ns)
+        if target_ned is not None and pose is not None:
+            att, pos, state_ns = pose
+            lt = landing_target_from_anchor(p, self.autopilot, target_ned, attitude=att, local_ned_m=pos,
+                                            state_ns=state_ns)
             if lt is not None:
                 # an unknown autopilot gets angles only: its frame convention is not known
                 return lt if self.autopilot != "unknown" else replace(lt, x=0.0, y=0.0, z=0.0, position_valid=0)
-        return landing_target_from(p, self.autopilot, altitude_m=t.altitude_now(now_ns), attitude=att, local_ned_m=pos)
+        return landing_target_from(p, self.autopilot, altitude_m=t.altitude_now(now_ns), attitude=t.attitude_now(now_ns),
+                                   local_ned_m=t.local_ned_now(now_ns))
 
     def _anchor_for(self, p: Proposal) -> tuple[float, float, float] | None:
         t, at = self.telemetry, p.stamp_ns or p.produced_ns
@@ -618,7 +788,7 @@ class GatewayCore:
         return anchor_target_ned(p.angle_x, p.angle_y, altitude_m=alt, attitude=att, local_ned_m=pos)
 
     def status(self, decision: Decision, now_ns: int, *, link: str = "", targets_sent: int = 0) -> GatewayStatus:
-        """The `nsl/{v}/gateway/status` message for `decision`."""
+        """The `nsl/{v}/gateway/status` message for `decision`, with the refused proposals by reason."""
         p = decision.proposal or self._proposal
         return GatewayStatus(
             vehicle=self.config.vehicle,
@@ -632,15 +802,23 @@ class GatewayCore:
             link=link,
             targets_sent=targets_sent,
             last_proposal_frame=p.frame_id if p is not None else None,
+            rejected=self.counters.rejected(),
+            last_rejected=self.counters.last_rejected,
         )
 
 
 def statustext_for(decision: Decision) -> tuple[int, str]:
     """(MAV_SEVERITY, text of at most 50 characters) announcing `decision` to the autopilot."""
-    if decision.forwarding:
+    p = decision.proposal
+    if decision.forwarding and decision.warning == NO_DISTANCE and p is not None:
+        severity, text = MAV_SEVERITY_WARNING, f"NSL fwd, no distance: region {p.region_id} frame {p.frame_id}"
+    elif decision.forwarding:
         severity, text = MAV_SEVERITY_INFO, f"NSL fwd: {decision.reason}"
     elif decision.code == "upstream_lost":
         severity, text = MAV_SEVERITY_CRITICAL, f"NSL hold: {decision.reason}"
+    elif decision.code == "expired" and decision.age_s is not None and decision.lifetime_s is not None:
+        severity = MAV_SEVERITY_NOTICE
+        text = f"NSL hold: proposal expired, {decision.age_s:.2f} s old (max {decision.lifetime_s:.2f})"
     else:
         short = {"expired": "proposal expired", "unusable": "proposal has no bearing"}.get(decision.code, decision.reason)
         severity, text = MAV_SEVERITY_NOTICE, f"NSL hold: {short}"

@@ -60,6 +60,9 @@ _TELEMETRY_IDS: Final = {
     "LOCAL_POSITION_NED": mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     "DISTANCE_SENSOR": mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR,
 }
+# The vehicle state every LANDING_TARGET repeat is re-projected from: asked for at twice the target
+# rate at least, so that each repeat has a newer sample (and a new time_usec) than the one before.
+_POSE_MESSAGES: Final = frozenset({"ATTITUDE", "LOCAL_POSITION_NED"})
 _URL_RE: Final = re.compile(r"^(udpin|udpout|udp|udpbcast|tcp|tcpin):([^:]*):(\d{1,5})$")
 
 
@@ -328,7 +331,8 @@ class GatewayLink:
 
     `on_status(GatewayStatus)` is called on every state change and with each HEARTBEAT (1 Hz);
     `on_telemetry(VehicleTelemetry)` at most `telemetry_rate_hz` times a second when new telemetry
-    arrived. Call `step` often (every 10 ms is plenty); it never blocks.
+    arrived. It asks the autopilot for its telemetry at `telemetry_rate_hz`, and for ATTITUDE and
+    LOCAL_POSITION_NED at twice the target rate at least (each repeat is re-projected from them). Call `step` often (every 10 ms is plenty); it never blocks.
     """
 
     def __init__(self, core: GatewayCore, link: MavlinkLink, *,
@@ -396,10 +400,11 @@ class GatewayLink:
         ap = self.autopilot_id
         if not self.request_streams or ap is None:
             return
-        rate = self._tm.rate_hz
-        interval_us = int(1e6 / rate) if rate > 0 and math.isfinite(rate) else 100_000
+        rate = self._tm.rate_hz if self._tm.rate_hz > 0 and math.isfinite(self._tm.rate_hz) else 10.0
+        pose_rate = max(rate, 2.0 * self.core.config.target_rate_hz)
         for name in TELEMETRY_MESSAGES:
-            self.link.set_message_interval(ap.system, ap.component, _TELEMETRY_IDS[name], interval_us)
+            hz = pose_rate if name in _POSE_MESSAGES else rate
+            self.link.set_message_interval(ap.system, ap.component, _TELEMETRY_IDS[name], int(1e6 / hz))
 
     # the loop body
     def step(self, now_ns: int) -> Decision:

@@ -123,8 +123,7 @@ def gateway_stage(cfg: GatewayServiceConfig, link: MavlinkLink, summary: Gateway
         if core.on_proposal(msg, now_ns):
             ctx.counters.on_processed((time.perf_counter() - t0) * 1e3)
         else:
-            ctx.counters.on_error(f"{ctx.keys.proposal}: frame {msg.frame_id} rejected "
-                                  f"(vehicle {msg.vehicle!r}, or older than the proposal held)")
+            ctx.counters.on_error(f"{ctx.keys.proposal}: refused, {core.counters.last_rejected}")
 
     def account_link_errors(ctx: StageContext) -> None:
         c = link.counters
