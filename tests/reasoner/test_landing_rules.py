@@ -17,8 +17,8 @@ from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
 
 RULES_FILE = Path(__file__).resolve().parents[2] / "services" / "reasoner" / "rules" / "landing.scl"
 HAZARD_RULES = ["r_hazard_near_person", "r_hazard_near_obstacle", "r_hazard_near_wall", "r_hazard_near_vehicle",
-                "r_hazard_near_water", "r_hazard_cont_veg", "r_hazard_unstable", "r_hazard_rough", "r_hazard_moving",
-                "r_hazard_small", "r_hazard_irregular"]
+                "r_hazard_near_water", "r_hazard_cont_veg", "r_hazard_unstable", "r_hazard_rough", "r_hazard_slope",
+                "r_hazard_moving", "r_hazard_small", "r_hazard_irregular"]
 GOOD = {"is_large_area": 0.95, "is_regular_shape": 0.95, "is_flat_surface": 0.97, "is_stable_surface": 0.97,
         "is_moving": 0.01, "is_smooth_surface": 0.95, "is_accessible": 0.95}
 
@@ -137,7 +137,7 @@ def test_detfol_variant_is_deterministic():
 @pytest.mark.parametrize("attr,value,hazard", [
     ("is_stable_surface", 0.1, "r_hazard_unstable"),
     ("is_smooth_surface", 0.1, "r_hazard_rough"),
-    ("is_flat_surface", 0.1, "r_hazard_rough"),
+    ("is_flat_surface", 0.1, "r_hazard_slope"),
     ("is_moving", 0.9, "r_hazard_moving"),
     ("is_large_area", 0.1, "r_hazard_small"),
     ("is_regular_shape", 0.1, "r_hazard_irregular"),

@@ -1,7 +1,7 @@
 name: rough
 description: >
-  Cracked, broken paving (not smooth in the image) and a sloped lawn (not flat); r_hazard_rough
-  has one rule for each.
+  Cracked, broken paving (not smooth in the image) fires r_hazard_rough; a sloped lawn or the flank
+  of a heap (not flat: the relief cue) fires r_hazard_slope, and each only its own.
 regions:
   - id: 1
     class: paved_area
@@ -15,7 +15,8 @@ expect:
   - region: 1
     hazard: ">= 0.8"
     fires: [r_hazard_rough]
+    not_fires: [r_hazard_slope]
   - region: 2
     hazard: ">= 0.85"
-    fires: [r_hazard_rough]
-    not_fires: [r_hazard_unstable]
+    fires: [r_hazard_slope]
+    not_fires: [r_hazard_unstable, r_hazard_rough]
