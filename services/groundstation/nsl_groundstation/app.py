@@ -5,7 +5,12 @@ thread that calls `main`) decodes, translates and logs to Rerun and / or prints 
 view. Every `health_period_s` it queries each stage's health queryable, and it follows the
 stages' liveliness tokens. A payload that does not decode, carries the wrong schema for its key
 or names another vehicle than its key is counted and shown as a warning; a Rerun failure is
-counted and warned about (raised with `strict=True`); neither stops the ground station.
+counted and warned about (raised with `strict=True`); neither stops the ground station, nor does
+anything else a message makes the worker raise (counted under `errors`).
+
+Memory stays bounded whatever peers publish (`bounds`): keys the ground station does not show are
+only counted, vehicles and per-vehicle keys are admitted up to a cap (the rest counted as
+refused), and every table keyed by peer-chosen names is capped.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from rich.console import Console
 
 from . import translate as tr
 from .blueprint import blueprint
+from .bounds import BoundedCounter, DistinctRecent, KeyAdmission
 from .headless import HeadlessView
 from .inbox import Inbox, Item
 from .recorder import Outputs, Recorder, RenderError
@@ -70,6 +76,8 @@ class GroundConfig:
     top_reasons: int = 4
     table_period_s: float = 10.0
     recording_id: str | None = None
+    max_vehicles: int = 16  # with vehicle="all": later vehicles are counted as refused, not shown
+    max_extra_keys: int = 16  # per vehicle, keys beyond its own (health of other stage names, ...)
 
     def __post_init__(self) -> None:
         if self.vehicle != ALL:
@@ -83,9 +91,12 @@ class GroundConfig:
 @dataclass
 class GroundStats:
     received: collections.Counter[str] = field(default_factory=collections.Counter)  # by schema
-    malformed: collections.Counter[str] = field(default_factory=collections.Counter)  # by key
-    ignored: collections.Counter[str] = field(default_factory=collections.Counter)  # keys we do not show
+    malformed: BoundedCounter = field(default_factory=BoundedCounter)  # by key (64 keys, then "(other keys)")
+    ignored: BoundedCounter = field(default_factory=BoundedCounter)  # keys we do not show
+    refused: collections.Counter[str] = field(default_factory=collections.Counter)  # over a cap, by cap
+    errors: BoundedCounter = field(default_factory=lambda: BoundedCounter(32))  # worker failures, by kind
     dropped: int = 0
+    inbox_peak_keys: int = 0  # most keys queued at once
     render_errors: int = 0
     health_replies: int = 0
     proposals: int = 0  # distinct (vehicle, frame) with a proposal
@@ -104,6 +115,11 @@ class GroundStats:
             f"  malformed {sum(self.malformed.values())}, dropped (newest kept) {self.dropped}, "
             f"Rerun errors {self.render_errors}, health replies {self.health_replies}; ended by {self.ended_by or 'stop'}",
         ]
+        if self.refused or self.errors:
+            caps = ", ".join(f"{n} over the {cap} cap" for cap, n in sorted(self.refused.items()))
+            errs = ", ".join(f"{kind} {n}" for kind, n in sorted(self.errors.items()))
+            lines.append(f"  refused {sum(self.refused.values())} ({caps or 'none'}); "
+                         f"worker errors {sum(self.errors.values())} ({errs or 'none'})")
         for key, n in sorted(self.malformed.items()):
             lines.append(f"  malformed on {key}: {n}")
         if self.saved is not None:
@@ -146,8 +162,9 @@ class _Worker:
         self.cfg, self.recorder, self.view, self.inbox = cfg, recorder, view, inbox
         self.translator = tr.Translator(cfg.translate)
         self.stats = GroundStats(saved=cfg.outputs.save)
-        self._frames: set[tuple[str, int]] = set()
-        self._proposals: set[tuple[str, int]] = set()
+        self._frames = DistinctRecent()  # (vehicle, frame id)
+        self._proposals = DistinctRecent()
+        self._ignored_lock = threading.Lock()  # `ignored` is also counted on Zenoh's threads
         self._assessments: collections.OrderedDict[tuple[str, int], Assessment] = collections.OrderedDict()
         self._gateway: dict[str, GatewayStatus] = {}
         self._blueprint_vehicles: list[str] = [] if cfg.vehicle == ALL else [cfg.vehicle]
@@ -165,8 +182,12 @@ class _Worker:
             self._log(self.translator.event(vehicle, tr.warning(vehicle, text), time.time_ns()))
 
     def _malformed(self, key: str, vehicle: str | None, what: str) -> None:
-        self.stats.malformed[key] += 1
-        self._warn(vehicle, f"malformed message on {key} ({self.stats.malformed[key]} so far): {what}", self.stats.malformed[key])
+        n = self.stats.malformed.add(key)
+        self._warn(vehicle, f"malformed message on {key} ({n} so far): {what}", n)
+
+    def count_ignored(self, key: str) -> None:
+        with self._ignored_lock:
+            self.stats.ignored.add(key)
 
     def _log(self, logged: tr.Logged) -> None:
         assert self.recorder is not None
@@ -190,6 +211,19 @@ class _Worker:
     # -- one item ---------------------------------------------------------------------------------
 
     def handle(self, item: Item) -> None:
+        """Shows one item; whatever it makes fail is counted and warned about, never raised (but RenderError)."""
+        try:
+            self._handle(item)
+        except RenderError:
+            raise
+        except Exception as exc:  # the worker must outlive any message
+            kind = type(exc).__name__
+            n = self.stats.errors.add(kind)
+            if n == 1:
+                log.exception("ground station: failed on a message on %s", item.key)
+            self._warn(None, f"failed on a message on {item.key} ({kind} {n} so far): {exc}", n)
+
+    def _handle(self, item: Item) -> None:
         if item.kind in ("alive", "gone"):
             self._alive(item)
             return
@@ -200,7 +234,7 @@ class _Worker:
             self._malformed(item.key, None, str(exc))
             return
         if expected is None:
-            self.stats.ignored[item.key] += 1
+            self.count_ignored(item.key)
             return
         try:
             msg = decode(item.payload)
@@ -249,7 +283,7 @@ class _Worker:
     def _alive(self, item: Item) -> None:
         parts = item.key.split("/")
         if len(parts) != 4 or parts[0] != "nsl" or parts[2] != "alive":
-            self.stats.ignored[item.key] += 1
+            self.count_ignored(item.key)
             return
         vehicle, stage, alive = parts[1], parts[3], item.kind == "alive"
         if self.view is not None:
@@ -262,6 +296,7 @@ class _Worker:
         s.frames, s.proposals = len(self._frames), len(self._proposals)
         s.vehicles = sorted({v for v, _ in self._frames} | {v for v, _ in self._proposals} | set(self.translator.vehicles))
         s.dropped = sum(self.inbox.dropped.values())
+        s.inbox_peak_keys = self.inbox.peak_keys
         s.render_errors = self.recorder.errors if self.recorder is not None else 0
         s.elapsed_s, s.ended_by = elapsed_s, ended_by
         return s
@@ -295,6 +330,8 @@ def main(
     conf = zenoh_config(zopts)
     sub_key, health_key, alive_key = _selectors(cfg.vehicle)
     inbox = Inbox(lambda key: cfg.frame_depth if _is_frame_key(key) else cfg.event_depth)
+    admission = KeyAdmission(None if cfg.vehicle == ALL else cfg.vehicle, max_vehicles=cfg.max_vehicles,
+                             max_extra_keys=cfg.max_extra_keys)
     recorder = None
     if cfg.outputs.any:
         initial = [cfg.vehicle] if cfg.vehicle != ALL else []
@@ -304,16 +341,31 @@ def main(
     view = HeadlessView(console, top_reasons=cfg.top_reasons, table_period_s=cfg.table_period_s) if cfg.headless else None
     worker = _Worker(cfg, recorder, view, inbox)
 
+    def admitted(key: str, alive: bool = False) -> bool:
+        """Whether a key may take a ring in the inbox (Zenoh's threads: counting only, no decoding)."""
+        parts = key.split("/")
+        try:
+            shown = (len(parts) == 4 and parts[2] == "alive") if alive else expected_type(key) is not None
+        except ValueError:  # not under nsl/{vehicle}/, or not a vehicle id: the worker says so, once per key
+            shown = True
+        if not shown:
+            worker.count_ignored(key)
+            return False
+        return not admission.admit(parts[1] if len(parts) > 1 else "", key)
+
     def on_sample(sample: zenoh.Sample) -> None:
-        inbox.put(Item("sample", str(sample.key_expr), sample.payload.to_bytes()))
+        key = str(sample.key_expr)
+        if admitted(key):
+            inbox.put(Item("sample", key, sample.payload.to_bytes()))
 
     def on_reply(reply: zenoh.Reply) -> None:
-        if reply.ok is not None:
-            inbox.put(Item("health", str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+        if reply.ok is not None and admitted(key := str(reply.ok.key_expr)):
+            inbox.put(Item("health", key, reply.ok.payload.to_bytes()))
 
     def on_alive(sample: zenoh.Sample) -> None:
         kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
-        inbox.put(Item(kind, str(sample.key_expr)))
+        if admitted(key := str(sample.key_expr), alive=True):
+            inbox.put(Item(kind, key))
 
     t0 = time.monotonic()
     deadline = t0 + cfg.duration_s if cfg.duration_s is not None else None
@@ -360,6 +412,7 @@ def main(
         if recorder is not None:
             recorder.close()
     stats = worker.finish(time.monotonic() - t0, ended_by)
+    stats.refused.update(admission.refused)
     if view is not None:
         view.print_table()
     for line in stats.summary():

@@ -3,6 +3,8 @@
 One drop-oldest ring per key expression, popped in arrival order across keys: a burst of camera
 frames can only push out older camera frames, never the proposals or health replies, and the
 worker still sees an assessment before the proposal made from it. `put` never blocks.
+At most `max_keys` keys hold a ring at once (the ground station admits far fewer: `bounds`); an
+item for one more key is dropped and counted under `bounds.OTHER_KEYS`.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
+
+from .bounds import OTHER_KEYS, BoundedCounter
 
 __all__ = ["Item", "Inbox"]
 
@@ -29,25 +33,31 @@ class Item:
 class Inbox:
     """Bounded per-key rings; `depth(key)` gives each key's ring size (>= 1)."""
 
-    def __init__(self, depth: Callable[[str], int]) -> None:
+    def __init__(self, depth: Callable[[str], int], max_keys: int = 1024) -> None:
         self._depth = depth
+        self.max_keys = max_keys
         self._rings: dict[str, collections.deque[tuple[int, Item]]] = {}
         self._seq = itertools.count()
         self._cond = threading.Condition()
         self._size = 0
         self._closed = False
-        self.dropped: collections.Counter[str] = collections.Counter()
+        self.dropped = BoundedCounter()  # by key
+        self.peak_keys = 0  # most keys holding a ring at once
 
     def put(self, item: Item) -> bool:
         """Queues `item`; returns False when the oldest item of its key was dropped for it."""
         with self._cond:
             ring = self._rings.get(item.key)
             if ring is None:
+                if len(self._rings) >= self.max_keys:
+                    self.dropped.add(OTHER_KEYS)
+                    return False
                 ring = self._rings[item.key] = collections.deque()
+                self.peak_keys = max(self.peak_keys, len(self._rings))
             evicted = len(ring) >= max(1, self._depth(item.key))
             if evicted:
                 ring.popleft()
-                self.dropped[item.key] += 1
+                self.dropped.add(item.key)
                 self._size -= 1
             ring.append((next(self._seq), item))
             self._size += 1

@@ -38,6 +38,7 @@ from nsl_schemas.messages import (
 )
 from nsl_schemas.taxonomy import CLASSES, PALETTE
 
+from .bounds import DistinctRecent
 from .explain import chosen_site_proofs, class_name, region_label
 
 __all__ = [
@@ -439,7 +440,8 @@ class _VehicleState:
     assessments: collections.OrderedDict[int, Assessment] = field(default_factory=collections.OrderedDict)
     gateway: GatewayStatus | None = None
     health: dict[str, Health] = field(default_factory=dict)
-    styled_regions: set[int] = field(default_factory=set)
+    # Region ids are tracking ids and only grow: remember the newest styled ones, restyle an old one.
+    styled_regions: DistinctRecent = field(default_factory=DistinctRecent)
 
 
 class Translator:
