@@ -10,8 +10,10 @@ is_large_area     = sigma(ln(A / (1.5 F)) / 0.35)
                     0.88 at 37.7 m2, 0.24 at 12.6 m2.
 is_regular_shape  = sigma((q - 0.8) / 0.06),  q = 0.5 solidity + 0.3 rectangularity + 0.2 compactness
                     (axis-aligned square 0.93, disk 0.88, a fat L 0.17, a comb 0.001).
-is_flat_surface   = flat(pi) * s,   s = sigma((10 - slope_deg) / 2) when a height map is given,
-                    else s = sqrt(t) (texture factor t below); descriptor `flatness`.
+is_flat_surface   = flat(pi) * s * (1 - f),   s = sigma((10 - slope_deg) / 2) when a height map is
+                    given, else s = sqrt(t) (texture factor t below) when no relief cue is given either,
+                    else 1; f = relief_fraction, the region's mean P(not flat) from the relief cue
+                    (nsl_pssg.relief; 0 without one); descriptor `flatness`.
 is_stable_surface = stable(pi)   (the landing surfaces 1.0, roof 0.7, rocks 0.4, water 0, ...).
 is_moving         = P_dyn(pi) * sigma((v - 0.8) / 0.2),  v = tracked speed (m/s) after ego-motion
                     compensation: net displacement over the track's motion history (up to the
@@ -76,9 +78,13 @@ def static_attributes(
         t = 1.0 - cfg.entropy_weight * H
     if "slope_deg" in desc:
         s = sigmoid((cfg.max_slope_deg - desc["slope_deg"]) / cfg.slope_scale_deg)
+    elif "relief_fraction" in desc:
+        s = 1.0  # the relief cue measures flatness; the texture proxy stands in only without one
     else:
         s = np.sqrt(t)
     flat = (post @ cfg.table("flat")) * s
+    if "relief_fraction" in desc:
+        flat = flat * (1.0 - desc["relief_fraction"])
     haz = post @ cfg.hazard_mask
     e = np.bincount(nf.a, weights=nf.f_ab * haz[nf.b], minlength=N) if nf.a.size else np.zeros(N)
     cb, ca = enclosed

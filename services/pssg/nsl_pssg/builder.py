@@ -13,6 +13,9 @@ Inputs
     rgb         optional (H, W, 3) uint8 RGB: gradient texture statistics (else posterior entropy)
     height_m    optional (H, W) surface height in metres (e.g. a depth sensor or the simulator's):
                 slope statistics for is_flat_surface (else the class prior and texture)
+    relief      optional (h, w) P(not flat) in [0, 1] at any resolution (the segmenter's relief output
+                on its 1/4 grid, or nsl_sim.relief's ground truth): is_flat_surface, the descriptors
+                relief_fraction / relief_edge (nsl_pssg.relief), and the graph's `relief` map
 
 Regions are built at the work resolution (H, W) / `work_scale` (default 4: the segmenter's own
 resolution) and reported in frame px.
@@ -37,7 +40,7 @@ otherwise): solidity, rectangularity, compactness, extent, elongation, perimeter
 inscribed_radius_m (largest disk inside, image border counts as an edge), border_fraction (share
 of the boundary on the image border), entropy, confidence, texture, flatness, hazard_enclosure,
 split (1.0 for a tile of a split component), speed_mps, displacement_m; grad_mean and
-intensity_std with `rgb`; slope_deg with `height_m`.
+intensity_std with `rgb`; slope_deg with `height_m`; relief_fraction and relief_edge with `relief`.
 
 Formulas: attributes in nsl_pssg.attributes, relations in nsl_pssg.relations, regions in
 nsl_pssg.regions, tracking in nsl_pssg.tracking (module docstrings); constants in PssgConfig.
@@ -68,6 +71,7 @@ from .regions import (
     texture_stats,
 )
 from .relations import RelationArrays, compute_relations, enclosure_pairs, neighbour_features
+from .relief import check_relief, relief_on_grid, relief_stats
 from .tracking import RegionTracker
 
 __all__ = ["PssgBuilder", "FrameResult"]
@@ -123,6 +127,7 @@ class PssgBuilder:
         rgb: np.ndarray | None = None,
         height_m: np.ndarray | None = None,
         attitude: Attitude | None = None,
+        relief: np.ndarray | None = None,
     ) -> PssgGraph:
         """One frame -> PssgGraph (see the module docstring for inputs and outputs)."""
         t0 = time.perf_counter()
@@ -141,6 +146,8 @@ class PssgBuilder:
             if arr is not None and (not isinstance(arr, np.ndarray) or arr.shape[:2] != (H, W)):
                 raise ValueError(f"{name} must be an array of shape ({H}, {W}, ...), got "
                                  f"{getattr(arr, 'shape', type(arr).__name__)}")
+        if relief is not None:
+            relief = check_relief(relief)
 
         marks = [("check", time.perf_counter(), self._cpu_clock())]
         lab_w = downsample_labels(labels, cfg.work_scale, cfg.downsample)
@@ -164,6 +171,10 @@ class PssgBuilder:
             desc.update(texture_stats(rs, rgb))
         if height_m is not None:
             desc.update(slope_stats(rs, height_m, gsd))
+        relief_w = None
+        if relief is not None:
+            relief_w = relief_on_grid(relief, rs.rmap.shape)
+            desc.update(relief_stats(rs, relief_w))
         marks.append(("descriptors", time.perf_counter(), self._cpu_clock()))
         nf = neighbour_features(rs)
         enclosed = enclosure_pairs(rs.n, rs.pairs, rs.border_edges > 0)
@@ -192,6 +203,7 @@ class PssgBuilder:
         regions = _make_regions(rs, post, attrs, desc, ids, age)
         relations = _make_relations(rel, ids)
         region_map = rs.region_map_message(cfg.map_resolution)
+        relief_msg = None if relief_w is None else relief_on_grid(relief_w, region_map.shape).astype(np.float16)
         marks.append(("message", time.perf_counter(), self._cpu_clock()))
         self.timings = {name: (t - marks[k][1]) * 1e3 for k, (name, t, _) in enumerate(marks[1:])}
         self.timings["check"] = (marks[0][1] - t0) * 1e3
@@ -201,7 +213,7 @@ class PssgBuilder:
             vehicle=vehicle, frame_id=int(frame_id), stamp_ns=int(stamp_ns), regions=regions, relations=relations,
             region_map=region_map, intrinsics=intrinsics, gsd_m=gsd_centre,
             altitude_m=None if altitude_m is None else float(altitude_m), attitude=attitude,
-            build_ms=(time.perf_counter() - t0) * 1e3,
+            build_ms=(time.perf_counter() - t0) * 1e3, relief=relief_msg,
         )
 
 

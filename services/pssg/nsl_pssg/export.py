@@ -5,7 +5,7 @@ Pure functions (strings and arrays out, no file I/O): the CLI writes them to fil
     to_dict(graph) / to_json(graph)   plain JSON: envelope, regions (with class names), relations
     to_scallop(graph)                 Scallop program text: type declarations and probabilistic facts
     render_overlay(graph, rgb=None)   (H, W, 3) uint8 RGB: regions in the taxonomy colours, outlines,
-                                      ids at the centroids, relation edges
+                                      ids at the centroids, relation edges, relief hatched
 """
 
 from __future__ import annotations
@@ -22,7 +22,9 @@ from nsl_schemas.messages import PssgGraph
 from nsl_schemas.taxonomy import CLASS_NAMES, HAZARD, LANDABLE, NUM_CLASSES, PALETTE
 from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
 
-__all__ = ["to_dict", "to_json", "to_scallop", "render_overlay", "EDGE_COLORS"]
+__all__ = ["to_dict", "to_json", "to_scallop", "render_overlay", "EDGE_COLORS", "RELIEF_COLOR"]
+
+RELIEF_COLOR: tuple[int, int, int] = (255, 230, 0)  # RGB of the relief hatching in the overlay
 
 # RGB colours of relation edges in the overlay.
 EDGE_COLORS: dict[str, tuple[int, int, int]] = {
@@ -141,6 +143,21 @@ def _default_edges(graph: PssgGraph, min_p: float) -> Iterable[tuple[str, int, i
             yield e.name, e.a, e.b, e.p
 
 
+def _draw_relief(out: np.ndarray, relief: np.ndarray | None) -> int | None:
+    """Hatch and outline (in place) the cells of `relief` with P >= 0.5; returns how many (None: no cue)."""
+    if relief is None:
+        return None
+    cells = np.asarray(relief) >= 0.5
+    H, W = out.shape[:2]
+    m = cv2.resize(cells.astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) if cells.shape != (H, W) \
+        else cells.astype(np.uint8)
+    yy, xx = np.mgrid[:H, :W]
+    out[(m > 0) & ((xx + yy) % 6 < 2)] = RELIEF_COLOR
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(out, contours, -1, RELIEF_COLOR, 1)
+    return int(cells.sum())
+
+
 def render_overlay(
     graph: PssgGraph,
     rgb: np.ndarray | None = None,
@@ -156,7 +173,8 @@ def render_overlay(
     or black, outlined, and labelled with their id at the centroid. Edges (centroid to centroid,
     colour by relation, see EDGE_COLORS, thickness by probability) show relations with p >= `min_p`:
     by default near_to from landable to hazard regions plus contain and on; pass `relations` to
-    choose the relation names instead. A footer names the frame and counts.
+    choose the relation names instead. Cells the graph's relief cue calls not flat (P >= 0.5: a
+    slope over 10 deg or a step) are hatched in RELIEF_COLOR and outlined. A footer names the frame and counts.
     """
     rm = graph.region_map
     fw, fh = graph.intrinsics.width, graph.intrinsics.height
@@ -179,6 +197,7 @@ def render_overlay(
     edge[:, 1:] |= rm[:, 1:] != rm[:, :-1]
     edge[1:, :] |= rm[1:, :] != rm[:-1, :]
     out[edge] = (20, 20, 20)
+    n_relief = _draw_relief(out, graph.relief)
 
     centre = {r.id: (int(round(r.centroid_px[0])), int(round(r.centroid_px[1]))) for r in graph.regions}
     if relations is None:
@@ -199,7 +218,8 @@ def render_overlay(
             cv2.putText(out, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
             cv2.putText(out, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
     footer = (f"frame {graph.frame_id}  {len(graph.regions)} regions  {len(graph.relations)} relations  "
-              f"gsd {graph.gsd_m:.3f} m/px  {graph.build_ms:.1f} ms")
+              f"gsd {graph.gsd_m:.3f} m/px  {graph.build_ms:.1f} ms"
+              + ("" if n_relief is None else f"  relief {n_relief} cells"))
     fs = max(0.35, min(H, W) / 1100.0)
     cv2.putText(out, footer, (4, H - 6), cv2.FONT_HERSHEY_SIMPLEX, fs, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(out, footer, (4, H - 6), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 255), 1, cv2.LINE_AA)

@@ -29,7 +29,11 @@ __all__ = [
     "region_clearance",
     "crop_clearance",
     "disk_mask",
+    "RELIEF_P",
+    "relief_mask",
 ]
+
+RELIEF_P = 0.5  # a relief cell at or above this P(not flat) is kept out of the touchdown disk
 
 
 def map_frame(graph: PssgGraph) -> tuple[Intrinsics, float, float]:
@@ -137,6 +141,18 @@ def ground_offset(
         return None
     t = altitude_m / d[2]
     return (float(t * d[0]), float(t * d[1])), float(t * np.linalg.norm(d))
+
+
+def relief_mask(graph: PssgGraph, shape: tuple[int, int]) -> np.ndarray | None:
+    """(h, w) bool cells at `shape` (the region map's grid) the graph's relief cue calls not flat
+    (P >= RELIEF_P), or None when the graph carries no relief cue or it sees none."""
+    relief = getattr(graph, "relief", None)
+    if relief is None:
+        return None
+    m = np.asarray(relief) >= RELIEF_P
+    if m.shape != tuple(shape):
+        m = cv2.resize(m.astype(np.uint8), (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST).astype(bool)
+    return m if m.any() else None
 
 
 def disk_mask(shape: tuple[int, int], centre: tuple[float, float], radius_px: float) -> np.ndarray:

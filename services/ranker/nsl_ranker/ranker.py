@@ -41,6 +41,7 @@ from .geometry import (
     map_frame,
     nadir_px,
     region_clearance,
+    relief_mask,
     to_image,
     to_map,
 )
@@ -95,6 +96,7 @@ class Evaluation:
     scale: float  # region-map px per image px
     gsd_m: float  # metres per region-map px
     remembered: np.ndarray | None = None  # (H, W) uint8 class ids of earlier frames' hazards, kept off too
+    relief: np.ndarray | None = None  # (H, W) bool cells the relief cue calls not flat, kept off too
 
 
 def _cls_name(cls: int) -> str:
@@ -208,6 +210,10 @@ class Ranker:
         remembered = self._remembered_hazards(rmap, graph, nadir, gsd, assessment.frame_id)
         if remembered is not None:
             keep_off = remembered > 0 if keep_off is None else (keep_off | (remembered > 0))
+        # Slopes and steps the relief cue saw: no touchdown disk may hold one (like a hazard pixel).
+        relief = relief_mask(graph, rmap.shape)
+        if relief is not None:
+            keep_off = relief if keep_off is None else (keep_off | relief)
         gates = self.window.gate_all(mcfg)
         for region in graph.regions:
             gate = gates[region.id]
@@ -271,6 +277,7 @@ class Ranker:
             frame_id=assessment.frame_id, mission=mcfg.name, regions=evals,
             chosen=None if chosen is None else chosen.region_id, window_frames=len(self.window),
             nadir_px=nadir, target_px=target, footprint=footprint, scale=scale, gsd_m=gsd, remembered=remembered,
+            relief=relief,
         )
         candidates = self._candidates(evals, chosen, weights)
         envelope = {"vehicle": assessment.vehicle, "frame_id": assessment.frame_id, "stamp_ns": assessment.stamp_ns}
@@ -292,6 +299,8 @@ class Ranker:
         reasons = self._ok_reasons(chosen, passed, evals, verdicts, weights, index_of) + notes
         if remembered is not None:
             reasons.append(self._remembered_text(remembered, chosen.touchdown_px, gsd))
+        if relief is not None:
+            reasons.append(self._relief_text(relief, chosen.touchdown_px, gsd))
         return Proposal(
             **envelope, status="ok", mission=mcfg.name, region_id=chosen.region_id, touchdown_px=td_img,
             angle_x=ax, angle_y=ay, offset_m=offset, distance_m=distance, size_rad=size,
@@ -537,6 +546,14 @@ class Ranker:
         names = ", ".join(_cls_name(int(c)) for c in np.unique(remembered[ys, xs]))
         d = float(np.sqrt(((xs - touchdown[0]) ** 2 + (ys - touchdown[1]) ** 2).min())) * gsd
         return (f"also kept off: {names} seen earlier in the window but not in this frame "
+                f"(nearest {d:.1f} m from the touchdown point)")
+
+    @staticmethod
+    def _relief_text(relief: np.ndarray, touchdown: tuple[float, float], gsd: float) -> str:
+        """What the relief cue kept off: how much, and how far the nearest such cell is from the touchdown."""
+        ys, xs = np.nonzero(relief)
+        d = float(np.sqrt(((xs - touchdown[0]) ** 2 + (ys - touchdown[1]) ** 2).min())) * gsd
+        return (f"also kept off: {xs.size * gsd * gsd:.0f} m2 of slope or step the relief cue saw "
                 f"(nearest {d:.1f} m from the touchdown point)")
 
     @staticmethod
