@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from nsl_gateway import core
 from nsl_gateway.core import (
     MAV_FRAME_BODY_FRD,
@@ -174,6 +176,49 @@ def test_a_proposal_with_an_insane_number_is_refused_and_the_held_one_kept(field
     assert d.forwarding and d.proposal.frame_id == 1  # type: ignore[union-attr]
     lt = c.landing_target(d, now)
     assert lt is not None and all(math.isfinite(v) for v in (lt.angle_x, lt.angle_y, lt.distance, lt.x, lt.y, lt.z))
+
+
+_any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+_maybe_pair = st.none() | st.tuples(_any_float, _any_float)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    ax=st.none() | _any_float, ay=st.none() | _any_float, dist=st.none() | _any_float, size=_maybe_pair,
+    td=st.tuples(_any_float, _any_float), off=_maybe_pair, clearance=st.none() | _any_float, score=_any_float,
+    d_produced=st.integers(-10 * S, 10 * S) | st.sampled_from([3600 * S, -3600 * S]),
+    d_stamp=st.integers(-2 * S, 2 * S), valid_until=st.integers(-(2**40), 2**63 - 1),
+)
+def test_no_proposal_breaks_the_gateway_or_puts_a_bad_number_on_the_wire(
+        ax, ay, dist, size, td, off, clearance, score, d_produced: int, d_stamp: int, valid_until: int) -> None:  # noqa: ANN001
+    import dataclasses
+
+    now = 1000 * S
+    c = alive_core(autopilot="ardupilot")
+    c.telemetry.attitude(0.05, -0.1, 0.3, now)
+    c.telemetry.local_position(1.0, 2.0, -12.0, now)
+    c.telemetry.distance_sensor(12.0, 0.2, 40.0, 25, now)
+    assert c.on_proposal(make_proposal(1, now), received_ns=now)
+    produced = now + d_produced
+    p = dataclasses.replace(make_proposal(2, max(produced, 1)), angle_x=ax, angle_y=ay, distance_m=dist, size_rad=size,
+                            touchdown_px=td, offset_m=off, clearance_m=clearance, score=score,
+                            stamp_ns=max(0, produced + d_stamp), produced_ns=produced, valid_until_ns=valid_until)
+    accepted = c.on_proposal(p, received_ns=now)
+    held = c.proposal
+    assert held is not None
+    if accepted:
+        assert held is p and p.produced_ns <= now + c.skew_ns and p.stamp_ns <= now + c.skew_ns
+    else:
+        assert held.frame_id == 1 and sum(c.counters.rejected().values()) == 1
+    for dt in (0, S // 10, S // 2):
+        d = c.decide(now + dt)
+        lt = c.landing_target(d, now + dt)
+        if lt is not None:
+            vals = (lt.angle_x, lt.angle_y, lt.distance, lt.size_x, lt.size_y, lt.x, lt.y, lt.z)
+            assert all(math.isfinite(v) for v in vals), vals
+            assert abs(lt.angle_x) < math.pi / 2 and abs(lt.angle_y) < math.pi / 2 and lt.distance > 0
+        statustext_for(d)
+        c.status(d, now + dt)
 
 
 def test_geometry_refuses_a_bearing_that_is_not_one_with_a_clear_error() -> None:

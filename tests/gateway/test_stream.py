@@ -239,3 +239,39 @@ def test_a_proposal_without_distance_is_reported_then_completed_from_telemetry(s
     for lt in completed:
         assert (lt.position_valid, lt.distance) == (1, pytest.approx(rng, rel=1e-6))
         assert (lt.x, lt.y, lt.z) == pytest.approx(tuple(12.0 * c for c in u), abs=1e-4)
+
+
+# -- insane proposals never reach the wire --------------------------------------------------------------
+
+def test_nan_and_infinite_proposals_never_reach_the_autopilot(sim) -> None:  # noqa: ANN001
+    import dataclasses
+
+    g: SimGateway = sim(autopilot="ardupilot")
+    t0 = 4000 * S
+    g.connect(t0)
+    m = g.ap.mav
+    bad = [("angle_x", float("nan")), ("angle_y", float("inf")), ("distance_m", float("nan")),
+           ("size_rad", (float("inf"), 0.1)), ("produced_ns", t0 + 3600 * S)]
+    now = t0
+    for k in range(20):
+        g.ingest(now, m.attitude_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                 m.local_position_ned_encode(0, 0.0, 0.0, -10.0, 0.0, 0.0, 0.0),
+                 m.distance_sensor_encode(0, 20, 4000, 1000, 0, 0, mavlink2.MAV_SENSOR_ROTATION_PITCH_270, 0))
+        p = make_proposal(k, now)
+        if k % 2:
+            p = dataclasses.replace(p, **dict([bad[(k // 2) % len(bad)]]))
+        assert g.core.on_proposal(p, now) is (k % 2 == 0)
+        for _ in range(10):
+            g.step(now)
+            now += STEP
+    lts = g.decoded("LANDING_TARGET")
+    assert len(lts) >= 19
+    for lt in lts:
+        vals = (lt.angle_x, lt.angle_y, lt.distance, lt.size_x, lt.size_y, lt.x, lt.y, lt.z)
+        assert all(math.isfinite(v) for v in vals), vals
+        assert (lt.position_valid, lt.z) == (1, pytest.approx(10.0, abs=1e-4))
+    assert g.core.counters.rejected() == {"vehicle": 0, "invalid": 8, "future": 2, "stale": 0}
+    published = [s for s in g.statuses if s.rejected["invalid"] > 0]  # the 1 Hz status carries the counts
+    assert published and published[-1].forwarding and published[-1].last_rejected.startswith(("invalid: ", "future: "))
+    texts = [t.text for t in g.decoded("STATUSTEXT")]
+    assert [t[:8] for t in texts] == ["NSL hold", "NSL fwd:"], texts
