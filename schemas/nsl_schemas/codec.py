@@ -23,8 +23,12 @@ import typing
 from collections.abc import Callable
 from typing import Annotated, Any, Union, get_args, get_origin, get_type_hints
 
-import msgpack
 import numpy as np
+
+try:
+    import msgpack
+except ImportError:  # the segmenter's accelerator machine has numpy but no msgpack; only encode / decode use it
+    msgpack = None
 
 __all__ = [
     "SchemaError",
