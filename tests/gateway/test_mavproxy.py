@@ -241,3 +241,52 @@ def test_mavproxy_signed_link(mavproxy, tmp_path: Path) -> None:  # noqa: ANN001
     assert {r["type"] for r in ours} >= {"HEARTBEAT", "LANDING_TARGET"}
     assert all(r["data"]["frame"] == 1 for r in ours if r["type"] == "LANDING_TARGET")  # PX4: local NED
     assert not [r for r in rows if r["src"] == (1, 192)], "MAVProxy logged unsigned traffic"
+
+
+def test_mavproxy_sees_every_repeat_stamped_with_its_telemetry(mavproxy) -> None:  # noqa: ANN001
+    """Re-projected repeats as an independent ground station logs them: each carries the arrival time
+    of the telemetry it was re-projected from, strictly increasing, so none is a duplicate."""
+    from .test_stream import _body_vector, _pose
+
+    mp: MavProxy = mavproxy()
+    link = MavlinkLink(f"udpout:127.0.0.1:{mp.port}")
+    try:
+        connect(mp, link)
+        core = GatewayCore(GatewayConfig(required_stages=(), autopilot="ardupilot", telemetry_max_age_s=0.5))
+        gl = GatewayLink(core, link, request_streams=False)
+        t0 = time.time_ns() // (50 * MS) * (50 * MS)
+        wall_start = time.time()
+        samples: set[int] = set()
+        captures = {t0 + int((0.5 + 0.2 * k) * S): k for k in range(8)}
+        pending: list = []
+        for i in range(301):  # 3 s of simulated time in 10 ms steps
+            now = t0 + i * 10 * MS
+            t_s = (now - t0) / S
+            if i % 5 == 0:  # 20 Hz pose
+                att, pos = _pose(t_s)
+                core.telemetry.attitude(att.roll, att.pitch, att.yaw, now)
+                core.telemetry.local_position(*pos, now)
+                core.telemetry.distance_sensor(10.0, 0.2, 40.0, 25, now)
+                samples.add(now)
+            if now in captures:
+                vb = _body_vector(t_s)
+                pending.append(make_proposal(captures[now], now + 300 * MS, stamp_ns=now, distance_m=None,
+                                             angle_x=math.atan2(vb[1], vb[2]), angle_y=math.atan2(-vb[0], vb[2])))
+            for p in [p for p in pending if p.produced_ns <= now]:
+                assert core.on_proposal(p, now)
+                pending.remove(p)
+            gl.step(now)
+            time.sleep(0.0005)
+        sent = gl.targets_sent
+        time.sleep(0.5)
+    finally:
+        link.close()
+        mp.stop()
+    lts = [r["data"] for r in mp.decode() if r["src"] == GW and r["t"] >= wall_start and r["type"] == "LANDING_TARGET"]
+    assert len(lts) == sent >= 20
+    stamps = [lt["time_usec"] for lt in lts]
+    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False)), stamps
+    for lt in lts:
+        assert lt["time_usec"] * 1000 in samples
+        vb = _body_vector((lt["time_usec"] * 1000 - t0) / S)
+        assert (lt["x"], lt["y"], lt["z"]) == pytest.approx(vb, abs=1e-4)
