@@ -14,8 +14,14 @@ segmentation to every method:
 * `safe-mask`: SafeUAV-style, the final frame's segmentation only (`baselines.safe_mask`);
 * `flow`: SegOpticalFlow-style, the last two RGB frames plus the final segmentation (`baselines.flow`).
 
+Relief (slopes over 10 deg, steps): with perception="gt" the pipeline methods get the relief cue
+from the simulator's height map (`nsl_sim.relief`, on the posteriors' 1/4 grid), which is what
+ground truth means for relief; with the model, the segmenter's own relief output when its model has
+one, else none (`SilConfig.relief=False` withholds the ground-truth cue, for comparisons).
+
 Each method's touchdown pixel on the final frame is scored against the simulator's safe zone and
-obstacle boundary (`nsl_eval.metrics`). Scenarios are spread over `workers` processes, each with
+obstacle boundary (`nsl_eval.metrics`), and on the ground against the final frame's people, dogs
+and relief (`near_living`, `terrain`). Scenarios are spread over `workers` processes, each with
 its own stage objects; results are sorted by (scenario, run), so the output does not depend on the
 number of workers or on scheduling. Everything but the "meta" block is deterministic for a given
 model, suite and seed.
@@ -35,7 +41,7 @@ from typing import Any, Final
 import numpy as np
 
 from .machine import describe
-from .metrics import RunOutcome, score_run, summarize, summarize_by
+from .metrics import GroundTruth, RunOutcome, score_run, summarize, summarize_by
 from .perturb import PERTURBATIONS, perturb_rgb, perturb_stream
 
 __all__ = ["METHODS", "PIPELINE_METHODS", "SilConfig", "SilError", "evaluate", "scenario_indices",
@@ -76,6 +82,7 @@ class SilConfig:
     cache_dir: str | None = None  # rendered approaches kept here (see `render`); None renders every time
     missions_path: str | None = None  # ranker YAML merged over the shipped missions.yaml (RankerConfig.load)
     pssg: tuple[tuple[str, Any], ...] = ()  # PssgConfig fields to override, (name, value) pairs
+    relief: bool = True  # perception="gt": feed the simulator's relief cue (False: class map only)
 
     def validate(self) -> None:
         unknown = [m for m in self.methods if m not in METHODS]
@@ -175,7 +182,8 @@ def scenario_indices(suite: str, n: int | None = None, indices: Sequence[int] | 
 @dataclass
 class CachedFrame:
     """What the harness reads from a simulator frame: rgb (H, W, 3) uint8, labels (H, W) uint8,
-    intrinsics (px), altitude_m (m), body attitude roll / pitch / yaw (rad) and the capture stamp (ns)."""
+    intrinsics (px), altitude_m (m), body attitude roll / pitch / yaw (rad), the capture stamp (ns)
+    and height (H, W) float32 m of the surface each pixel sees (for the relief ground truth)."""
 
     rgb: np.ndarray
     labels: np.ndarray
@@ -185,6 +193,7 @@ class CachedFrame:
     pitch: float
     yaw: float
     stamp_ns: int
+    height: np.ndarray | None = None
 
 
 @dataclass
@@ -207,7 +216,7 @@ def sim_version() -> str:
     return h.hexdigest()[:16]
 
 
-_CACHE_FORMAT = 2  # bump when the stored fields change
+_CACHE_FORMAT = 3  # bump when the stored fields change (3: per-frame height)
 
 
 def _cache_path(cfg: SilConfig, index: int, run: int) -> Path:
@@ -227,7 +236,7 @@ def _load_cached(path: Path) -> CachedScenario | None:
                 frames.append(CachedFrame(z["rgb"][k], z["labels"][k],
                                           Intrinsics(fx=float(fx), fy=float(fy), cx=float(cx), cy=float(cy),
                                                      width=int(w), height=int(h)),
-                                          float(z["alt"][k]), roll, pitch, yaw, int(z["stamp"][k])))
+                                          float(z["alt"][k]), roll, pitch, yaw, int(z["stamp"][k]), z["height"][k]))
             return CachedScenario(str(z["family"]), frames, z["safe"].astype(bool), z["boundary"].astype(bool))
     except (OSError, KeyError, ValueError):
         return None
@@ -243,6 +252,7 @@ def _store_cached(path: Path, sc: Any) -> None:
              alt=np.array([f.altitude_m for f in fr], np.float64),
              att=np.array([[f.roll, f.pitch, f.yaw] for f in fr], np.float64),
              stamp=np.array([int(getattr(f, "stamp_ns", 0)) for f in fr], np.int64),
+             height=np.stack([np.asarray(f.height, np.float32) for f in fr]),
              family=np.array(str(sc.family)), safe=np.asarray(sc.safe_mask, bool),
              boundary=np.asarray(sc.obstacle_boundary, bool))
     os.replace(tmp, path)  # atomic: two workers never see half a file
@@ -338,7 +348,7 @@ class Evaluator:
 
     def pipeline(self, method: str, replay: _Replay | None) -> Any:
         """A new pipeline for one run of a pipeline method."""
-        from .pipeline import Pipeline
+        from nsl_pipeline import Pipeline
 
         pssg = None
         if self.pssg_cfg is not None:
@@ -361,23 +371,53 @@ class Evaluator:
             segs = None
             labels = [np.asarray(f.labels, dtype=np.uint8) for f in sc.frames]
         timings["segmenter"] = (time.perf_counter() - t1) * 1e3
-        touch, reasons, mt = run_methods(cfg.methods, sc, rgbs, labels, segs, self.pipeline)
+        reliefs = relief_cues(sc, cfg)
+        touch, reasons, mt = run_methods(cfg.methods, sc, rgbs, labels, segs, self.pipeline, reliefs=reliefs)
         timings.update(mt)
         safe = np.asarray(sc.safe_mask, dtype=bool)
         boundary = np.asarray(sc.obstacle_boundary)
         family = str(sc.family)
-        outcomes = [score_run(m, index, run, family, touch[m], safe, boundary) for m in cfg.methods]
+        ground = ground_truth(sc)
+        outcomes = [score_run(m, index, run, family, touch[m], safe, boundary, ground) for m in cfg.methods]
         return RunRecord(index, run, family, outcomes, timings, reasons)
 
 
+def relief_cues(sc: Any, cfg: SilConfig) -> list[np.ndarray] | None:
+    """The ground-truth relief cue per frame for perception="gt" (None otherwise, or with cfg.relief off):
+    (ceil(H/4), ceil(W/4)) float32 P(not flat) in {0, 1}, the grid of the gt posteriors."""
+    if cfg.perception != "gt" or not cfg.relief:
+        return None
+    from nsl_sim.relief import frame_not_flat, relief_grid
+
+    out = []
+    for f in sc.frames:
+        h, w = np.asarray(f.labels).shape
+        out.append(relief_grid(frame_not_flat(f), (-(-h // 4), -(-w // 4))))
+    return out
+
+
+def ground_truth(sc: Any) -> GroundTruth:
+    """The final frame's ground truth on the ground (`metrics.GroundTruth`): where each pixel lies,
+    which pixels see a person or a dog, which see ground that is not flat."""
+    from nsl_schemas.taxonomy import CLASS_ID
+    from nsl_sim.relief import frame_not_flat, ground_points
+
+    f = sc.frames[-1]
+    labels = np.asarray(f.labels)
+    living = (labels == CLASS_ID["person"]) | (labels == CLASS_ID["dog"])
+    return GroundTruth(ground_points(f), living, frame_not_flat(f))
+
+
 def run_methods(methods: Sequence[str], sc: Any, rgbs: list[np.ndarray], labels: list[np.ndarray],
-                segs: list[Any] | None, make_pipeline: Callable[[str, _Replay | None], Any],
+                segs: list[Any] | None, make_pipeline: Callable[[str, _Replay | None], Any], *,
+                reliefs: list[np.ndarray] | None = None,
                 ) -> tuple[dict[str, tuple[float, float] | None], dict[str, list[str]], dict[str, float]]:
     """Every method on one rendered approach.
 
     rgbs: the (perturbed) frames, oldest first; labels: the class map of each frame (the model's
     or the ground truth); segs: the model's `Segmentation`s (None for gt perception), replayed to
-    the pipeline methods; make_pipeline(method, replay): a fresh pipeline.
+    the pipeline methods; make_pipeline(method, replay): a fresh pipeline; reliefs: the gt relief
+    cue of each frame (`relief_cues`) for the pipeline methods, or None.
     Returns touchdown (x, y) px or None per method, the pipeline methods' top reasons on the final
     frame, and wall time per method (ms).
     """
@@ -405,7 +445,8 @@ def run_methods(methods: Sequence[str], sc: Any, rgbs: list[np.ndarray], labels:
                 # simulator's per-pixel GSD, which the pipeline derives from the altitude.
                 res = pipe.process(rgbs[k], intrinsics=f.intrinsics, labels=labels[k], altitude_m=_opt(f, "altitude_m"),
                                    attitude=_attitude(f), frame_id=k,
-                                   stamp_ns=int(getattr(f, "stamp_ns", k * 500_000_000)))
+                                   stamp_ns=int(getattr(f, "stamp_ns", k * 500_000_000)),
+                                   relief=None if reliefs is None else reliefs[k])
             prop = res.proposal
             ok = prop.status == "ok" and prop.touchdown_px is not None
             touch[m] = (float(prop.touchdown_px[0]), float(prop.touchdown_px[1])) if ok else None
@@ -563,9 +604,8 @@ class _RuleSetWorker:
                                  f"{where.lineno})")
 
     def _run(self, index: int, run: int) -> RuleSetRecord:
+        from nsl_pipeline import Pipeline
         from nsl_pssg import PssgBuilder
-
-        from .pipeline import Pipeline
 
         cfg = self.cfg
         sc, rgbs = render(cfg, index, run)
@@ -579,6 +619,7 @@ class _RuleSetWorker:
         safe = np.asarray(sc.safe_mask, dtype=bool)
         boundary = np.asarray(sc.obstacle_boundary)
         rec = RuleSetRecord(index, run, family)
+        reliefs = relief_cues(sc, cfg)
         graphs: list[Any] | None = None  # built by the first rule set, replayed to the others
         for name, reasoner in self.reasoners.items():
             replay = None
@@ -593,7 +634,8 @@ class _RuleSetWorker:
             for k, f in enumerate(sc.frames):
                 frames.append(pipe.process(rgbs[k], intrinsics=f.intrinsics, labels=labels[k],
                                            altitude_m=_opt(f, "altitude_m"), attitude=_attitude(f), frame_id=k,
-                                           stamp_ns=int(getattr(f, "stamp_ns", k * 500_000_000))))
+                                           stamp_ns=int(getattr(f, "stamp_ns", k * 500_000_000)),
+                                           relief=None if reliefs is None else reliefs[k]))
             if graphs is None:
                 graphs = pssg.graphs
             prop = frames[-1].proposal
@@ -709,6 +751,7 @@ def build_document(cfg: SilConfig, records: list[RunRecord], model: dict[str, An
         "mission": cfg.mission,
         "missions_file": cfg.missions_path,
         "pssg_settings": dict(cfg.pssg),
+        "relief_cue": _relief_cue(cfg),
         "frames": cfg.frames,
         "size": list(cfg.size),
         "scenario_indices": list(by_index),
@@ -726,6 +769,12 @@ def build_document(cfg: SilConfig, records: list[RunRecord], model: dict[str, An
             "started_unix": int(time.time() - wall_s),
         },
     }
+
+
+def _relief_cue(cfg: SilConfig) -> str:
+    if cfg.perception == "gt":
+        return "simulator height map (nsl_sim.relief)" if cfg.relief else "none"
+    return "the segmenter's relief output where its model has one"
 
 
 def deterministic_part(doc: dict[str, Any]) -> dict[str, Any]:
