@@ -332,7 +332,8 @@ class GatewayLink:
     `on_status(GatewayStatus)` is called on every state change and with each HEARTBEAT (1 Hz);
     `on_telemetry(VehicleTelemetry)` at most `telemetry_rate_hz` times a second when new telemetry
     arrived. It asks the autopilot for its telemetry at `telemetry_rate_hz`, and for ATTITUDE and
-    LOCAL_POSITION_NED at twice the target rate at least (each repeat is re-projected from them). Call `step` often (every 10 ms is plenty); it never blocks.
+    LOCAL_POSITION_NED at twice the target rate at least (each repeat is re-projected from them).
+    Call `step` often (every 10 ms is plenty); it never blocks.
     """
 
     def __init__(self, core: GatewayCore, link: MavlinkLink, *,
