@@ -493,7 +493,7 @@ class TelemetryTracker:
         return v if isinstance(v, tuple) else None
 
     def pose_now(self, now_ns: int) -> tuple[Attitude, tuple[float, float, float], int] | None:
-        """(attitude, local NED position in m, the newer of the two samples' arrival times in ns), both fresh; else None."""
+        """(attitude, local NED position in m, the newer of the two samples' arrival times in ns); None unless both fresh."""
         a, p = self._sample("attitude", now_ns), self._sample("local_ned", now_ns)
         if a is None or p is None or not isinstance(a.value, Attitude) or not isinstance(p.value, tuple):
             return None
@@ -559,8 +559,9 @@ def check_proposal(proposal: Proposal, now_ns: int, *, max_clock_skew_ns: int) -
         v = getattr(proposal, name)
         if not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v < _MAX_INT):
             return bad(f"{name} = {v!r} is not a stamp / id in [0, 2**63)")
-    if proposal.region_id is not None and not (isinstance(proposal.region_id, int) and 0 <= proposal.region_id < _MAX_INT):
-        return bad(f"region_id = {proposal.region_id!r} is not an id")
+    rid = proposal.region_id
+    if rid is not None and not (isinstance(rid, int) and 0 <= rid < _MAX_INT):
+        return bad(f"region_id = {rid!r} is not an id")
     for name in ("angle_x", "angle_y"):
         a = getattr(proposal, name)
         if a is not None and not (_finite(a) and abs(a) < _MAX_BEARING):
@@ -578,7 +579,8 @@ def check_proposal(proposal: Proposal, now_ns: int, *, max_clock_skew_ns: int) -
     if not _finite(proposal.score):
         return bad(f"score = {proposal.score!r} is not finite")
     if proposal.stamp_ns > proposal.produced_ns + max_clock_skew_ns:
-        return bad(f"captured (stamp_ns) {(proposal.stamp_ns - proposal.produced_ns) / _NS_PER_S:.3f} s after it was produced")
+        after_s = (proposal.stamp_ns - proposal.produced_ns) / _NS_PER_S
+        return bad(f"captured (stamp_ns) {after_s:.3f} s after it was produced")
     for name in ("produced_ns", "stamp_ns"):
         ahead = getattr(proposal, name) - now_ns
         if ahead > max_clock_skew_ns:
@@ -659,8 +661,8 @@ class GatewayCore:
             return False
         held = self._proposal
         if held is not None and proposal.produced_ns < held.produced_ns:
-            c.reject("stale", f"frame {proposal.frame_id} was produced "
-                              f"{(held.produced_ns - proposal.produced_ns) / _NS_PER_S:.3f} s before frame {held.frame_id} held")
+            before_s = (held.produced_ns - proposal.produced_ns) / _NS_PER_S
+            c.reject("stale", f"frame {proposal.frame_id} was produced {before_s:.3f} s before frame {held.frame_id} held")
             return False
         lifetime = self.ttl_ns
         if proposal.valid_until_ns > 0:
@@ -777,8 +779,8 @@ class GatewayCore:
             if lt is not None:
                 # an unknown autopilot gets angles only: its frame convention is not known
                 return lt if self.autopilot != "unknown" else replace(lt, x=0.0, y=0.0, z=0.0, position_valid=0)
-        return landing_target_from(p, self.autopilot, altitude_m=t.altitude_now(now_ns), attitude=t.attitude_now(now_ns),
-                                   local_ned_m=t.local_ned_now(now_ns))
+        return landing_target_from(p, self.autopilot, altitude_m=t.altitude_now(now_ns),
+                                   attitude=t.attitude_now(now_ns), local_ned_m=t.local_ned_now(now_ns))
 
     def _anchor_for(self, p: Proposal) -> tuple[float, float, float] | None:
         t, at = self.telemetry, p.stamp_ns or p.produced_ns
