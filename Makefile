@@ -8,7 +8,7 @@ PIP := $(VENV)/bin/pip
 # so it lives in its own venv, never in the runtime one.
 MAVPROXY_VENV := .venv-mavproxy
 TRAIN_VENV := .venv-train
-PACKAGES := $(sort $(dir $(wildcard schemas/pyproject.toml engine/pyproject.toml services/*/pyproject.toml sim/pyproject.toml eval/pyproject.toml tools/pyproject.toml cli/pyproject.toml)))
+PACKAGES := $(sort $(dir $(wildcard schemas/pyproject.toml engine/pyproject.toml services/*/pyproject.toml pipeline/pyproject.toml sim/pyproject.toml eval/pyproject.toml tools/pyproject.toml cli/pyproject.toml)))
 # What `make install` puts into the venv: every package, editable, with the extras the tests use.
 INSTALL_ARGS := $(foreach p,$(patsubst %/,%,$(PACKAGES)),-e '$(p)')
 STAMP := $(VENV)/.installed

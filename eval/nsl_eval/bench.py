@@ -4,7 +4,7 @@
 
 Three measurements, each in its own fresh process so one does not inflate another's memory:
 
-1. **In-process pipeline** (`nsl_eval.pipeline.Pipeline`, perception="model") on simulator frames
+1. **In-process pipeline** (`nsl_pipeline.Pipeline`, perception="model") on simulator frames
    (`val` suite, 5-frame approaches, 480 x 640) read from a file: per-stage median / p95 / share of
    the end-to-end time, end-to-end latency and sequential FPS, and the process's peak RSS.
 2. **Region count**: PSSG build and reasoning time against the number of regions (10 .. 1000) on
@@ -30,12 +30,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from nsl_schemas.dataflow import pipeline
 
 from .machine import describe
 
 __all__ = ["render_frames", "inprocess", "region_sweep", "synthetic_labels", "zenoh_pipeline", "run", "figure", "main"]
 
-STAGES = ("segmenter", "pssg", "reasoner", "ranker")
+STAGES = pipeline().inprocess
 REGION_COUNTS = (10, 30, 100, 300, 1000)
 
 
@@ -78,11 +79,10 @@ def render_frames(n: int, path: Path, *, suite: str = "val", size: tuple[int, in
 
 def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: str | None = None) -> dict[str, Any]:
     """Runs in a fresh process: the in-process pipeline over the frames file; stats and peak RSS."""
+    from nsl_pipeline import STAGES as PIPE_STAGES
+    from nsl_pipeline import Pipeline
     from nsl_schemas.messages import Intrinsics
     from nsl_segmenter import Segmenter
-
-    from .pipeline import STAGES as PIPE_STAGES
-    from .pipeline import Pipeline
 
     base_rss = _rss_mb()
     data = np.load(frames_path, mmap_mode="r")
@@ -150,9 +150,8 @@ def region_sweep(counts: tuple[int, ...] = REGION_COUNTS, repeats: int = 3, budg
 
     A count whose first repeat alone exceeds `budget_s` stops the sweep (larger counts would too).
     """
+    from nsl_pipeline import Pipeline
     from nsl_schemas.messages import Intrinsics
-
-    from .pipeline import Pipeline
 
     h, w = 480, 640
     fx = w / (2 * math.tan(math.radians(73.7) / 2))

@@ -39,15 +39,12 @@ def _scenes(sim: int) -> list[tuple[str, np.ndarray, object, float]]:
         ("grid-1000", grid_scene(999, seed=1), k, 0.09),
     ]
     if sim:
-        from nsl_schemas.messages import Intrinsics
         from nsl_sim import render_scenario
 
         for idx in range(sim):
             sc = render_scenario("sil", idx, 0, frames=1)
             f = sc.frames[-1]
-            ki = f.intrinsics
-            kk = Intrinsics(fx=ki.fx, fy=ki.fy, cx=ki.cx, cy=ki.cy, width=ki.width, height=ki.height)
-            out.append((f"sil-{idx}-{sc.family}", f.labels, kk, np.asarray(f.gsd)))
+            out.append((f"sil-{idx}-{sc.family}", f.labels, f.intrinsics, np.asarray(f.gsd)))
     return out
 
 

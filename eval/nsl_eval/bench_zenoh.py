@@ -25,10 +25,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from nsl_schemas.dataflow import pipeline
 
 __all__ = ["run_zenoh_bench", "main"]
 
-PIPE = ("segmenter", "pssg", "reasoner", "ranker")
+PIPE = pipeline().inprocess  # the stages between the camera and the gateway
 
 
 def _vm_hwm_mb(pid: int) -> float | None:

@@ -17,11 +17,17 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+from nsl_schemas.dataflow import pipeline
 from nsl_schemas.messages import Assessment, Attitude, Intrinsics, Mission, Proposal, PssgGraph
 
-__all__ = ["Pipeline", "FrameResult", "PipelineError", "STAGES", "as_intrinsics"]
+__all__ = ["Pipeline", "FrameResult", "PipelineError", "STAGES"]
 
-STAGES = ("segmenter", "pssg", "reasoner", "ranker")
+# The cores `Pipeline.process` calls, in its order; they must be the definition's in-process stages.
+_COMPOSED = ("segmenter", "pssg", "reasoner", "ranker")
+STAGES: tuple[str, ...] = pipeline().inprocess
+if STAGES != _COMPOSED:
+    raise ImportError(f"{pipeline().path} marks {STAGES} as in-process stages, but nsl_pipeline composes "
+                      f"{_COMPOSED}: change both together")
 
 
 class PipelineError(ValueError):
@@ -48,17 +54,6 @@ class FrameResult:
     proposal: Proposal
     evaluation: Any  # nsl_ranker.Evaluation of this frame (for drawing)
     timings_ms: dict[str, float] = field(default_factory=dict)
-
-
-def as_intrinsics(k: Any) -> Intrinsics:
-    """Schema `Intrinsics` from any object with fx, fy, cx, cy, width, height (e.g. the simulator's)."""
-    if isinstance(k, Intrinsics):
-        return k
-    try:
-        return Intrinsics(fx=float(k.fx), fy=float(k.fy), cx=float(k.cx), cy=float(k.cy),
-                          width=int(k.width), height=int(k.height))
-    except AttributeError as exc:
-        raise PipelineError(f"intrinsics need fx, fy, cx, cy, width, height: {exc}") from None
 
 
 class Pipeline:
@@ -115,7 +110,7 @@ class Pipeline:
         self,
         rgb: np.ndarray | None = None,
         *,
-        intrinsics: Any,
+        intrinsics: Intrinsics,
         labels: np.ndarray | None = None,
         altitude_m: float | None = None,
         gsd_m: float | None = None,
@@ -129,7 +124,9 @@ class Pipeline:
         (needed for perception="gt"). intrinsics: pinhole px for the frame. altitude_m: above
         ground; gsd_m (m/px at the image centre) defaults to altitude_m / fx. One of them is needed.
         """
-        intr = as_intrinsics(intrinsics)
+        if not isinstance(intrinsics, Intrinsics):
+            raise PipelineError(f"intrinsics must be an nsl_schemas Intrinsics, got {type(intrinsics).__name__}")
+        intr = intrinsics
         if gsd_m is None:
             if not altitude_m or altitude_m <= 0:
                 raise PipelineError("need altitude_m or gsd_m to give the scene a metric scale")

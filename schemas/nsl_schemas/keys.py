@@ -8,7 +8,6 @@ from typing import Final
 __all__ = ["DEFAULT_VEHICLE", "STAGES", "Keys", "keys_for", "vehicle_of"]
 
 DEFAULT_VEHICLE: Final[str] = "uav0"
-STAGES: Final[tuple[str, ...]] = ("camera", "segmenter", "pssg", "reasoner", "ranker", "gateway")
 _VEHICLE_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -54,3 +53,13 @@ def vehicle_of(key: str) -> str:
     if len(parts) < 3 or parts[0] != "nsl":
         raise ValueError(f"key {key!r} is not under nsl/{{vehicle}}/")
     return parts[1]
+
+
+def _stage_names() -> tuple[str, ...]:
+    from .dataflow import pipeline
+
+    return pipeline().stage_names
+
+
+# The dataflow's stages in order (pipeline.yaml); after `Keys`, which the definition's loader needs.
+STAGES: Final[tuple[str, ...]] = _stage_names()

@@ -121,6 +121,16 @@ class Intrinsics:
         sx, sy = width / self.width, height / self.height
         return Intrinsics(fx=self.fx * sx, fy=self.fy * sy, cx=self.cx * sx, cy=self.cy * sy, width=width, height=height)
 
+    @classmethod
+    def for_size(cls, height: int, width: int, hfov_rad: float = float(np.deg2rad(73.7))) -> Intrinsics:
+        """Square pixels, principal point at the image centre, horizontal FOV `hfov_rad` (the simulator's camera)."""
+        f = (width / 2.0) / np.tan(hfov_rad / 2.0)
+        return cls(fx=float(f), fy=float(f), cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, width=int(width), height=int(height))
+
+    def matrix(self) -> np.ndarray:
+        """(3, 3) float64 camera matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
 
 @dataclass(kw_only=True)
 class Attitude:

@@ -17,30 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from nsl_schemas.messages import Intrinsics  # the one intrinsics type; `Intrinsics.for_size` is this camera
 
 __all__ = ["Intrinsics", "Pose", "rotation_world_from_camera", "pixel_rays", "project"]
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics in pixels for an image of `width` x `height` px."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-    @classmethod
-    def for_size(cls, height: int, width: int, hfov_rad: float = np.deg2rad(73.7)) -> Intrinsics:
-        """Square pixels, principal point at the image centre, horizontal FOV `hfov_rad` (a DJI-like 4:3 camera)."""
-        f = (width / 2.0) / np.tan(hfov_rad / 2.0)
-        return cls(float(f), float(f), (width - 1) / 2.0, (height - 1) / 2.0, int(width), int(height))
-
-    def matrix(self) -> np.ndarray:
-        """(3, 3) float64 camera matrix K."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)

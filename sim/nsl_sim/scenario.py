@@ -252,7 +252,8 @@ class _Scene:
         """Whether the final view of the world without its moving agents shows a safe zone."""
         # At half resolution: this only picks the world attempt; the final frame is checked at full size.
         k = self.k
-        kh = Intrinsics(k.fx / 2, k.fy / 2, (k.cx - 0.5) / 2, (k.cy - 0.5) / 2, max(8, k.width // 2), max(8, k.height // 2))
+        kh = Intrinsics(fx=k.fx / 2, fy=k.fy / 2, cx=(k.cx - 0.5) / 2, cy=(k.cy - 0.5) / 2, width=max(8, k.width // 2),
+                        height=max(8, k.height // 2))
         hit = cast(self.static, kh, self.path.poses[-1])
         zero = np.zeros((self.grid.h, self.grid.w), np.float32)
         labels, _inst, _img = shade_hits(self.static, zero, zero, self.table, hit, self.light)

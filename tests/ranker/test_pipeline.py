@@ -1,10 +1,10 @@
-"""The in-process pipeline (nsl_eval.pipeline) with real stage cores on a small rendered scenario."""
+"""The in-process pipeline (nsl_pipeline) with real stage cores on a small rendered scenario."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from nsl_eval.pipeline import STAGES, Pipeline, PipelineError
+from nsl_pipeline import STAGES, Pipeline, PipelineError
 from nsl_schemas.messages import Assessment, Attitude, Mission, Proposal, PssgGraph
 
 
@@ -57,5 +57,5 @@ def test_pipeline_input_errors(scenario):
         Pipeline(perception="gt").process(f.rgb, labels=f.labels, intrinsics=f.intrinsics)
     with pytest.raises(PipelineError, match="perception must be"):
         Pipeline(perception="lidar")  # type: ignore[arg-type]
-    with pytest.raises(PipelineError, match="intrinsics need"):
+    with pytest.raises(PipelineError, match="intrinsics must be an nsl_schemas Intrinsics"):
         Pipeline(perception="gt").process(labels=f.labels, intrinsics=np.eye(3), altitude_m=20.0)

@@ -73,7 +73,7 @@ def _painted_labels() -> np.ndarray:
 
 def test_stats_of_a_ground_station_recording(tmp_path):
     """A real .rrd written by the ground station's translator and recorder from a pipeline run."""
-    from nsl_eval.pipeline import Pipeline
+    from nsl_pipeline import Pipeline
     from nsl_groundstation.blueprint import blueprint
     from nsl_groundstation.explain import chosen_site_proofs
     from nsl_groundstation.recorder import Outputs, Recorder

@@ -87,7 +87,7 @@ class Running:
 
 
 def test_twenty_frames_match_the_in_process_pipeline(tmp_path):
-    from nsl_eval.pipeline import Pipeline
+    from nsl_pipeline import Pipeline
     from nsl_sim import render_scenario
 
     n = 20

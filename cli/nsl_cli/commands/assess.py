@@ -15,7 +15,7 @@ import typer
 
 from ..options import JsonOut, check_json_out, fail, say, write_json
 
-DEFAULT_HFOV_DEG = 73.7  # the simulator's camera (nsl_sim.camera.Intrinsics.for_size)
+DEFAULT_HFOV_DEG = 73.7  # the simulator's camera (Intrinsics.for_size)
 DEFAULT_ALTITUDE_M = 30.0  # only for scale when --altitude is not given; said so in the output
 
 
@@ -128,7 +128,7 @@ def assess(
     if model is not None and not model.is_file():
         raise fail(f"--model {model}: no such file")
 
-    from nsl_eval.pipeline import Pipeline, PipelineError
+    from nsl_pipeline import Pipeline, PipelineError
     from nsl_ranker import ConfigError, RankerConfig
     from nsl_schemas.messages import Intrinsics, Mission
 
@@ -136,8 +136,8 @@ def assess(
         config = RankerConfig.load(missions)
     except ConfigError as exc:
         raise fail(str(exc)) from None
-    f = (w / 2.0) / math.tan(math.radians(hfov) / 2.0)
-    intr = Intrinsics(fx=f, fy=f, cx=(w - 1) / 2.0, cy=(h - 1) / 2.0, width=w, height=h)
+    intr = Intrinsics.for_size(h, w, math.radians(hfov))
+    f = intr.fx
     notes = []
     alt_for_scale = altitude
     if altitude is None:
@@ -213,7 +213,7 @@ def assess(
 
 
 def _stages() -> tuple[str, ...]:
-    from nsl_eval.pipeline import STAGES
+    from nsl_pipeline import STAGES
 
     return STAGES
 

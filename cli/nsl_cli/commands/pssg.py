@@ -161,7 +161,6 @@ def register(app: typer.Typer) -> None:
         import numpy as np
         from nsl_pssg import PssgBuilder, PssgConfig, from_labels
         from nsl_pssg.export import render_overlay, to_json, to_scallop
-        from nsl_schemas.messages import Intrinsics
 
         try:
             from nsl_sim import render_scenario
@@ -174,10 +173,8 @@ def register(app: typer.Typer) -> None:
         builder = PssgBuilder(PssgConfig() if work_scale is None else PssgConfig(work_scale=work_scale))
         graph = None
         for i, f in enumerate(sc.frames):
-            ki = f.intrinsics
-            k = Intrinsics(fx=ki.fx, fy=ki.fy, cx=ki.cx, cy=ki.cy, width=ki.width, height=ki.height)
             post = from_labels(f.labels, noise=noise, seed=1000 * run + i)
-            graph = builder.build(f.labels, post, np.asarray(f.gsd), k, altitude_m=f.altitude_m, frame_id=i,
+            graph = builder.build(f.labels, post, np.asarray(f.gsd), f.intrinsics, altitude_m=f.altitude_m, frame_id=i,
                                   stamp_ns=f.stamp_ns, rgb=f.rgb)
             path = out / f"{suite}_{index:03d}_r{run}_f{i}.png"
             _write(path, render_overlay(graph, rgb=f.rgb), "overlay")

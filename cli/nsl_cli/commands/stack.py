@@ -73,7 +73,11 @@ def demo(
         raise fail(str(exc)) from None
     if source.startswith("sim://") and "frames=" not in source:
         source += ("&" if "?" in source else "?") + f"frames={frames}"  # one scenario sequence of that length
-    stages = [s.name for s in prof.stages if s.name not in ("camera", "ground")]
+    from nsl_schemas.dataflow import pipeline
+
+    # The camera waits for every other stage of the dataflow that the profile starts.
+    in_profile = {s.name for s in prof.stages}
+    stages = [s for s in pipeline().stage_names if s != "camera" and s in in_profile]
     extra = {
         "camera": ["--source", source, "--lockstep", "--max-frames", str(frames), "--no-loop",
                    *[a for s in stages for a in ("--wait-for", s)], "--log-level", log_level],
@@ -94,6 +98,33 @@ def demo(
     if save.exists():
         typer.echo(f"recording: {save}  (open it with: rerun {save})")
     raise typer.Exit(code)
+
+
+@stack_app.command("show")
+def show(
+    vehicle: Annotated[str, typer.Option("--vehicle", help="Vehicle id the keys are shown for")] = "uav0",
+    definition: Annotated[Path | None, typer.Option("--definition", help="Another pipeline definition to check and show")] = None,
+) -> None:
+    """The pipeline definition: stages in dataflow order with their keys, queues and liveliness needs."""
+    from nsl_schemas.dataflow import DataflowError, load_dataflow
+
+    try:
+        flow = load_dataflow(definition)
+        lines = [f"pipeline definition {flow.path}", f"start order: {' -> '.join(flow.start_order)}", ""]
+        for st in flow.stages:
+            inp = f"{st.input_key(vehicle)} (queue {st.queue})" if st.input else "-"
+            lines.append(f"{st.name:<10} in  {inp}")
+            lines.append(f"{'':<10} out {', '.join(st.output_keys(vehicle)) or '-'}")
+            if st.reads:
+                lines.append(f"{'':<10} reads {', '.join(st.read_keys(vehicle))}")
+            if st.requires:
+                lines.append(f"{'':<10} requires alive: {', '.join(st.requires)}")
+            lines.append(f"{'':<10} started as: nsl {' '.join(st.run)}{'  (in-process core)' if st.inprocess else ''}")
+        for p in flow.processes:
+            lines.append(f"{p.name:<10} (process) started as: nsl {' '.join(p.run)}")
+    except (DataflowError, ValueError) as exc:
+        raise fail(str(exc)) from None
+    typer.echo("\n".join(lines))
 
 
 def stop_thread_bridge(stop, sup) -> None:

@@ -34,6 +34,7 @@ def _serve(stage_factory, vehicle: str, zopts, log_level: str) -> None:
         stage = stage_factory()
     except (ValueError, FileNotFoundError) as exc:  # bad config / missing model / bad rule file
         raise fail(str(exc)) from None
+    _wire(stage, vehicle)
     with stop_on_signals() as stop:
         try:
             run_stage(stage, vehicle, zopts, stop)
@@ -127,7 +128,10 @@ def ranker(
            zenoh_options(mode, connect, listen, zenoh_config, cfg), log_level)
 
 
-_DEFAULT_STAGES = "camera,segmenter,pssg,reasoner,ranker"
+def _required_by_gateway() -> str:
+    from nsl_schemas.dataflow import pipeline
+
+    return ",".join(pipeline().requires("gateway"))
 
 
 @run_app.command("gateway")
@@ -136,11 +140,12 @@ def gateway(
     autopilot: Annotated[str, typer.Option(help="LANDING_TARGET frame convention: auto (from the autopilot's HEARTBEAT), px4 or ardupilot")] = "auto",
     rate: Annotated[float, typer.Option(help="LANDING_TARGET rate (Hz) while a valid proposal exists")] = 10.0,
     ttl: Annotated[float, typer.Option(help="never forward a proposal older than this (s)")] = 1.0,
-    require: Annotated[str, typer.Option(help="comma-separated stages whose liveliness is required ('' for none)")] = _DEFAULT_STAGES,
+    require: Annotated[str | None, typer.Option(help="comma-separated stages whose liveliness is required ('' for none; default: the pipeline definition's)")] = None,
     sysid: Annotated[int, typer.Option(help="MAVLink system id (normally the autopilot's)")] = 1,
     compid: Annotated[int, typer.Option(help="MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)")] = 191,
     signing_key: Annotated[Path | None, typer.Option(help="MAVLink 2 signing key file: 64 hex digits, 32 raw bytes, or a passphrase (as MAVProxy's 'signing key')")] = None,
     allow_unsigned: Annotated[bool, typer.Option(help="with --signing-key, still accept unsigned incoming messages")] = False,
+    insecure_no_signing: Annotated[bool, typer.Option("--insecure-no-signing", help="run unsigned on a link that leaves this machine (logged as INSECURE)")] = False,
     telemetry_rate: Annotated[float, typer.Option(help="max rate (Hz) of nsl/{v}/vehicle/telemetry, also requested from the autopilot")] = 10.0,
     request_streams: Annotated[bool, typer.Option(help="ask the autopilot (SET_MESSAGE_INTERVAL) for the telemetry it needs")] = True,
     duration: Annotated[float | None, typer.Option(help="stop after this many seconds (smoke runs)")] = None,
@@ -149,8 +154,9 @@ def gateway(
 ) -> None:
     """Forward landing proposals to the autopilot as LANDING_TARGET; publish nsl/{v}/gateway/status and telemetry."""
     from nsl_gateway.core import GatewayConfig
-    from nsl_gateway.link import MavlinkUrlError, SigningKeyError, parse_mavlink_url, read_signing_key
+    from nsl_gateway.link import MavlinkUrlError, parse_mavlink_url
     from nsl_gateway.service import GatewayServiceConfig, open_link, run_gateway
+    from nsl_gateway.signing import signing_policy
     from nsl_runtime.stage import stop_on_signals
 
     setup_logging(log_level)
@@ -160,14 +166,14 @@ def gateway(
         parse_mavlink_url(mavlink)
     except MavlinkUrlError as exc:
         raise fail(f"--mavlink: {exc}") from None
-    key = None
-    if signing_key is not None:
-        try:
-            key = read_signing_key(signing_key)
-        except SigningKeyError as exc:
-            raise fail(f"--signing-key: {exc}") from None
-    elif allow_unsigned:
+    if allow_unsigned and signing_key is None:
         raise fail("--allow-unsigned only makes sense with --signing-key")
+    try:  # signed whenever a key is given; no key beyond loopback only with --insecure-no-signing
+        key = signing_policy(mavlink, signing_key, insecure_no_signing).key
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+    if require is None:
+        require = _required_by_gateway()
     stages = tuple(s.strip() for s in require.split(",") if s.strip())
     try:
         gcfg = GatewayConfig(vehicle=vehicle, ttl_s=ttl, target_rate_hz=rate, required_stages=stages,
@@ -196,6 +202,20 @@ def gateway(
                f"sent {summary.targets_sent} LANDING_TARGET, {summary.heartbeats_sent} HEARTBEAT, "
                f"{summary.statustexts_sent} STATUSTEXT; received {c.received}, malformed {c.malformed}, "
                f"unsigned rejected {c.rejected_unsigned}, bad signature {c.bad_signature}, ignored {c.ignored}")
+
+
+def _wire(stage, vehicle: str) -> None:
+    """Holds the stage's code to the pipeline definition and takes its queue length from there."""
+    from nsl_schemas.dataflow import pipeline
+
+    flow = pipeline()
+    d = flow.stage(stage.name)
+    if stage.input_key is not None:
+        want_in, want_out = d.input_key(vehicle), d.output_keys(vehicle)
+        if stage.input_key != want_in or (stage.output_key is not None and stage.output_key not in want_out):
+            raise fail(f"stage {stage.name} reads {stage.input_key} and writes {stage.output_key}, but {flow.path} "
+                       f"says {want_in} -> {', '.join(want_out)}", 1)
+        stage.queue_len = d.queue
 
 
 def _validate_source(source: str) -> None:

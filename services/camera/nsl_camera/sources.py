@@ -85,10 +85,9 @@ def _sim_frames(url: str, size: tuple[int, int]) -> Iterator[SourceFrame]:
     except (ValueError, IndexError) as exc:
         raise SourceError(f"{url}: {exc}") from None
     for k, f in enumerate(scenario.frames):
-        i = f.intrinsics
         yield SourceFrame(
             rgb=f.rgb,
-            intrinsics=Intrinsics(fx=i.fx, fy=i.fy, cx=i.cx, cy=i.cy, width=f.rgb.shape[1], height=f.rgb.shape[0]),
+            intrinsics=f.intrinsics,  # the simulator's camera is an nsl_schemas Intrinsics of the frame's size
             altitude_m=float(f.altitude_m),
             attitude=Attitude(roll=float(f.roll), pitch=float(f.pitch), yaw=float(f.yaw)),
             name=f"{suite}/{index}/run{run}/frame{k}",

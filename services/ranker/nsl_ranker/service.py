@@ -17,6 +17,7 @@ import threading
 import zenoh
 from nsl_runtime import Stage, StageContext
 from nsl_schemas import Assessment, Keys, Mission, Proposal, SchemaError, decode, encode
+from nsl_schemas.dataflow import pipeline
 
 from .config import RankerConfig
 from .mission import MissionRejected, check_mission
@@ -25,7 +26,7 @@ from .ranker import Ranker
 __all__ = ["ranker_stage", "UPSTREAM"]
 
 log = logging.getLogger("nsl.ranker")
-UPSTREAM = ("segmenter", "pssg", "reasoner")
+UPSTREAM = pipeline().requires("ranker")  # the pipeline definition's liveliness requirement
 
 
 def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str | None = None) -> Stage:

@@ -11,7 +11,6 @@ import logging
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -133,8 +132,3 @@ class _quiet:
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         return exc_type is ProcessLookupError
-
-
-def python_argv(*args: str) -> list[str]:
-    """argv that runs the `nsl` command with this interpreter (works without the console script)."""
-    return [sys.executable, "-m", "nsl_cli.main", *args]

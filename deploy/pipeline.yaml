@@ -1,0 +1,1 @@
+../schemas/nsl_schemas/pipeline.yaml
