@@ -45,8 +45,6 @@ class Profile:
     path: Path | None = None
     # The pipeline definition behind the stage names and commands (None: the shipped one).
     dataflow: Dataflow | None = None
-    # The pipeline definition behind the stage names and commands (None: the shipped one).
-    dataflow: Dataflow | None = None
     # Credentials from `nsl secure provision`: a directory, relative ones under default_secrets_dir().
     secrets: str | None = None
     # Added to every port of the profile's endpoints, so two deployments on one host stay apart.
@@ -98,7 +96,6 @@ class Profile:
     def children(self, extra: dict[str, list[str]] | None = None, only: set[str] | None = None) -> list[ChildSpec]:
         """One ChildSpec per stage; `extra[stage]` appends arguments (e.g. the demo's frame budget)."""
         extra = extra or {}
-        flow = self.dataflow or pipeline()
         flow = self.dataflow or pipeline()
         listens = {s.name: self.endpoint(s.listen) for s in self.stages if s.listen}
         router = self.endpoint(self.router)
@@ -168,5 +165,5 @@ def load_profile(name_or_path: str, dataflow: Dataflow | None = None) -> Profile
     if not isinstance(offset, int) or isinstance(offset, bool):
         raise ProfileError(f"{path}: port_offset must be an integer, got {offset!r}")
     return Profile(name=data.get("name", path.stem), vehicle=data.get("vehicle", "uav0"), mode=mode, stages=stages,
-                   router=data.get("router"), router_listen=data.get("router_listen"), path=path, dataflow=dataflow, dataflow=dataflow,
+                   router=data.get("router"), router_listen=data.get("router_listen"), path=path, dataflow=dataflow,
                    secrets=secrets, port_offset=offset)
