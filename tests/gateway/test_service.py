@@ -108,6 +108,15 @@ def test_gateway_service_end_to_end() -> None:
         h = _health(pipeline)
         assert h.stage == "gateway" and h.processed >= 5 and "ranker/proposal" in h.last_error
 
+        # a proposal stamped an hour ahead is refused, counted, reported, and locks nothing
+        pub.put(encode(make_proposal(10_000, time.time_ns() + 3600 * 10**9, angle_x=0.0, angle_y=0.0)))
+        wait_until(lambda: "future" in _health(pipeline).last_error, 10, "the future proposal counted")
+        n = len(ap.of_type("LANDING_TARGET"))
+        with_proposals(lambda: len(ap.of_type("LANDING_TARGET")) >= n + 5 and statuses[-1].rejected.get("future") == 1,
+                       "targets from the real proposals after it, and a status reporting the refusal")
+        assert statuses[-1].forwarding and statuses[-1].last_rejected.startswith("future: frame 10000: produced_ns is 3")
+        assert all(m.time_usec < (time.time_ns() + 60 * 10**9) // 1000 for m in ap.of_type("LANDING_TARGET"))
+
         # the ranker's token disappears: hold, critical, say why; no target after the announcement
         tokens.pop("ranker").undeclare()
         with_proposals(lambda: any(s.reason.startswith("upstream_lost") for s in statuses), "an upstream_lost status")
