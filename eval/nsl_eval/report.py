@@ -23,14 +23,23 @@ def _fmt(v: Any, nd: int = 1) -> str:
 
 
 def markdown_table(doc: dict[str, Any]) -> str:
-    """The headline table: per method Safe / Land (scenarios), Succ, MOD median and P20 (px)."""
+    """The headline table: per method Safe / Land (scenarios), Succ, MOD median and P20 (px), and the
+    runs that landed within 2 m of a person or dog / with a slope or step in the touchdown disk."""
     n = doc["scenarios"]
-    lines = [f"| method | Safe / Land (of {n}) | Succ | safe runs (of {n * doc['runs']}) | MOD median (px) | MOD P20 (px) |",
-             "|---|---|---|---|---|---|"]
+    lines = [f"| method | Safe / Land (of {n}) | Succ | safe runs (of {n * doc['runs']}) | MOD median (px) | MOD P20 (px) "
+             "| runs near person/dog | runs on relief |",
+             "|---|---|---|---|---|---|---|---|"]
     for m, s in doc["methods"].items():
         lines.append(f"| {m} | {s['safe']} / {s['land']} | {s['succ']:.3f} | {s['safe_runs']} | "
-                     f"{_fmt(s['mod_median_px'])} | {_fmt(s['mod_p20_px'])} |")
+                     f"{_fmt(s['mod_median_px'])} | {_fmt(s['mod_p20_px'])} | {_count(s, 'near_living_runs')} | "
+                     f"{_count(s, 'terrain_runs')} |")
     return "\n".join(lines)
+
+
+def _count(stats: dict[str, Any], key: str) -> str:
+    """A run count of the summary, '-' where the result predates it or did not measure it."""
+    v = stats.get(key)
+    return "-" if v is None else str(v)
 
 
 def family_table(doc: dict[str, Any]) -> str:
