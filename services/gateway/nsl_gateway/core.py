@@ -37,7 +37,6 @@ from dataclasses import dataclass, field, replace
 from typing import Final, Literal
 
 from nsl_schemas.dataflow import pipeline
-from nsl_schemas.dataflow import pipeline
 from nsl_schemas.keys import STAGES
 from nsl_schemas.messages import Attitude, GatewayStatus, Proposal, VehicleTelemetry
 
