@@ -312,18 +312,35 @@ def _has_safe_zone(safe: np.ndarray) -> bool:
     return bool(safe[2:-2, 2:-2].any())
 
 
+# What one render may ask for: a frame keeps ~16 bytes a pixel (RGB, labels, heights, GSD,
+# instances) and a scenario keeps all its frames, so frames x pixels is bounded too (~1 GB).
+MAX_RENDER_SIDE = 4096  # px
+MAX_RENDER_FRAMES = 300
+MAX_RENDER_FRAME_PIXELS = 64 * 2**20  # frames x H x W
+
+
+def check_render_size(frames: int, size: tuple[int, int]) -> None:
+    """Raises ValueError naming the bound unless `frames` frames of `size` (H, W) px may be rendered."""
+    h, w = int(size[0]), int(size[1])
+    if frames < 1 or frames > MAX_RENDER_FRAMES:
+        raise ValueError(f"frames must be 1..{MAX_RENDER_FRAMES}, got {frames}")
+    if not (16 <= h <= MAX_RENDER_SIDE and 16 <= w <= MAX_RENDER_SIDE):
+        raise ValueError(f"size must be 16..{MAX_RENDER_SIDE} px a side, got {w}x{h} (W x H)")
+    if frames * h * w > MAX_RENDER_FRAME_PIXELS:
+        raise ValueError(f"{frames} frames of {w}x{h} px are {frames * h * w / 2**20:.0f} Mpx; at most "
+                         f"{MAX_RENDER_FRAME_PIXELS // 2**20} Mpx (frames x width x height) are rendered at once")
+
+
 def render_scenario(suite: str, index: int, run: int = 0, frames: int = 5, size: tuple[int, int] = (480, 640)) -> Scenario:
     """Render scenario `index` of `suite` (noise / lighting / agents variant `run`) as `frames` frames of size (H, W).
 
-    Raises ValueError for an unknown suite and IndexError for an index outside the suite.
+    Raises ValueError for an unknown suite or frames / size outside `check_render_size`, and
+    IndexError for an index outside the suite.
     `sil` and `val` scenarios are regenerated deterministically until the final frame shows a safe zone.
     """
     _check(suite, index, run)
-    if frames < 1:
-        raise ValueError(f"frames must be >= 1, got {frames}")
+    check_render_size(frames, size)
     H, W = int(size[0]), int(size[1])
-    if H < 16 or W < 16:
-        raise ValueError(f"size must be at least 16x16 px, got {size}")
     sc, f_last, (maps, hit), (safe, boundary), attempt = _build(suite, index, run, frames, (H, W), suite != "train", True)
     out = [sc.frame(i)[0] for i in range(frames - 1)] + [f_last]
     uv = project(sc.k, sc.path.poses[-1], np.array([sc.mission_world]))[0]

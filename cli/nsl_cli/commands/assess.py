@@ -13,6 +13,7 @@ from typing import Annotated
 
 import typer
 
+from ..images import ImageFileError, check_image_file
 from ..options import JsonOut, check_json_out, fail, say, write_json
 
 DEFAULT_HFOV_DEG = 73.7  # the simulator's camera (Intrinsics.for_size)
@@ -29,6 +30,10 @@ def _read_frames(images: list[Path]):
             raise fail(f"{path}: no such file")
         if path.is_dir():
             raise fail(f"{path}: is a directory, not an image")
+        try:
+            check_image_file(path)  # from the header, before decoding: at least 32 px, at most 8192 px a side
+        except ImageFileError as exc:
+            raise fail(str(exc)) from None
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if img is None or img.size == 0:
             raise fail(f"{path}: not a readable image (PNG, JPEG, ...)")
@@ -55,7 +60,10 @@ def _read_labels(paths: list[Path], images: list[Path], shape: tuple[int, int]):
         raise fail(f"--labels: {len(paths)} label maps for {len(images)} images; give one per image, in order")
     out = []
     for path in paths:
-        lab = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
+        try:
+            lab = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() and check_image_file(path, 1) else None
+        except ImageFileError as exc:
+            raise fail(str(exc)) from None
         if lab is None:
             raise fail(f"{path}: not a readable label map (a PNG of class ids)")
         if lab.ndim != 2:

@@ -57,10 +57,12 @@ def register(app: typer.Typer) -> None:
         suite, index = sel.suite, sel.indices[0]
         if run < 0:
             _fail(f"--run must be >= 0, got {run}")
-        if frames < 1:
-            _fail(f"--frames must be >= 1, got {frames}")
-        if width < 16 or height < 16:
-            _fail(f"image size must be at least 16x16, got {width}x{height}")
+        from nsl_sim.scenario import check_render_size
+
+        try:
+            check_render_size(frames, (height, width))
+        except ValueError as exc:
+            _fail(f"--frames / --width / --height: {exc}")
         out = _writable_dir(out)
         import numpy as np
         from nsl_schemas.taxonomy import colorize
@@ -118,9 +120,14 @@ def register(app: typer.Typer) -> None:
         _writable_dir(out.parent if str(out.parent) else Path("."))
         from nsl_sim import render_scenario
         from nsl_sim.preview import contact_sheet
+        from nsl_sim.scenario import check_render_size
 
-        if image_width < 16 or image_height < 16:
-            _fail(f"image size must be at least 16x16, got {image_width}x{image_height}")
+        try:
+            check_render_size(frames, (image_height, image_width))
+        except ValueError as exc:
+            _fail(f"--frames / --image-width / --image-height: {exc}")
+        if not 16 <= width <= 4096 or len(sel.indices) > 64:
+            _fail(f"--width must be 16..4096 px and at most 64 scenarios shown; got {width} px, {len(sel.indices)}")
         scs = [render_scenario(sel.suite, i, run=run, frames=frames, size=(image_height, image_width)) for i in sel.indices]
         _write_png(out, contact_sheet(scs, width))
         typer.echo(f"wrote {out} ({len(scs)} scenarios of {sel.suite})")
