@@ -21,7 +21,8 @@ import numpy as np
 from .camera import rotation_world_from_camera
 from .scenario import _HAZARD_LUT, MAX_SLOPE_DEG, Frame
 
-__all__ = ["STEP_M", "FOOTPRINT_SIGMA_M", "STEP_WINDOW_M", "not_flat_mask", "surface_gsd", "frame_not_flat", "relief_grid"]
+__all__ = ["STEP_M", "FOOTPRINT_SIGMA_M", "STEP_WINDOW_M", "not_flat_mask", "surface_gsd", "ground_points", "frame_not_flat",
+           "relief_grid"]
 
 STEP_M = 0.1  # a height change over the step window larger than this is a step, m
 FOOTPRINT_SIGMA_M = 0.2  # Gaussian smoothing of the height before the slope (as the safe zone), m
@@ -92,6 +93,23 @@ def not_flat_mask(height_m: np.ndarray, gsd_m: np.ndarray | float, *, objects: n
     return out
 
 
+def _ground_rays(frame: Frame) -> np.ndarray:
+    """(H, W, 2) float64 horizontal ray offset (east, north) per metre of height below the camera, per pixel centre."""
+    k = frame.intrinsics
+    u = (np.arange(k.width, dtype=np.float64) - k.cx) / k.fx
+    v = (np.arange(k.height, dtype=np.float64) - k.cy) / k.fy
+    r = rotation_world_from_camera(frame.roll, frame.pitch, frame.yaw)
+    d = r[:, 0][None, None, :] * u[None, :, None] + r[:, 1][None, None, :] * v[:, None, None] + r[:, 2][None, None, :]
+    return d[..., :2] / np.maximum(-d[..., 2:3], 1e-3)
+
+
+def ground_points(frame: Frame) -> np.ndarray:
+    """(H, W, 2) float32 where each pixel's surface lies on the ground: (east, north) metres from the point
+    below the camera, in the world frame (nsl_sim.camera), from the frame's attitude, altitude and height."""
+    below = np.maximum(frame.altitude_m - frame.height.astype(np.float64), 0.0)
+    return (_ground_rays(frame) * below[..., None]).astype(np.float32)
+
+
 def surface_gsd(frame: Frame) -> np.ndarray:
     """(H, W) float32 horizontal metres between neighbouring pixels on a level plane at each pixel's surface height.
 
@@ -99,12 +117,7 @@ def surface_gsd(frame: Frame) -> np.ndarray:
     image edges (range / f over the square root of the obliquity), where a nadir camera's horizontal
     spacing stays altitude / f; dividing height differences by it under-reads slopes off-centre.
     """
-    k = frame.intrinsics
-    u = (np.arange(k.width, dtype=np.float64) - k.cx) / k.fx
-    v = (np.arange(k.height, dtype=np.float64) - k.cy) / k.fy
-    r = rotation_world_from_camera(frame.roll, frame.pitch, frame.yaw)
-    d = r[:, 0][None, None, :] * u[None, :, None] + r[:, 1][None, None, :] * v[:, None, None] + r[:, 2][None, None, :]
-    q = d[..., :2] / np.maximum(-d[..., 2:3], 1e-3)  # ground offset per metre of height below the camera
+    q = _ground_rays(frame)
     du = np.linalg.norm(np.gradient(q, axis=1), axis=2)
     dv = np.linalg.norm(np.gradient(q, axis=0), axis=2)
     below = np.maximum(frame.altitude_m - frame.height.astype(np.float64), 0.05)

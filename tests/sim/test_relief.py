@@ -126,3 +126,19 @@ def test_frame_relief_agrees_with_the_safe_zone(construction) -> None:
     # smoothing, pixel grid and the mound's flanks seen at an angle) the two agree within 0.5 m.
     d = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * surface_gsd(f)
     assert not (construction.safe_mask & (d < 1.5)).any()
+
+
+def test_ground_points_match_the_world_map() -> None:
+    # Where the renderer's rays met the surface (its top-down map coordinates) against ground_points:
+    # the pairwise horizontal distances are the same (the frames differ by a rotation only).
+    from nsl_sim.relief import ground_points
+    from nsl_sim.scenario import _build
+
+    sc, f, (maps, hit), _gt, _a = _build("val", 4, 0, 1, (120, 160), True, True)
+    gp = ground_points(f).reshape(-1, 2).astype(np.float64)
+    world = np.stack([hit.col.ravel(), -hit.row.ravel()], axis=1).astype(np.float64) * maps.grid.res
+    rng = np.random.default_rng(0)
+    i, j = rng.integers(0, gp.shape[0], (2, 500))
+    d_gp = np.linalg.norm(gp[i] - gp[j], axis=1)
+    d_w = np.linalg.norm(world[i] - world[j], axis=1)
+    assert d_w.max() > 10.0 and np.max(np.abs(d_gp - d_w)) < 0.01
