@@ -95,3 +95,24 @@ def test_bad_ground_truth(kwargs, match) -> None:
             "not_flat": np.zeros((H, W), bool)}
     with pytest.raises(ValueError, match=match):
         GroundTruth(**{**base, **kwargs})
+
+
+def test_sil_document_counts_and_relief_cue_through_the_cache(tmp_path) -> None:
+    # A construction site (val 4: heaps and pits) with ground-truth perception, rendered once into
+    # the cache and read back: the counts are measured for every method, the relief cue is the
+    # simulator's, and the cached heights give the same document as the fresh render.
+    from nsl_eval.sil import SilConfig, deterministic_part, evaluate
+
+    cfg = SilConfig(suite="val", scenarios=(4,), runs=1, perception="gt", methods=("neurosymland", "flow"),
+                    workers=1, cache_dir=str(tmp_path))
+    fresh = evaluate(cfg)
+    cached = evaluate(cfg)
+    assert deterministic_part(fresh) == deterministic_part(cached)
+    assert fresh["relief_cue"].startswith("simulator")
+    for m in ("neurosymland", "flow"):
+        s = fresh["methods"][m]
+        assert isinstance(s["near_living_runs"], int) and isinstance(s["terrain_runs"], int)
+        run = fresh["per_scenario"][0]["runs"][m][0]
+        assert isinstance(run["terrain"], bool) and isinstance(run["near_living"], bool) if run["land"] \
+            else run["terrain"] is None
+    assert evaluate(SilConfig(**{**cfg.__dict__, "relief": False}))["relief_cue"] == "none"
