@@ -40,19 +40,23 @@ app = typer.Typer(
 )
 
 
-def _register_all() -> None:
-    """Each module's `register(app)` adds exactly one noun group; anything else is a programming error."""
+def register_nouns(root: typer.Typer, modules) -> None:
+    """Calls each module's `register(root)`, which must add exactly one `nsl NOUN` group and no bare
+    command: the one way commands are registered (a programming error otherwise)."""
+    for module in modules:
+        groups, cmds = len(root.registered_groups), len(root.registered_commands)
+        module.register(root)
+        if len(root.registered_groups) != groups + 1 or len(root.registered_commands) != cmds:
+            raise RuntimeError(f"{module.__name__}.register must add one `nsl NOUN` group and no bare command")
+
+
+def _command_modules():
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"{commands.__name__}.{info.name}")
-        groups, cmds = len(app.registered_groups), len(app.registered_commands)
-        module.register(app)
-        if len(app.registered_groups) != groups + 1 or len(app.registered_commands) != cmds:
-            raise RuntimeError(f"nsl_cli.commands.{info.name}.register must add one `nsl NOUN` group and no bare command")
+        if not info.name.startswith("_"):
+            yield importlib.import_module(f"{commands.__name__}.{info.name}")
 
 
-_register_all()
+register_nouns(app, _command_modules())
 
 
 def main() -> None:

@@ -1,6 +1,6 @@
 """`nsl bench run` (docs/DESIGN.md#evaluation): stage-wise latency, throughput and memory of the pipeline.
 
-    python -m nsl_eval.bench [--frames 40] [--warmup 5] [--json OUT] [--png OUT]
+    nsl bench run [--frames 40] [--warmup 5] [--json OUT] [--png OUT]
 
 Three measurements, each in its own fresh process so one does not inflate another's memory:
 
@@ -13,16 +13,15 @@ Three measurements, each in its own fresh process so one does not inflate anothe
    processes with the camera in lockstep, capture stamp to proposal and per hop, peak RSS per stage
    process. Skipped with a note when the services cannot start.
 
-Timings are never asserted anywhere; they depend on the machine and on what else runs on it.
+The document records the 1-minute load average before and after (`load`, `nsl_eval.machine`);
+when other work shared the CPU the output and the document say so (`load.busy`) and the numbers
+are not to be quoted. Timings are never asserted anywhere.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import resource
-import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -32,9 +31,9 @@ from typing import Any
 import numpy as np
 from nsl_schemas.dataflow import pipeline
 
-from .machine import describe
+from .machine import busy_warning, describe, load_1min, load_record
 
-__all__ = ["render_frames", "inprocess", "region_sweep", "synthetic_labels", "zenoh_pipeline", "run", "figure", "main"]
+__all__ = ["render_frames", "inprocess", "region_sweep", "synthetic_labels", "zenoh_pipeline", "run", "table", "figure"]
 
 STAGES = pipeline().inprocess
 REGION_COUNTS = (10, 30, 100, 300, 1000)
@@ -220,6 +219,7 @@ def run(frames: int = 40, warmup: int = 5, threads: int = 1, counts: tuple[int, 
         zenoh: bool = True, model_path: str | None = None, log=print, areas: tuple[str, ...] = ()) -> dict[str, Any]:
     """All three measurements; the document `nsl bench run --json` writes (the keys of docs/DESIGN.md#evaluation at the top)."""
     ctx = __import__("multiprocessing").get_context("spawn")
+    load_before = load_1min()
     with tempfile.TemporaryDirectory(prefix="nsl-bench-") as tmp:
         path = Path(tmp) / "frames.npz"
         log(f"rendering {frames + warmup} val frames ...")
@@ -239,22 +239,27 @@ def run(frames: int = 40, warmup: int = 5, threads: int = 1, counts: tuple[int, 
         log(f"bench_{area} ...")
         with ProcessPoolExecutor(1, mp_context=ctx) as ex:
             per_area[area] = ex.submit(area_bench, area).result()
+    load = load_record(load_before, load_1min(), own_threads=threads)
+    warning = busy_warning(load)
+    if warning:
+        log(warning)
     return {
         "stages": ip["stages"], "e2e": ip["e2e"], "rss_mb": ip["rss_mb"],
         "after_segmentation_share": ip["after_segmentation_share"],
         "inprocess": ip, "regions": sweep, "zenoh": zn, "areas": per_area,
-        "machine": describe(), "frame_size": [480, 640],
+        "machine": describe(), "frame_size": [480, 640], "load": load,
     }
 
 
 def table(doc: dict[str, Any]) -> str:
-    """Markdown: the in-process stage table and the region-count table (and Zenoh hops when run)."""
+    """Markdown: the in-process stage table and the region-count table (and Zenoh hops when run),
+    headed by the machine's load and, when it was busy, a warning."""
     lines = ["| stage | median ms | p95 ms | share of e2e |", "|---|---|---|---|"]
     for s, v in doc["stages"].items():
         lines.append(f"| {s} | {v['median_ms']:.1f} | {v['p95_ms']:.1f} | {100 * v['share']:.1f} % |")
     e = doc["e2e"]
     lines.append(f"| **end to end** | {e['median_ms']:.1f} | {e['p95_ms']:.1f} | {e['fps']:.2f} FPS |")
-    out = "\n".join(lines)
+    out = _load_lines(doc.get("load")) + "\n".join(lines)
     out += (f"\n\nAfter segmentation (PSSG + reasoner + ranker): {100 * doc['after_segmentation_share']:.1f} % of the "
             f"end-to-end time. Peak RSS of the in-process pipeline: {doc['rss_mb']:.0f} MB.\n")
     rows = doc["regions"]["rows"]
@@ -273,6 +278,15 @@ def table(doc: dict[str, Any]) -> str:
                 f"Peak RSS per stage process (MB): " + ", ".join(f"{k} {v:.0f}" for k, v in zn["rss_mb"].items())
                 + f"; all stages together {sum(zn['rss_mb'].values()):.0f} MB.\n")
     return out
+
+
+def _load_lines(load: dict[str, Any] | None) -> str:
+    if not load:
+        return ""
+    text = (f"Load (1 min) {load['load_1min_before']} before, {load['load_1min_after']} after, {load['cores']} cores: "
+            f"{'BUSY' if load['busy'] else 'quiet'}.\n\n")
+    warning = busy_warning(load)
+    return (f"**{warning}**\n\n" if warning else "") + text
 
 
 def figure(doc: dict[str, Any], out: str | Path) -> Path:
@@ -311,29 +325,3 @@ def figure(doc: dict[str, Any], out: str | Path) -> Path:
     fig.savefig(out)
     plt.close(fig)
     return out
-
-
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    p = argparse.ArgumentParser(prog="nsl_eval.bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--frames", type=int, default=40)
-    p.add_argument("--warmup", type=int, default=5)
-    p.add_argument("--threads", type=int, default=1, help="segmenter ONNX threads")
-    p.add_argument("--regions", default=",".join(map(str, REGION_COUNTS)), help="comma-separated region counts; empty: skip")
-    p.add_argument("--no-zenoh", action="store_true")
-    p.add_argument("--areas", default="", help=f"comma-separated per-area benches to run too: {', '.join(AREAS)}")
-    p.add_argument("--json")
-    p.add_argument("--png")
-    a = p.parse_args(argv)
-    counts = tuple(int(x) for x in a.regions.split(",") if x.strip())
-    areas = tuple(x.strip() for x in a.areas.split(",") if x.strip())
-    doc = run(a.frames, a.warmup, a.threads, counts, not a.no_zenoh, log=lambda m: print(m, file=sys.stderr), areas=areas)
-    print(table(doc))
-    if a.json:
-        Path(a.json).write_text(json.dumps(doc, indent=1) + "\n")
-    if a.png:
-        figure(doc, a.png)
-    return doc
-
-
-if __name__ == "__main__":
-    main()

@@ -4,7 +4,9 @@
 
 Times `Segmenter.segment` end to end on 480x640 RGB frames (resize, normalise, ONNX Runtime,
 softmax, argmax, nearest upsample) and, separately, the ONNX Runtime call alone. Prints median and
-p95 in ms per model and thread count and the FP32 / INT8 ratio of the medians. Never asserts timings.
+p95 in ms per model and thread count and the FP32 / INT8 ratio of the medians, and the 1-minute
+load average before and after (`load`; a loud warning when other work shared the CPU). Never
+asserts timings.
 The FP32 model is not shipped; `python -m nsl_segmenter.export` writes it. Without it only INT8 runs.
 """
 
@@ -18,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .machine import describe
+from .machine import busy_warning, describe, load_1min, load_record
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 FP32_DEFAULT = REPO_ROOT / "data" / "segmenter" / "segformer_b0_fp32.onnx"
@@ -82,6 +84,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--json", help="write the results here")
     a = p.parse_args(argv)
 
+    load_before = load_1min()
     frames = _frames(a.frames)
     models = [("int8", Path(a.int8))]
     if Path(a.fp32).exists():
@@ -95,16 +98,25 @@ def main(argv: list[str] | None = None) -> dict:
         r = {x["model"]: x for x in results if x["threads"] == t}
         if "fp32" in r:
             ratios[f"{t} thread{'s' if t > 1 else ''}"] = r["fp32"]["median_ms"] / r["int8"]["median_ms"]
-    out = {"machine": describe(),
+    load = load_record(load_before, load_1min(), own_threads=max(a.threads))
+    out = {"machine": describe(), "load": load,
            "frames": a.frames, "warmup": a.warmup, "frame_size": [480, 640], "results": results, "ratios": ratios}
 
-    print(f"segmenter latency on {out['machine']}, {a.frames} frames 480x640, input {results[0]['input_size']}")
+    warning = busy_warning(load)
+    if warning:
+        print(warning, file=sys.stderr)
+        print(warning)
+    print(f"segmenter latency on {out['machine']}, {a.frames} frames 480x640, input {results[0]['input_size']}; "
+          f"load (1 min) {load['load_1min_before']} before, {load['load_1min_after']} after: "
+          f"{'BUSY' if load['busy'] else 'quiet'}")
     print(f"{'model':6} {'threads':>7} {'median ms':>10} {'p95 ms':>8} {'ort median':>11} {'ort p95':>8}")
     for r in results:
         print(f"{r['model']:6} {r['threads']:>7} {r['median_ms']:>10.1f} {r['p95_ms']:>8.1f} "
               f"{r['ort_median_ms']:>11.1f} {r['ort_p95_ms']:>8.1f}")
     for k, v in ratios.items():
         print(f"FP32 / INT8 median ratio, {k}: {v:.2f}x")
+    if warning:
+        print(warning)
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return out

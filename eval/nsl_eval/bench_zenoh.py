@@ -1,6 +1,6 @@
 """The Zenoh pipeline under load: capture stamp to proposal, per hop, and peak RSS per stage process.
 
-    python -m nsl_eval.bench_zenoh [--frames 30] [--warmup 5]
+Part of `nsl bench run` (`nsl_eval.bench.zenoh_pipeline`).
 
 Starts the `all` profile's camera, segmenter, pssg, reasoner and ranker as separate supervised
 processes (exactly what `nsl stack up --profile all --only ...` starts) with the camera in lockstep
@@ -17,8 +17,6 @@ All on one machine, so the stages' wall clocks agree. Never asserts anything abo
 
 from __future__ import annotations
 
-import argparse
-import json
 import threading
 import time
 from pathlib import Path
@@ -27,7 +25,7 @@ from typing import Any
 import numpy as np
 from nsl_schemas.dataflow import pipeline
 
-__all__ = ["run_zenoh_bench", "main"]
+__all__ = ["run_zenoh_bench"]
 
 PIPE = pipeline().inprocess  # the stages between the camera and the gateway
 
@@ -138,23 +136,3 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
            "rss_mb": {s: round(peak.get(s, float("nan")), 1) for s in PIPE}}
     out["e2e"]["fps_lockstep"] = round(1000.0 / out["e2e"]["median_ms"], 2)
     return out
-
-
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    p = argparse.ArgumentParser(prog="nsl_eval.bench_zenoh", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--frames", type=int, default=30)
-    p.add_argument("--warmup", type=int, default=5)
-    p.add_argument("--timeout", type=float, default=180.0)
-    p.add_argument("--source", default="sim://val/0")
-    p.add_argument("--json")
-    a = p.parse_args(argv)
-    doc = run_zenoh_bench(a.frames, a.warmup, a.timeout, a.source)
-    print(json.dumps(doc, indent=1))
-    if a.json:
-        Path(a.json).write_text(json.dumps(doc, indent=1) + "\n")
-    return doc
-
-
-if __name__ == "__main__":
-    main()

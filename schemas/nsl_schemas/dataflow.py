@@ -2,13 +2,13 @@
 
     from nsl_schemas.dataflow import pipeline
     flow = pipeline()                      # the shipped definition, loaded once
-    flow.stage_names                       # ("camera", "segmenter", ..., "gateway"), dataflow order
-    flow.requires("ranker")                # ("segmenter", "pssg", "reasoner")
+    flow.stage_names                       # camera, segmenter, ..., gateway: dataflow order
+    flow.requires("ranker")                # the stages whose liveliness the ranker needs
     flow.stage("segmenter").input_key("uav0")   # "nsl/uav0/camera/frame", through nsl_schemas.keys
     flow.start_order                       # ("router", "ground", "gateway", ..., "camera")
 
 A bad file raises `DataflowError` with one line naming the file, the line and the field, e.g.
-`pipeline.yaml:31: stages[2].input: 'frames' is not a key name; known: assessment, frame, ...`.
+`pipeline.yaml:31: stages[2].input: 'frames' is not the name of a key; known: assessment, ...`.
 """
 
 from __future__ import annotations
@@ -147,7 +147,7 @@ class _Doc:
     def _build(self, node: Any, at: str) -> Any:
         import yaml
 
-        self.lines[at] = node.start_mark.line + 1
+        self.lines.setdefault(at, node.start_mark.line + 1)  # a mapping key's own line wins
         if isinstance(node, yaml.MappingNode):
             out: dict[str, Any] = {}
             for k, v in node.value:
@@ -187,9 +187,9 @@ def _names(doc: _Doc, value: Any, at: str, known: tuple[str, ...], what: str) ->
         raise doc.fail(at, f"must be a list of {what} names, got {value!r}")
     for i, v in enumerate(value):
         if v not in known:
-            raise doc.fail(f"{at}[{i}]", f"{v!r} is not a {what} name; known: {', '.join(known)}")
+            raise doc.fail(f"{at}[{i}]", f"{v!r} is not the name of {what}; known: {', '.join(known) or 'none'}")
     if len(set(value)) != len(value):
-        raise doc.fail(at, f"names a {what} twice: {value}")
+        raise doc.fail(at, f"names the same {what} twice: {value}")
     return tuple(value)
 
 
@@ -240,7 +240,7 @@ def parse_dataflow(text: str, path: Path) -> Dataflow:
         inp = e.get("input")
         if inp is not None:
             if inp not in keys:
-                raise doc.fail(f"{at}.input", f"{inp!r} is not a key name; known: {', '.join(keys)}")
+                raise doc.fail(f"{at}.input", f"{inp!r} is not the name of a key; known: {', '.join(keys)}")
             if inp not in produced:
                 raise doc.fail(f"{at}.input", f"{inp!r} is published by no earlier stage (stages are in dataflow order)")
         queue = e.get("queue", 1)
@@ -248,13 +248,13 @@ def parse_dataflow(text: str, path: Path) -> Dataflow:
             raise doc.fail(f"{at}.queue", "a stage without an input has no queue")
         if isinstance(queue, bool) or not isinstance(queue, int) or queue < 1:
             raise doc.fail(f"{at}.queue", f"must be an integer >= 1 (messages kept), got {queue!r}")
-        outputs = _names(doc, e.get("outputs"), f"{at}.outputs", keys, "key")
+        outputs = _names(doc, e.get("outputs"), f"{at}.outputs", keys, "a key")
         for j, k in enumerate(outputs):
             if k in produced:
                 raise doc.fail(f"{at}.outputs[{j}]", f"{k!r} is already published by stage {produced[k]!r}")
             produced[k] = name
-        reads = _names(doc, e.get("reads"), f"{at}.reads", keys, "key")
-        requires = _names(doc, e.get("requires"), f"{at}.requires", tuple(s.name for s in stages), "earlier stage")
+        reads = _names(doc, e.get("reads"), f"{at}.reads", keys, "a key")
+        requires = _names(doc, e.get("requires"), f"{at}.requires", tuple(s.name for s in stages), "an earlier stage")
         inprocess = e.get("inprocess", False)
         if not isinstance(inprocess, bool):
             raise doc.fail(f"{at}.inprocess", f"must be true or false, got {inprocess!r}")
