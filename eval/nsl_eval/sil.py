@@ -162,7 +162,7 @@ def scenario_indices(suite: str, n: int | None = None, indices: Sequence[int] | 
     """The scenarios to evaluate: explicit `indices`, else the first `n`, else all of the suite.
 
     The simulator cycles the terrain families with the index (`nsl_sim.family_of`), so the first
-    9 k scenarios hold every family k times: `--scenarios 9` covers each family once.
+    9 k scenarios hold every family k times: `--scenario sil:0-8` covers each family once.
     """
     total = suite_size(suite)
     if indices is not None:

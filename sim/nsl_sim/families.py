@@ -16,7 +16,7 @@ import numpy as np
 from nsl_schemas.taxonomy import CLASS_ID, LANDABLE
 
 from .raster import srgb_to_linear
-from .world import Agent, Bump, Obj, Region, World, agent_obj, buffer_line, ellipse, lobed, rect
+from .world import Agent, Bump, Obj, Surface, World, agent_obj, buffer_line, ellipse, lobed, rect
 
 __all__ = ["FAMILIES", "Ctx", "build_world", "spawn_agents"]
 
@@ -206,7 +206,7 @@ class Ctx:
 
     # --- adding things
     def region(self, poly: np.ndarray, cls: str, color: np.ndarray, tex: str = "plain", dz: float = 0.0, **params) -> None:
-        self.world.regions.append(Region(np.asarray(poly, float), C[cls], color, tex, params, dz))
+        self.world.regions.append(Surface(np.asarray(poly, float), C[cls], color, tex, params, dz))
 
     def obj(self, o: Obj, pad: float = 0.0, force: bool = False) -> bool:
         """Add a hazard object if its footprint disk is free (or `force`); occupies its disk."""
@@ -393,7 +393,7 @@ def make_agent(rng: np.random.Generator, kind: str, x: float, y: float, heading:
 def _base(ctx: Ctx, cls: str, palette, tex: str = "plain", **params) -> None:
     rng = ctx.rng
     big = np.array([[ctx.xmin - 50, ctx.ymin - 50], [ctx.xmax + 50, ctx.ymin - 50], [ctx.xmax + 50, ctx.ymax + 50], [ctx.xmin - 50, ctx.ymax + 50]])
-    ctx.world.base = Region(big, C[cls], tone(rng, palette[rng.integers(len(palette))], 0.06), tex, params)
+    ctx.world.base = Surface(big, C[cls], tone(rng, palette[rng.integers(len(palette))], 0.06), tex, params)
 
 
 def _lawn_clutter(ctx: Ctx, people: tuple[int, int] = (2, 10), things: tuple[int, int] = (2, 8)) -> None:

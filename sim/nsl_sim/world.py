@@ -1,6 +1,6 @@
 """The metric world description (ground regions, objects, moving agents) and how it is drawn onto a map.
 
-A world is a list of ground `Region`s painted in order (later ones cover earlier ones), terrain
+A world is a list of ground `Surface`s painted in order (later ones cover earlier ones), terrain
 height `Bump`s, static `Obj`ects with heights and `Agent`s that move with time. All coordinates are
 world metres (x east, y north); heights are metres above the local terrain unless said otherwise.
 """
@@ -16,7 +16,7 @@ from nsl_schemas.taxonomy import CLASS_ID
 
 from .raster import Grid, Maps, srgb_to_linear
 
-__all__ = ["Region", "Bump", "Obj", "Agent", "World", "InstanceTable", "rect", "ellipse", "lobed", "buffer_line",
+__all__ = ["Surface", "Bump", "Obj", "Agent", "World", "InstanceTable", "rect", "ellipse", "lobed", "buffer_line",
            "draw_world_static", "draw_agents", "agent_obj"]
 
 C = CLASS_ID
@@ -74,7 +74,7 @@ def buffer_line(pts: np.ndarray, width: float) -> list[np.ndarray]:
 
 # ----------------------------------------------------------------------------------------- world
 @dataclass
-class Region:
+class Surface:
     """Ground surface painted onto the terrain. `tex` names a procedural pattern; `dz` raises the ground inside (kerbs, decks)."""
 
     poly: np.ndarray
@@ -142,12 +142,12 @@ class World:
     """Everything in a scene. `clearings` are (x, y, r) metres: reserved open landable disks (candidate safe zones)."""
 
     family: str
-    regions: list[Region] = field(default_factory=list)
+    regions: list[Surface] = field(default_factory=list)
     bumps: list[Bump] = field(default_factory=list)
     objects: list[Obj] = field(default_factory=list)
     agents: list[Agent] = field(default_factory=list)
     clearings: list[tuple[float, float, float]] = field(default_factory=list)
-    base: Region | None = None  # the surface under everything
+    base: Surface | None = None  # the surface under everything
     rescue: Agent | None = None  # the rescue target (a casualty lying down), drawn like an agent with speed 0
 
 
@@ -206,7 +206,7 @@ def _local(xs: np.ndarray, ys: np.ndarray, cx: float, cy: float, yaw: float) -> 
     return dx * c + dy * s, -dx * s + dy * c
 
 
-def _region_pattern(reg: Region, xs: np.ndarray, ys: np.ndarray, salt: int) -> np.ndarray:
+def _region_pattern(reg: Surface, xs: np.ndarray, ys: np.ndarray, salt: int) -> np.ndarray:
     """Brightness multiplier (h, w) of a region's pattern, evaluated at world coordinates."""
     p = reg.params
     u, v = _local(xs, ys, 0.0, 0.0, p.get("angle", 0.0))
@@ -249,7 +249,7 @@ def _paint(maps: Maps, win, m: np.ndarray, cls_id: int, inst: int, color: np.nda
     np.copyto(maps.alb[r0:r1, c0:c1], src, where=m[..., None])
 
 
-def draw_region(maps: Maps, reg: Region, inst: int) -> None:
+def draw_region(maps: Maps, reg: Surface, inst: int) -> None:
     got = maps.grid.poly_mask(reg.poly)
     if got is None:
         return

@@ -6,10 +6,10 @@ Exports (no file I/O here either): `to_json`, `to_scallop`, `render_overlay` in 
 
 from __future__ import annotations
 
-from .builder import FrameResult, PssgBuilder
+from .builder import FrameArrays, PssgBuilder
 from .config import DEFAULT_PRIORS, PssgConfig, TrackerConfig
 from .posteriors import from_labels, to_labels
 from .tracking import RegionTracker, TrackResult
 
-__all__ = ["PssgBuilder", "FrameResult", "PssgConfig", "TrackerConfig", "DEFAULT_PRIORS", "RegionTracker",
+__all__ = ["PssgBuilder", "FrameArrays", "PssgConfig", "TrackerConfig", "DEFAULT_PRIORS", "RegionTracker",
            "TrackResult", "from_labels", "to_labels"]

@@ -27,7 +27,7 @@ vocab.ATTRIBUTES; descriptors below) and its relations between region ids (vocab
 `RelationTable` (columns). `region_map` is uint16: 0 = no region, k = regions[k - 1] (an index into
 the message's list, NOT a track id), on the work grid (H/s, W/s) when s divides the frame
 (`map_resolution`), else (H, W). `build_ms` is the wall time of the call. After a build,
-`builder.timings` holds the ms per stage and `builder.last` the arrays behind the message (FrameResult).
+`builder.timings` holds the ms per stage and `builder.last` the arrays behind the message (FrameArrays).
 
 An empty class map (0 rows or columns) raises ValueError: there is no frame to describe (as do
 class ids outside the taxonomy, posteriors without NUM_CLASSES channels, a GSD that is not
@@ -74,10 +74,10 @@ from .relations import RelationArrays, compute_relations, enclosure_pairs, neigh
 from .relief import check_relief, relief_on_grid, relief_stats
 from .tracking import RegionTracker
 
-__all__ = ["PssgBuilder", "FrameResult"]
+__all__ = ["PssgBuilder", "FrameArrays"]
 
 
-class FrameResult:
+class FrameArrays:
     """Array view of one built frame (what the graph message was made from), for tests and tools."""
 
     def __init__(self, rs: RegionSet, post: np.ndarray, attrs: np.ndarray, desc: dict[str, np.ndarray],
@@ -103,7 +103,7 @@ class PssgBuilder:
         self.config = config or PssgConfig()
         self._cpu_clock = time.thread_time if cpu_timings else _no_clock
         self.tracker = RegionTracker(self.config.tracker, jitter_px=self.config.jitter_px)
-        self.last: FrameResult | None = None
+        self.last: FrameArrays | None = None
         self.timings: dict[str, float] = {}  # wall ms per stage of the last build (check, regions, ..., message)
         self.cpu_timings: dict[str, float] = {}  # the same in thread CPU ms, with cpu_timings=True
         self._anchor_gsd_w: float | None = None  # metres per work px at the tracker's anchor frame
@@ -199,7 +199,7 @@ class PssgBuilder:
 
         rel = compute_relations(rs, post, nf, enclosed, cfg)
         marks.append(("relations", time.perf_counter(), self._cpu_clock()))
-        self.last = FrameResult(rs, post, attrs, desc, rel, ids)
+        self.last = FrameArrays(rs, post, attrs, desc, rel, ids)
         regions = _make_regions(rs, post, attrs, desc, ids, age)
         relations = _make_relations(rel, ids)
         region_map = rs.region_map_message(cfg.map_resolution)
