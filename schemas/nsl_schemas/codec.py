@@ -278,11 +278,15 @@ def _build_bounded(tp: Any, bound: Bound) -> Callable[[Any], Any]:
                 if nullable:
                     return None
                 raise _Fail(name, "nil")
+            specific = None
             for option in non_none:
                 try:
                     return option(value)
-                except _Fail:
-                    continue
+                except _Fail as exc:  # an option of the right type but out of its bounds says more
+                    if specific is None and any(w in exc.expected for w in ("finite", "at most", "int64")):
+                        specific = exc
+            if specific is not None:
+                raise specific
             raise _Fail(name, _describe(value))
 
         return union
