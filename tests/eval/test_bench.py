@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 from nsl_eval.bench import synthetic_labels
+from nsl_schemas.dataflow import pipeline
 from typer.testing import CliRunner
 
 
@@ -22,7 +23,7 @@ def test_bench_smoke_writes_the_design_keys(tmp_path):
                "--png", str(png))
     assert res.exit_code == 0, res.output
     doc = json.loads(out.read_text())
-    for s in ("segmenter", "pssg", "reasoner", "ranker"):
+    for s in pipeline().inprocess:
         assert {"median_ms", "p95_ms", "share"} <= set(doc["stages"][s])
     assert {"median_ms", "p95_ms", "fps"} <= set(doc["e2e"])
     assert doc["rss_mb"] > 0 and doc["inprocess"]["frames"] == 2
@@ -30,6 +31,9 @@ def test_bench_smoke_writes_the_design_keys(tmp_path):
     assert "skipped" in doc["zenoh"]
     assert sum(doc["stages"][s]["share"] for s in doc["stages"]) == pytest.approx(1.0, abs=0.05)
     assert png.read_bytes()[:4] == b"\x89PNG"
+    load = doc["load"]  # the machine's load around the run, and whether it was busy
+    assert {"load_1min_before", "load_1min_after", "cores", "busy"} <= set(load) and load["cores"] >= 1
+    assert "Load (1 min)" in res.stdout and ("MACHINE BUSY" in res.stdout) == load["busy"]
 
 
 @pytest.mark.parametrize(("args", "match"), [(["--frames", "0"], ">= 1"), (["--regions", "a"], "comma-separated"),
