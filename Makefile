@@ -13,12 +13,13 @@ PACKAGES := $(sort $(dir $(wildcard schemas/pyproject.toml engine/pyproject.toml
 INSTALL_ARGS := $(foreach p,$(patsubst %/,%,$(PACKAGES)),-e '$(p)')
 STAMP := $(VENV)/.installed
 
-.PHONY: install install-mavproxy install-train test demo bench lint model clean help
+.PHONY: install install-mavproxy install-train test demo bench fuzz lint model clean help
 
 help:
 	@echo "make demo   - run the pipeline on a simulated scenario (sets itself up)"
 	@echo "make test   - run the test suite (sets itself up)"
 	@echo "make bench  - stage-wise latency, throughput and memory"
+	@echo "make fuzz   - 100k mutated messages per type through decode and every stage (FUZZ_N=...)"
 	@echo "make lint   - ruff"
 	@echo "make model  - train, export and quantize the segmenter (CPU, hours; needs torch)"
 
@@ -52,6 +53,10 @@ test: install install-mavproxy install-train
 
 demo: install
 	$(VENV)/bin/nsl stack demo
+
+fuzz: install
+	mkdir -p out
+	$(PY) tests/security/fuzz_stages.py --n $(or $(FUZZ_N),100000) --json out/fuzz.json
 
 bench: install
 	$(VENV)/bin/nsl bench run
