@@ -194,30 +194,46 @@ def zenoh_pipeline(frames: int = 30, timeout_s: float = 180.0) -> dict[str, Any]
 
 
 # ------------------------------------------------------------------------------ per-area benches
-AREAS = ("segmenter", "pssg", "reasoner", "sim")
+# Each area's own benchmark: `main(argv)` (or `main()` with keyword defaults), called only from here.
+AREAS: dict[str, str] = {
+    "segmenter": "nsl_eval.bench_segmenter",
+    "pssg": "nsl_eval.bench_pssg",
+    "reasoner": "nsl_eval.bench_reasoner",
+    "ranker": "nsl_ranker.bench",
+    "sim": "nsl_eval.bench_sim",
+}
 
 
-def area_bench(area: str) -> dict[str, Any]:
-    """Runs in a fresh process: `nsl_eval.bench_<area>.main` with its defaults; its result or why not."""
+def area_takes_argv(area: str) -> bool:
+    """Whether the area's bench reads command-line words (`main(argv)`)."""
     import importlib
     import inspect
 
+    params = list(inspect.signature(importlib.import_module(AREAS[area]).main).parameters)
+    return bool(params) and params[0] == "argv"
+
+
+def area_bench(area: str, argv: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Runs in a fresh process: the area's `main` (with `argv`, else its defaults); its result or why not."""
+    import importlib
+
     try:
-        mod = importlib.import_module(f"nsl_eval.bench_{area}")
+        mod = importlib.import_module(AREAS[area])
     except ImportError as exc:
         return {"skipped": f"no bench for {area}: {exc}"}
-    params = list(inspect.signature(mod.main).parameters)
     try:
-        out = mod.main([]) if params and params[0] == "argv" else mod.main()
+        out = mod.main(list(argv)) if area_takes_argv(area) else mod.main()
     except SystemExit as exc:
-        return {"skipped": f"bench_{area} exited with {exc.code}"}
+        return {"skipped": f"{AREAS[area]} exited with {exc.code}"}
     return out if isinstance(out, dict) else {"result": out}
 
 
 # ------------------------------------------------------------------------------ driver
 def run(frames: int = 40, warmup: int = 5, threads: int = 1, counts: tuple[int, ...] = REGION_COUNTS,
-        zenoh: bool = True, model_path: str | None = None, log=print, areas: tuple[str, ...] = ()) -> dict[str, Any]:
-    """All three measurements; the document `nsl bench run --json` writes (the keys of docs/DESIGN.md#evaluation at the top)."""
+        zenoh: bool = True, model_path: str | None = None, log=print, areas: tuple[str, ...] = (),
+        area_args: dict[str, tuple[str, ...]] | None = None) -> dict[str, Any]:
+    """All three measurements, then each of `areas` (`area_args[area]`: its bench's arguments); the
+    document `nsl bench run --json` writes (the keys of docs/DESIGN.md#evaluation at the top)."""
     ctx = __import__("multiprocessing").get_context("spawn")
     load_before = load_1min()
     with tempfile.TemporaryDirectory(prefix="nsl-bench-") as tmp:
@@ -236,9 +252,9 @@ def run(frames: int = 40, warmup: int = 5, threads: int = 1, counts: tuple[int, 
         zn = zenoh_pipeline(frames=frames)
     per_area = {}
     for area in areas:
-        log(f"bench_{area} ...")
+        log(f"{AREAS[area]} ...")
         with ProcessPoolExecutor(1, mp_context=ctx) as ex:
-            per_area[area] = ex.submit(area_bench, area).result()
+            per_area[area] = ex.submit(area_bench, area, tuple((area_args or {}).get(area, ()))).result()
     load = load_record(load_before, load_1min(), own_threads=threads)
     warning = busy_warning(load)
     if warning:

@@ -38,6 +38,8 @@ def test_bench_smoke_writes_the_design_keys(tmp_path):
 
 @pytest.mark.parametrize(("args", "match"), [(["--frames", "0"], ">= 1"), (["--regions", "a"], "comma-separated"),
                                              (["--areas", "gpu"], "unknown --areas"),
+                                             (["--areas", "sim", "--area-args", "sim=--x"], "takes no arguments"),
+                                             (["--areas", "pssg", "--area-args", "reasoner=--runs 2"], "AREA=ARGS"),
                                              (["--json", "/nonexistent-dir/b.json"], "cannot write")])
 def test_bench_user_errors(args, match):
     res = _nsl("bench", "run", "--no-zenoh", *args)

@@ -25,7 +25,8 @@ def register(app: typer.Typer) -> None:
         threads: Annotated[int, typer.Option("--threads", help="Segmenter ONNX Runtime threads")] = 1,
         regions: Annotated[str, typer.Option("--regions", help="Region counts for the PSSG / reasoning sweep; '' skips it")] = "10,30,100,300,1000",
         zenoh: Annotated[bool, typer.Option("--zenoh/--no-zenoh", help="Also measure the Zenoh stage processes")] = True,
-        areas: Annotated[str, typer.Option("--areas", help="Also run per-area benches: segmenter, pssg, reasoner, sim (comma-separated)")] = "",
+        areas: Annotated[str, typer.Option("--areas", help="Also run per-area benches: segmenter, pssg, reasoner, ranker, sim (comma-separated)")] = "",
+        area_args: Annotated[list[str] | None, typer.Option("--area-args", help="AREA=ARGS: arguments for that area's bench, e.g. 'segmenter=--threads 1 2' (repeatable)")] = None,
         model: Annotated[Path | None, typer.Option("--model", help="Segmenter ONNX model (default: the shipped INT8 one)")] = None,
         json_out: JsonOut = None,
         md_out: Annotated[Path | None, typer.Option("--md", help="Write the Markdown tables here")] = None,
@@ -52,9 +53,22 @@ def register(app: typer.Typer) -> None:
         unknown = [x for x in area_list if x not in b.AREAS]
         if unknown:
             raise fail(f"unknown --areas {unknown[0]!r}; known: {', '.join(b.AREAS)}")
+        import shlex
+
+        per_area: dict[str, tuple[str, ...]] = {}
+        for item in area_args or []:
+            name, sep, text = item.partition("=")
+            if not sep or name.strip() not in area_list:
+                raise fail(f"--area-args must be AREA=ARGS for an area named in --areas, got {item!r}")
+            if not b.area_takes_argv(name.strip()):
+                raise fail(f"--area-args: the {name.strip()} bench takes no arguments")
+            try:
+                per_area[name.strip()] = tuple(shlex.split(text))
+            except ValueError as exc:
+                raise fail(f"--area-args {item!r}: {exc}") from None
 
         doc = b.run(frames, warmup, threads, counts, zenoh, str(model) if model else None,
-                    log=lambda m: typer.echo(m, err=True), areas=area_list)
+                    log=lambda m: typer.echo(m, err=True), areas=area_list, area_args=per_area)
         md = b.table(doc)
         say(json_out)(md)
         write_json(doc, json_out)
