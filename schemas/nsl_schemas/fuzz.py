@@ -15,7 +15,6 @@ decoder bugs. `fuzz` takes a hook to run each message that decodes through a sta
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import random
@@ -63,33 +62,31 @@ class Mutator:
         ]
         return r.choice(choices)()
 
-    def _nodes(self, tree: Any) -> list[tuple[Any, Any]]:
-        """(container, key) of every value in the tree (the root map's own keys included)."""
-        out: list[tuple[Any, Any]] = []
-        stack = [tree]
-        while stack:
-            node = stack.pop()
-            if isinstance(node, dict):
-                for k, v in node.items():
-                    out.append((node, k))
-                    if isinstance(v, (dict, list)):
-                        stack.append(v)
-            elif isinstance(node, list):
-                for i, v in enumerate(node[:64]):  # long lists: their head is enough
-                    out.append((node, i))
-                    if isinstance(v, (dict, list)):
-                        stack.append(v)
-        return out
+    def _pick(self, tree: dict) -> tuple[Any, Any]:
+        """(container, key) of a random value: a random descent, stopping at each level with p = 1/3.
+
+        O(depth), not O(size): real graphs and assessments hold thousands of values.
+        """
+        r = self.rng
+        parent: Any = tree
+        key: Any = r.choice(list(tree))
+        while True:
+            value = parent[key]
+            if isinstance(value, dict) and value and r.random() < 0.67:
+                parent, key = value, r.choice(list(value))
+            elif isinstance(value, list) and value and r.random() < 0.67:
+                parent, key = value, r.randrange(len(value))
+            else:
+                return parent, key
 
     def mutate_tree(self, wire: dict) -> dict:
-        """A mutated deep copy of `wire` (1-3 edits)."""
+        """`wire` (a freshly unpacked map: it is edited in place) with 1-3 mutations."""
         r = self.rng
-        tree = copy.deepcopy(wire)
+        tree = wire
         for _ in range(r.choice([1, 1, 1, 2, 3])):
-            nodes = self._nodes(tree)
-            if not nodes:
+            if not tree:
                 break
-            parent, key = r.choice(nodes)
+            parent, key = self._pick(tree)
             value = parent[key]
             op = r.random()
             if isinstance(value, dict) and set(value) == {"dtype", "shape", "data"} and op < 0.6:
@@ -111,7 +108,7 @@ class Mutator:
             elif op < 0.84 and isinstance(value, str):
                 parent[key] = r.choice([value.encode(), len(value), value * 50, value[::-1], ""])
             elif op < 0.9:
-                other_parent, other_key = r.choice(nodes)
+                other_parent, other_key = self._pick(tree)
                 parent[key], other_parent[other_key] = other_parent[other_key], value
             elif op < 0.95:
                 tree["schema"] = r.choice([*self.schemas, "nsl.nope", 7, None])

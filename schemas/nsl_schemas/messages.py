@@ -212,6 +212,7 @@ class Region:
     def __post_init__(self) -> None:
         _require(len(self.posterior) == NUM_CLASSES,
                  f"region {self.id} posterior must have {NUM_CLASSES} entries, got {len(self.posterior)}")
+        _require(0 <= self.cls < NUM_CLASSES, f"region {self.id} class id must be in [0, {NUM_CLASSES - 1}], got {self.cls}")
 
 
 @dataclass(kw_only=True)
