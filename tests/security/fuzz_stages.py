@@ -54,8 +54,9 @@ def _seeds(ctx, stages) -> dict[str, list[bytes]]:
     return seeds
 
 
-def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None) -> dict[str, Any]:
-    """Fuzzes every message type `n` times through decode and its stages; returns the report dict."""
+def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None,
+        types: list[str] | None = None) -> dict[str, Any]:
+    """Fuzzes every message type (or `types`) `n` times through decode and its stages; returns the report."""
     import numpy as np
     import zenoh
     from nsl_gateway.core import GatewayCore
@@ -102,6 +103,8 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
             stack.enter_context(session.liveliness().declare_token(keys.alive(s)))
         time.sleep(0.5)
         seeds = _seeds(ctxs["pssg"], stages)
+        if types:
+            seeds = {k: v for k, v in seeds.items() if k in types}
         worker = _Worker(GroundConfig(vehicle="all"), None, HeadlessView(Console(file=io.StringIO(), width=120)),
                          Inbox(lambda _k: 8))
         translator = tr.Translator()
@@ -171,11 +174,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--heavy", type=int, default=200, help="camera-frame mutants run through the segmenter")
     ap.add_argument("--json", help="write the report here")
+    ap.add_argument("--types", nargs="*", help="schema names (default: all)")
     args = ap.parse_args(argv)
     import logging
 
     logging.basicConfig(level=logging.CRITICAL)  # the stages log every dropped kind once: not here
-    out = run(args.n, seed=args.seed, heavy=args.heavy, json_path=args.json)
+    out = run(args.n, seed=args.seed, heavy=args.heavy, json_path=args.json, types=args.types)
     print("\n".join(out["text"]))
     for ex in out["examples"][:5]:
         print(f"crash on {ex['schema']}: {ex['error']}\n{ex['where']}", file=sys.stderr)
