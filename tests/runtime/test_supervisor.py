@@ -71,12 +71,26 @@ def test_all_profile_is_a_full_mesh_without_router():
     assert list(specs)[-1] == "camera"  # the source starts last
 
 
-def test_edge_profile_connects_every_stage_to_the_router():
+def test_edge_profile_connects_every_stage_to_the_router(tmp_path, monkeypatch):
+    from nsl_runtime.provision import provision
+
+    provision(tmp_path / "secrets")
+    monkeypatch.setenv("NSL_SECRETS", str(tmp_path / "secrets"))
     prof = load_profile("edge")
     for spec in prof.children():
         argv = spec.argv
         assert argv[argv.index("--connect") + 1] == prof.router
         assert argv[argv.index("--mode") + 1] == "client"
+        # Secured: each stage joins with its own identity's TLS config, the gateway signs.
+        assert argv[argv.index("--zenoh-config") + 1] == str(tmp_path / "secrets" / "vehicle" / f"{spec.name}.json5")
+        if spec.name == "gateway":
+            assert argv[argv.index("--signing-key") + 1] == str(tmp_path / "secrets" / "vehicle" / "mavlink.key")
+
+
+def test_secured_profile_without_credentials_says_how_to_get_them(tmp_path, monkeypatch):
+    monkeypatch.setenv("NSL_SECRETS", str(tmp_path / "none"))
+    with pytest.raises(ProfileError, match="nsl secure provision"):
+        load_profile("ground").children()
 
 
 @pytest.mark.parametrize("text,error", [

@@ -27,12 +27,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from nsl_schemas import Keys
+from nsl_schemas.dataflow import pipeline
 
 __all__ = ["VEHICLE_IDENTITIES", "GROUND", "ROUTER", "Provisioned", "ProvisionError", "common_name",
            "access_control", "router_config", "client_config", "provision", "default_secrets_dir",
            "SECRETS_ENV"]
 
-VEHICLE_IDENTITIES = ("camera", "segmenter", "pssg", "reasoner", "ranker", "gateway")
+VEHICLE_IDENTITIES = pipeline().stage_names  # every stage of the pipeline definition runs on the vehicle
 GROUND = "ground"
 ROUTER = "router"
 SECRETS_ENV = "NSL_SECRETS"

@@ -174,5 +174,5 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
 
 def _short(exc: BaseException) -> str:
     """Zenoh's messages without the Rust source locations (` at /root/.cargo/...rs:61.`)."""
-    text = re.sub(r"\s*at \S+\.rs:\d+\.?", "", str(exc))
-    return " ".join(text.split()).rstrip(".] ") or type(exc).__name__
+    text = re.sub(r"\s*at \S+\.rs:\d+\.?", "", str(exc)).replace("[", "").replace("]", "")
+    return " ".join(text.split()).rstrip(". ") or type(exc).__name__

@@ -1,5 +1,6 @@
 # Every stage on one machine, as peers over loopback. No router: each stage listens on its own
 # port and connects to the others (multicast scouting is off; it does not work on loopback).
+# Plain Zenoh on loopback, no credentials: for one machine only (docs/SECURITY.md).
 name: all
 vehicle: uav0
 mode: peer

@@ -1,0 +1,115 @@
+"""The supervisor against real failing processes: configuration errors are not retried, crash loops
+are given up on with CRITICAL health, and a port offset keeps two deployments apart."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+from nsl_runtime.profiles import load_profile
+from nsl_runtime.supervisor import CONFIG_ERROR, ChildSpec, Supervisor
+from nsl_runtime.zconfig import ZenohOptions, open_session, zenoh_config
+
+from .conftest import free_port
+
+
+def _py(code: str) -> list[str]:
+    return [sys.executable, "-c", code]
+
+
+def _nsl(*args: str) -> list[str]:
+    return [sys.executable, "-m", "nsl_cli.main", *args]
+
+
+def _counting(marker, code: str) -> str:
+    """Python that appends one 'x' to `marker` per start, then runs `code`."""
+    return f"import pathlib,sys,time; p=pathlib.Path({str(marker)!r}); p.write_text(p.read_text()+'x' if p.exists() else 'x'); {code}"
+
+
+def test_config_error_stops_the_run_once_with_its_message(tmp_path):
+    marker = tmp_path / "starts"
+    bad = _counting(marker, "print('error: rules.scl:3: unknown relation foo', file=sys.stderr); sys.exit(2)")
+    events: list[str] = []
+    sup = Supervisor([ChildSpec("reasoner", _py(bad)), ChildSpec("other", _py("import time; time.sleep(60)"))],
+                     on_event=events.append, max_backoff_s=0.05, grace_s=2)
+    assert sup.run(poll_s=0.02) == CONFIG_ERROR
+    assert marker.read_text() == "x"  # started once, never restarted
+    said = [e for e in events if "configuration error" in e]
+    assert len(said) == 1 and "rules.scl:3: unknown relation foo" in said[0]
+    assert sup.health()["reasoner"] == "config error"
+    assert sup.children[1].proc.poll() is not None  # the others were stopped
+
+
+def test_bad_rule_file_is_a_config_error_of_the_real_stage(tmp_path):
+    rules = tmp_path / "broken.scl"
+    rules.write_text("rel broken(\n")
+    events: list[str] = []
+    sup = Supervisor([ChildSpec("reasoner", _nsl("stage", "run", "reasoner", "--rules", str(rules),
+                                                 "--listen", f"tcp/127.0.0.1:{free_port()}"))],
+                     on_event=events.append, max_backoff_s=0.05)
+    assert sup.run(poll_s=0.05) == CONFIG_ERROR
+    assert sup.children[0].restarts == 0
+    line = next(e for e in events if "configuration error" in e)
+    assert str(rules) in line and "syntax error" in line
+
+
+def test_busy_port_is_a_config_error_of_the_real_stage():
+    port = free_port()
+    conf = zenoh_config(ZenohOptions(mode="peer", listen=[f"tcp/127.0.0.1:{port}"]))
+    with open_session(conf):  # holds the port
+        events: list[str] = []
+        sup = Supervisor([ChildSpec("pssg", _nsl("stage", "run", "pssg", "--listen", f"tcp/127.0.0.1:{port}"))],
+                         on_event=events.append, max_backoff_s=0.05)
+        assert sup.run(poll_s=0.05) == CONFIG_ERROR
+    assert sup.children[0].restarts == 0
+    line = next(e for e in events if "configuration error" in e)
+    assert f"127.0.0.1:{port}" in line and "in use" in line
+
+
+def test_crash_loop_is_given_up_with_critical_health_and_others_keep_running(tmp_path):
+    marker = tmp_path / "starts"
+    events: list[str] = []
+    sup = Supervisor([ChildSpec("ranker", _py(_counting(marker, "sys.exit(1)"))),
+                      ChildSpec("gateway", _py("import time; time.sleep(60)"))],
+                     on_event=events.append, max_backoff_s=0.05, max_restarts=3, window_s=60, grace_s=2)
+    result: list[int] = []
+    t = threading.Thread(target=lambda: result.append(sup.run(poll_s=0.02)), daemon=True)
+    t.start()
+    deadline = time.monotonic() + 60
+    while sup.health()["ranker"] != "CRITICAL" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert sup.health()["ranker"] == "CRITICAL"
+    assert sup.health()["gateway"] == "up" and sup.pid("gateway") is not None
+    time.sleep(0.3)  # nothing restarts it any more
+    assert marker.read_text() == "x" * 4  # the first start and three restarts
+    assert sum(e.startswith("CRITICAL ranker") for e in events) == 1
+    sup.stop.set()
+    t.join(10)
+    assert result == [1]
+
+
+def test_crashes_spread_beyond_the_window_are_restarted(tmp_path):
+    marker = tmp_path / "starts"
+    code = _counting(marker, "sys.exit(1 if len(p.read_text()) < 4 else 0)")
+    sup = Supervisor([ChildSpec("flaky", _py(code))], on_event=lambda e: None, max_backoff_s=0.05,
+                     max_restarts=1, window_s=0.0)  # every crash falls out of a zero-length window
+    assert sup.run(poll_s=0.02) == 0
+    assert marker.read_text() == "xxxx"
+
+
+def test_port_offset_keeps_two_deployments_apart():
+    """Two `all` deployments on one host: every endpoint of one differs from every one of the other
+    (no scouting, so explicit endpoints are the only way stages meet)."""
+    a, b = load_profile("all"), load_profile("all")
+    b.port_offset = 100
+
+    def endpoints(prof) -> set[str]:
+        eps = set()
+        for spec in prof.children():
+            eps |= {spec.argv[i + 1] for i, arg in enumerate(spec.argv) if arg in ("--listen", "--connect")}
+        return eps
+
+    ea, eb = endpoints(a), endpoints(b)
+    assert len(ea) == len(a.stages) and len(eb) == len(b.stages) and not ea & eb
+    assert "tcp/127.0.0.1:7554" in eb  # the ranker's 7454 moved by 100
