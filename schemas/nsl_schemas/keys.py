@@ -55,11 +55,14 @@ def vehicle_of(key: str) -> str:
     return parts[1]
 
 
-def _stage_names() -> tuple[str, ...]:
-    from .dataflow import pipeline
-
-    return pipeline().stage_names
+STAGES: Final[tuple[str, ...]]  # provided by __getattr__ below
 
 
-# The dataflow's stages in order (pipeline.yaml); after `Keys`, which the definition's loader needs.
-STAGES: Final[tuple[str, ...]] = _stage_names()
+def __getattr__(name: str) -> tuple[str, ...]:
+    # STAGES, the dataflow's stages in order, comes from the pipeline definition (pipeline.yaml),
+    # read on first use: importing nsl_schemas for the taxonomy alone needs no YAML.
+    if name == "STAGES":
+        from .dataflow import pipeline
+
+        return pipeline().stage_names
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
