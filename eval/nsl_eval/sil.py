@@ -517,7 +517,7 @@ class RuleSetRun:
 
     scenario: the rendered scenario (`frames`, final-frame `safe_mask` / `obstacle_boundary`, `family`);
     labels: the (H, W) uint8 class map each frame was given, oldest first; frames: the pipeline's
-    `FrameResult` per frame (graph, assessment, proposal); reasoner: the bridge `Reasoner` that ran
+    `nsl_pipeline.FrameResult` per frame (graph, assessment, proposal); reasoner: the bridge `Reasoner` that ran
     the rules; outcome: the final frame's touchdown scored (`metrics.RunOutcome`).
     """
 
