@@ -47,7 +47,10 @@ def test_run_gateway_is_the_same_command() -> None:
         (["--mavlink", "udpout:127.0.0.1:14550", "--require", "camera,lidar"], "unknown required stages"),
         (["--mavlink", "udpout:127.0.0.1:14550", "--ttl", "0"], "ttl_s must be positive"),
         (["--mavlink", "udpout:127.0.0.1:14550", "--sysid", "0"], "system / component ids must be 1..255"),
-        (["--mavlink", "/dev/nonexistent-serial-port,57600"], "--mavlink /dev/nonexistent-serial-port,57600: cannot open"),
+        (["--mavlink", "/dev/nonexistent-serial-port,57600", "--insecure-no-signing"],
+         "--mavlink /dev/nonexistent-serial-port,57600: cannot open"),
+        (["--mavlink", "/dev/ttyACM0,57600"], "leaves this machine and no --signing-key was given"),
+        (["--mavlink", "udpout:10.0.0.9:14550"], "leaves this machine and no --signing-key was given"),
         (["--mavlink", "udpout:127.0.0.1:14550", "--mode", "mesh"], "--mode must be"),
     ],
 )
