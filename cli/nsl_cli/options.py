@@ -27,7 +27,7 @@ Vehicle = Annotated[str, typer.Option("--vehicle", help="Vehicle id: the {v} in 
 Mode = Annotated[str, typer.Option("--mode", help="Zenoh mode: peer, client or router")]
 Connect = Annotated[list[str] | None, typer.Option("--connect", "-e", help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")]
 Listen = Annotated[list[str] | None, typer.Option("--listen", "-l", help="Zenoh endpoint to listen on (repeatable)")]
-ZenohConfigFile = Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (deploy/zenoh/)")]
+ZenohConfigFile = Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (e.g. one of `nsl secure provision`)")]
 ZenohOverride = Annotated[list[str] | None, typer.Option("--cfg", help="Zenoh config override KEY:JSON5_VALUE (repeatable)")]
 LogLevel = Annotated[str, typer.Option("--log-level", help="debug, info, warning, error")]
 
