@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import stat
 import subprocess
 import sys
 
+from nsl_gateway.link import read_signing_key
 from nsl_runtime.provision import VEHICLE_IDENTITIES, access_control, common_name
 
 
@@ -45,7 +47,10 @@ def test_provision_writes_a_private_pair_and_says_where(tmp_path):
     assert router["listen"]["endpoints"] == ["tls/127.0.0.1:7447"]
     assert router["transport"]["link"]["protocols"] == ["tls"] and router["transport"]["link"]["tls"]["enable_mtls"]
     assert router["access_control"]["enabled"] and router["access_control"]["default_permission"] == "deny"
-    assert len(bytes.fromhex((out / "vehicle" / "mavlink.key").read_text().strip())) == 32
+    # The signing key is a passphrase whose SHA-256 is the key, as MAVProxy's `signing setup` makes it.
+    passphrase = (out / "vehicle" / "mavlink.key").read_text().strip()
+    assert len(passphrase) >= 40 and passphrase.replace("-", "").replace("_", "").isalnum()
+    assert read_signing_key(out / "vehicle" / "mavlink.key") == hashlib.sha256(passphrase.encode()).digest()
 
 
 def test_provision_refuses_to_overwrite_and_every_interface(tmp_path):

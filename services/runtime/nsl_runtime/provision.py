@@ -258,8 +258,10 @@ def provision(out: Path, vehicle: str = "uav0", router_hosts: Sequence[str] = ("
                               (f"{ident}.json5", "Zenoh config: " + ("TLS router with access control" if ident == ROUTER
                                                                      else f"TLS client of {endpoint}"))]
                 result.files[sub] = items
-            _write(dirs["vehicle"] / "mavlink.key", secrets.token_hex(32) + "\n")
-            result.files["vehicle"].append(("mavlink.key", "MAVLink 2 signing key (64 hex digits): set the same on the autopilot"))
+            # A passphrase, not the raw key: the key is its SHA-256, as MAVProxy's `signing setup`,
+            # Mission Planner and QGroundControl derive it, so the same text works in each of them.
+            _write(dirs["vehicle"] / "mavlink.key", secrets.token_urlsafe(32) + "\n")
+            result.files["vehicle"].append(("mavlink.key", "MAVLink 2 signing passphrase (key = its SHA-256): set the same on the autopilot"))
             return result
     finally:
         os.umask(old)
