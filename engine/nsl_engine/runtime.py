@@ -36,7 +36,7 @@ from .compiler import (
     _expr_vars,
 )
 from .errors import EvaluationError, IterationLimitError
-from .provenance import Certain, Provenance, _topk, accelerator
+from .provenance import Certain, Provenance, _topk
 
 __all__ = ["Database", "evaluate", "DEFAULT_ITER_LIMIT"]
 
@@ -120,21 +120,17 @@ def _risky(src: str) -> bool:
 class _Final:
     """A relation computed by an earlier stratum: immutable, with lazily built indexes."""
 
-    __slots__ = ("data", "indexes", "c_index")
+    __slots__ = ("data", "indexes")
 
-    def __init__(self, data: dict, c_index=None) -> None:
-        """c_index: the C accelerator's `index` (the same dict, built in C), or None."""
+    def __init__(self, data: dict) -> None:
         self.data = data
         self.indexes: dict[tuple, dict] = {}
-        self.c_index = c_index
 
     def index(self, positions: tuple[int, ...]) -> dict:
         idx = self.indexes.get(positions)
         if idx is None:
             idx = {}
-            if self.c_index is not None:
-                idx = self.c_index(self.data, positions)
-            elif len(positions) == 1:
+            if len(positions) == 1:
                 p = positions[0]
                 for item in self.data.items():
                     k = item[0][p]
@@ -697,18 +693,16 @@ def _evaluate(ex: _Executable, program: CompiledProgram, prov: Provenance, iter_
     rels: dict[str, _Final] = {}
     live_needed = ex.needed(frozenset(needed)) if needed is not None else None
     add = prov.add
-    accel = accelerator()
-    c_index = getattr(accel, "index", None)  # same indexes, built in C
     for si, stratum in enumerate(program.strata):
         if live_needed is not None and not any(r in live_needed for r in stratum.relations):
             continue
         plans = ex.plans[si]
         if not stratum.recursive:
             _run_flat(stratum, plans, ex, extra, prov, family, rels, group_ids, track, fact_rel, fact_values, add,
-                      track_rules, c_index)
+                      track_rules)
         else:
             _run_recursive(stratum, plans, ex, extra, prov, family, rels, group_ids, track, fact_rel, fact_values,
-                           iter_limit, track_rules, c_index)
+                           iter_limit, track_rules)
     return Database(program, prov, {n: r.data for n, r in rels.items()}, fact_rel, fact_values)
 
 
@@ -756,12 +750,12 @@ def _input_data(name: str, ex: _Executable, extra: dict, prov: Provenance, group
 
 def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict, prov: Provenance, family: str,
               rels: dict, group_ids: dict, track: bool, fact_rel: list, fact_values: list, add,
-              track_rules: set[int] | None, c_index=None) -> None:
+              track_rules: set[int] | None) -> None:
     """A non-recursive stratum: one pass, then facts `add` derivations (Scallop's result, exactly)."""
     if not plans and not stratum.aggs and len(stratum.relations) == 1:
         # input facts only (most strata of a rule set over a scene graph)
         name = stratum.relations[0]
-        rels[name] = _Final(_input_data(name, ex, extra, prov, group_ids, track, fact_rel, fact_values, add), c_index)
+        rels[name] = _Final(_input_data(name, ex, extra, prov, group_ids, track, fact_rel, fact_values, add))
         return
     mult, minus, one, with_rule = prov.mult, prov.minus, prov.one(), prov.with_rule
     buckets: dict[str, dict] = {name: {} for name in stratum.relations}
@@ -813,12 +807,12 @@ def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict
                 for t, tag in derived.items():
                     old = data.get(t)
                     data[t] = tag if old is None else add(old, tag)
-        rels[name] = _Final(data, c_index)
+        rels[name] = _Final(data)
 
 
 def _run_recursive(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict, prov: Provenance,
                    family: str, rels: dict, group_ids: dict, track: bool, fact_rel: list, fact_values: list,
-                   iter_limit: int, track_rules: set[int] | None, c_index=None) -> None:
+                   iter_limit: int, track_rules: set[int] | None) -> None:
     live = {name: _Live() for name in stratum.relations}
     for name in stratum.relations:
         for src in (ex.facts_by_rel.get(name), extra.get(name)):
@@ -868,4 +862,4 @@ def _run_recursive(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra:
                 target.extend((t, tag) for t, tag in _aggregate(agg, rels, prov) if not discard(tag))
         iteration += 1
     for name, r in live.items():
-        rels[name] = _Final(r.stable, c_index)
+        rels[name] = _Final(r.stable)

@@ -5,6 +5,7 @@
     out.labels      (H, W) uint8 class ids (nsl_schemas.taxonomy), frame resolution
     out.confidence  (H, W) uint8, max posterior * 255, frame resolution
     out.posteriors  (NUM_CLASSES, h, w) float32 softmax, h, w = input_size / 4
+    out.relief      (h, w) float32 P(not flat), or None (models without the relief output channel)
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ class Segmentation:
                  (h = input_size[0] // 4, w = input_size[1] // 4); sums to 1 over axis 0.
     input_size:  (H_in, W_in) network input in px the frame was resized to.
     inference_ms: wall time of preprocess + ONNX Runtime + postprocess, ms.
+    relief:      (h, w) float32 P(not flat) in [0, 1] on the posteriors' grid (sigmoid of the model's
+                 extra output channel NUM_CLASSES, trained on nsl_sim.relief.not_flat_mask), or None
+                 when the model has only the NUM_CLASSES class channels.
     """
 
     labels: np.ndarray
@@ -55,6 +59,7 @@ class Segmentation:
     posteriors: np.ndarray
     input_size: tuple[int, int]
     inference_ms: float
+    relief: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.labels.ndim != 2 or self.labels.dtype != np.uint8:
@@ -65,6 +70,8 @@ class Segmentation:
             )
         if self.posteriors.ndim != 3 or self.posteriors.shape[0] != NUM_CLASSES:
             raise SegmenterError(f"posteriors must be ({NUM_CLASSES}, h, w), got {self.posteriors.shape}")
+        if self.relief is not None and self.relief.shape != self.posteriors.shape[1:]:
+            raise SegmenterError(f"relief must be {self.posteriors.shape[1:]}, got {self.relief.shape}")
 
 
 def softmax_posteriors(logits: np.ndarray) -> np.ndarray:
@@ -94,7 +101,8 @@ class Segmenter:
     """SegFormer-B0 ONNX model on ONNX Runtime's CPU provider.
 
     model_path: ONNX file with input `pixel_values` (1, 3, H_in, W_in) float32 and output `logits`
-                (1, NUM_CLASSES, H_in/4, W_in/4); None = $NSL_SEGMENTER_MODEL or the shipped INT8 model.
+                (1, NUM_CLASSES, H_in/4, W_in/4), or NUM_CLASSES + 1 channels where the last is the relief
+                logit; None = $NSL_SEGMENTER_MODEL or the shipped INT8 model.
     threads:    ONNX Runtime intra-op threads (1 or 2 on the companion computer).
     upsample:   how labels / confidence reach frame resolution: "nearest" (default) resizes the
                 1/4-resolution argmax; "bilinear" resizes the posteriors first, sharper on small
@@ -131,14 +139,16 @@ class Segmenter:
         self.input_size: tuple[int, int] = (int(shape[2]), int(shape[3]))
         out = self._session.get_outputs()[0]
         self._output_name = out.name
-        if len(out.shape) != 4 or out.shape[1] != NUM_CLASSES:
+        if len(out.shape) != 4 or out.shape[1] not in (NUM_CLASSES, NUM_CLASSES + 1):
             raise SegmenterError(
-                f"model {self.model_path} output must be (1, {NUM_CLASSES}, h, w), got {out.name} {out.shape}"
+                f"model {self.model_path} output must be (1, {NUM_CLASSES}, h, w) or (1, {NUM_CLASSES + 1}, h, w) "
+                f"with relief, got {out.name} {out.shape}"
             )
+        self.has_relief: bool = out.shape[1] == NUM_CLASSES + 1
         self.metadata: dict[str, str] = dict(self._session.get_modelmeta().custom_metadata_map)
 
     def logits(self, rgb: np.ndarray) -> np.ndarray:
-        """Raw network output for one image: (NUM_CLASSES, H_in/4, W_in/4) float32."""
+        """Raw network output for one image: (NUM_CLASSES [+ 1 relief], H_in/4, W_in/4) float32."""
         x = to_input_tensor(as_rgb_uint8(rgb), self.input_size)
         return self._session.run([self._output_name], {self._input_name: x})[0][0]
 
@@ -149,6 +159,11 @@ class Segmenter:
         h, w = img.shape[:2]
         x = to_input_tensor(img, self.input_size)
         logits = self._session.run([self._output_name], {self._input_name: x})[0][0]
+        relief = None
+        if self.has_relief:
+            z = np.clip(logits[NUM_CLASSES], -30.0, 30.0)
+            relief = (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
+            logits = logits[:NUM_CLASSES]
         post = softmax_posteriors(logits)
         # argmax + max-prob at 1/4 resolution, then nearest resize: upsampling all logits first costs
         # ~10x as much for a boundary-only difference (docs/DESIGN.md#perception).
@@ -163,4 +178,5 @@ class Segmenter:
             labels = full.argmax(axis=2).astype(np.uint8)
             conf = np.rint(full.max(axis=2) * 255.0).astype(np.uint8)
         ms = (time.perf_counter() - t0) * 1e3
-        return Segmentation(labels=labels, confidence=conf, posteriors=post, input_size=self.input_size, inference_ms=ms)
+        return Segmentation(labels=labels, confidence=conf, posteriors=post, input_size=self.input_size, inference_ms=ms,
+                            relief=relief)

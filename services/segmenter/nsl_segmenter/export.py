@@ -57,6 +57,7 @@ def export_fp32(checkpoint: Path, out: Path, input_size: tuple[int, int] = DEFAU
     from .train import load_checkpoint_model
 
     model, meta = load_checkpoint_model(checkpoint)
+    n_out = int(model.decode_head.classifier.weight.shape[0])
     fused = fuse_decode_head(model)
     x = torch.zeros(1, 3, *input_size, dtype=torch.float32)
     with torch.no_grad():
@@ -77,7 +78,9 @@ def export_fp32(checkpoint: Path, out: Path, input_size: tuple[int, int] = DEFAU
         "nsl.classes": json.dumps(list(CLASS_NAMES)),
         "nsl.train_step": str(meta.get("step", "")),
         "nsl.precision": "fp32",
-    })
+        # every training phase behind these weights, so a later --init-onnx run and its card keep them
+        "nsl.phases": json.dumps(meta.get("config", {}).get("phases", [])),
+    } | ({"nsl.relief_channel": str(NUM_CLASSES)} if n_out == NUM_CLASSES + 1 else {}))
     onnx.save(m, str(out))
     return meta
 
@@ -208,7 +211,8 @@ def _card_from_record(rec: dict, args: argparse.Namespace) -> None:
                      qb=_report(rec["int8_bilinear"]), input_size=tuple(rec["input_size"]),
                      eval_desc=rec["eval_desc"], calib_desc=rec["calib_desc"], excluded=rec["excluded"],
                      int8_path=Path(rec["int8_path"]), latency=latency, latency_note=args.latency_note,
-                     training_note=getattr(args, "training_note", ""))
+                     training_note=getattr(args, "training_note", ""),
+                     frame_size=tuple(rec.get("frame_size", FRAME_SIZE)))
     print(f"model card -> {args.card}", file=sys.stderr)
 
 
@@ -228,12 +232,66 @@ def _fmt_table(fp: IoUReport | None, q: IoUReport) -> str:
     return "\n".join(rows)
 
 
+def _data_desc(cfg: dict) -> str:
+    size = tuple(cfg.get("render_size", ()))
+    if cfg.get("train_samples"):
+        return (f"simulator `train` suite, `render_training_sample(i, size={size})` for i < {cfg['train_samples']}, "
+                f"pre-rendered once, {cfg.get('crops_per_scene', 1)} crop(s) per drawn sample")
+    return (f"fresh simulator `train` scenes rendered on the fly (`render_training_sample(seed * 1e9 + g, size={size})`, "
+            f"a new scene for every group g), {cfg.get('crops_per_scene')} crops per scene, each with probability "
+            f"{cfg.get('rare_p')} centred on a person / dog / bicycle / obstacle / fence / rocks instance")
+
+
+def _lovasz_desc(cfg: dict) -> str:
+    w = cfg.get("lovasz_weight", 0) or 0
+    out = f" + {w} x Lovász-softmax (mean 1 - IoU surrogate over the classes present)" if w > 0 else ""
+    if cfg.get("relief"):
+        out += f" + {cfg.get('relief_weight')} x BCE of the relief channel"
+    return out
+
+
+def _init_desc(meta: dict) -> str:
+    init = meta.get("init") or {}
+    src = (meta.get("config") or {}).get("init_onnx")
+    if src:
+        return (f"from `{src}` (its dequantized weights; train step {init.get('nsl.train_step', '?')} of its own run), "
+                "decoder BatchNorm statistics measured on 4 training scenes")
+    return "random"
+
+
+def _phase_commands(phases: list[dict]) -> str:
+    lines = []
+    for p in phases:
+        argv = p.get("argv", "")
+        if argv.startswith("nsl_segmenter.accel"):
+            lines.append(f"bash services/segmenter/accel_run.sh {argv[len('nsl_segmenter.accel'):].strip()}")
+        elif argv:
+            lines.append(f".venv-train/bin/python -m nsl_segmenter.train {argv}")
+    return "\n".join(lines) or ".venv-train/bin/python -m nsl_segmenter.train"
+
+
+def _phases_table(phases: list[dict]) -> str:
+    rows = ["| phase | steps | minutes | crops | batch | crop | hardware | precision | recipe |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for p in phases:
+        mark = " (init model)" if p.get("before_init") else ""
+        steps = f"{p.get('start_step', '?')}-{p.get('end_step', '?')}"
+        crop = "x".join(str(v) for v in p.get("crop", [])) or "?"
+        rows.append(f"| {p.get('phase', '?')}{mark} | {steps} | {p.get('minutes', '?')} | {p.get('images', '?')} | "
+                    f"{p.get('batch', '?')} | {crop} | {p.get('hardware', '?')} | {p.get('amp', '?')} | {p.get('recipe', '?')} |")
+    return "\n".join(rows)
+
+
 def write_model_card(path: Path, *, meta: dict, fp: IoUReport | None, q: IoUReport, qb: IoUReport | None,
                      input_size: tuple[int, int],
                      eval_desc: str, calib_desc: str, excluded: list[str], int8_path: Path,
-                     latency: dict | None, latency_note: str = "", training_note: str = "") -> None:
+                     latency: dict | None, latency_note: str = "", training_note: str = "",
+                     frame_size: tuple[int, int] = FRAME_SIZE) -> None:
     cfg = meta.get("config", {})
     hist = cfg.get("history", [])
+    n_out = NUM_CLASSES + 1 if cfg.get("relief") else NUM_CLASSES
+    relief_line = (f"\n  Channel {NUM_CLASSES} is the relief logit: sigmoid = P(not flat) (`nsl_sim.relief.not_flat_mask`, "
+                   "slope > 10 deg or step > 0.1 m), returned as `Segmentation.relief`.") if cfg.get("relief") else ""
     absent = [CLASS_NAMES[i] for i in range(NUM_CLASSES) if not q.present[i]]
     lat = "Not measured: run the benchmark command below."
     if latency:
@@ -252,34 +310,37 @@ Generated by `nsl_segmenter.export`; the numbers below come from that run.
 
 ## Model
 - Architecture: `transformers` SegFormer, default `SegformerConfig` (= MiT-B0 encoder + all-MLP decoder,
-  3.7 M parameters), {NUM_CLASSES} classes of `nsl_schemas.taxonomy`, random initialisation (no pretrained weights).
+  3.7 M parameters), {NUM_CLASSES} classes of `nsl_schemas.taxonomy`, no pretrained (ImageNet) weights.
 - Input: `pixel_values` (1, 3, {input_size[0]}, {input_size[1]}) float32 RGB, `(x / 255 - mean) / std` with
   ImageNet mean {[round(float(v), 3) for v in MEAN]} / std {[round(float(v), 3) for v in STD]}; frames of any size are resized to it
   (INTER_AREA down, INTER_LINEAR up) by `nsl_segmenter.preprocess`.
-- Output: `logits` (1, {NUM_CLASSES}, {input_size[0] // 4}, {input_size[1] // 4}) at 1/4 input resolution (no in-graph
-  upsample); the runtime takes softmax and argmax there and upsamples the label map (nearest) to the frame.
+- Output: `logits` (1, {n_out}, {input_size[0] // 4}, {input_size[1] // 4}) at 1/4 input resolution (no in-graph
+  upsample); the runtime takes softmax and argmax there and upsamples the label map (nearest) to the frame.{relief_line}
 - Quantization: ONNX opset {OPSET}, `onnxruntime.quantization.quantize_static`, QDQ format, per-channel
   int8 weights, uint8 activations, MinMax calibration on {calib_desc}. Kept in float ({len(excluded)} nodes): every
   attention Softmax and the MatMul that reads it (a quantized Softmax becomes QLinearSoftmax, ~8x slower).
 
 ## Training
-- Data: simulator `train` suite, `render_training_sample(i, size={tuple(cfg.get('render_size', ()))})` for
-  i < {cfg.get('train_samples')}, pre-rendered once; every step draws random samples and augments them
-  (log-uniform scale {tuple(cfg.get('scale', ()))} around the inference scale, rotation +-30 deg, horizontal and vertical
-  flips, random {tuple(cfg.get('crop', ()))} crop, brightness / contrast / saturation / hue jitter, Gaussian blur p=0.3,
-  Gaussian noise p=0.4).
-- Optimiser: AdamW lr {cfg.get('lr')} (linear warm-up {cfg.get('warmup')} steps, linear decay), weight decay
-  {cfg.get('weight_decay')}, batch {cfg.get('batch')}, cross-entropy on bilinearly upsampled logits with
-  class weights (median frequency / frequency)^{cfg.get('class_weight_power')} clipped to [0.25, 5], seed {cfg.get('seed')}.
-- Budget: {cfg.get('steps')} steps or {cfg.get('max_minutes') or 'unlimited'} minutes, whichever ends first (the LR decays over
-  the tighter one). Exported checkpoint: step {meta.get('step')} ({meta.get('images_seen', '?')} augmented crops,
-  {float(meta.get('train_s', 0)) / 3600:.2f} h on {cfg.get('threads')} CPU threads); the checkpoint with the best val mIoU is exported.
-- Validation history (val mIoU on {cfg.get('val_scenarios')} `val` scenarios during training):
+- Data: {_data_desc(cfg)}; augmentation: log-uniform scale {tuple(cfg.get('scale', ()))} around the inference scale,
+  rotation +-30 deg, horizontal and vertical flips, {tuple(cfg.get('crop', ()))} crops, brightness / contrast / saturation /
+  hue jitter, Gaussian blur p=0.3, Gaussian noise p=0.4.
+- Loss and optimiser (last phase): cross-entropy on bilinearly upsampled logits with class weights (median frequency /
+  frequency)^{cfg.get('class_weight_power')} clipped to [0.25, 5]{_lovasz_desc(cfg)}; AdamW lr {cfg.get('lr')} (linear warm-up
+  {cfg.get('warmup')} steps, linear decay over the budget), weight decay {cfg.get('weight_decay')}, batch {cfg.get('batch')}, seed {cfg.get('seed')}.
+- Initialisation: {_init_desc(meta)}.
+- Exported checkpoint: step {meta.get('step')} of the last run ({meta.get('images_seen', '?')} augmented crops in that run,
+  {float(meta.get('train_s', 0)) / 3600:.2f} h); the checkpoint with the best val mIoU is exported.
+- Phases (every training run behind these weights, oldest first; steps count from 0 again after an
+  initialisation from an exported model):
+
+{_phases_table(cfg.get('phases', []))}
+
+- Validation history of the last run (val mIoU on {cfg.get('val_scenarios')} `val` scenarios):
   {', '.join(f"step {h['step']}: {h['val_miou']:.3f}" for h in hist) or 'n/a'}
 {training_note}
 
 ## Quality on `val` ({eval_desc})
-Confusion matrix accumulated over all evaluation frames at frame resolution ({FRAME_SIZE[0]}x{FRAME_SIZE[1]}), labels
+Confusion matrix accumulated over all evaluation frames at frame resolution ({frame_size[0]}x{frame_size[1]}), labels
 produced exactly as `Segmenter.segment` does; mIoU is over the classes that occur in the ground truth
 (absent here: {', '.join(absent) or 'none'}).
 
@@ -299,11 +360,12 @@ With `Segmenter(upsample="bilinear")` (posteriors resized before the argmax) INT
 Command: `.venv/bin/python -m nsl_eval.bench_segmenter` (from the repo root; `--json FILE` saves the numbers).
 
 ## Reproduce
+The phases' commands, in order (the accelerator phase ran `services/segmenter/accel_run.sh` with
+these arguments on its machine; its `best.pt` came back and was exported here):
 ```
-python3.11 -m venv .venv-train
-.venv-train/bin/pip install -e schemas -e sim -e "services/segmenter[train]"
-.venv-train/bin/python -m nsl_segmenter.train {cfg.get('argv', '')}
-.venv-train/bin/python -m nsl_segmenter.export --checkpoint data/segmenter/ckpt/best.pt
+make install-train
+{_phase_commands(cfg.get('phases', []))}
+.venv-train/bin/python -m nsl_segmenter.export --checkpoint <the last phase's best.pt>
 .venv/bin/python -m nsl_eval.bench_segmenter --json data/segmenter/bench.json
 .venv/bin/python -m nsl_segmenter.export --card-only --latency-json data/segmenter/bench.json
 ```
@@ -326,13 +388,16 @@ def main(args: argparse.Namespace) -> dict:
         print(f"FP32 ONNX -> {fp32} ({time.perf_counter() - t:.1f} s)", file=sys.stderr)
     elif not fp32.exists():
         raise SystemExit(f"no --checkpoint given and no FP32 model at {fp32}")
-    calib = [rgb for rgb, _ in iter_val_frames(args.calib_scenarios, frames=5, run=1, every=2, size=FRAME_SIZE)]
+    frame_size = tuple(args.frame_size)
+    calib = [rgb for rgb, _ in iter_val_frames(args.calib_scenarios, frames=args.eval_frames, run=1, every=2,
+                                               size=frame_size)]
     int8 = Path(args.int8_out)
     t = time.perf_counter()
     excluded = quantize_int8(fp32, int8, calib)
     print(f"INT8 ONNX -> {int8} ({int8.stat().st_size / 1e6:.1f} MB, {time.perf_counter() - t:.1f} s, "
           f"{len(excluded)} attention nodes kept float)", file=sys.stderr)
-    frames = val_frames(DATA_DIR / "cache", args.eval_scenarios, frames=5, run=0, every=1, size=FRAME_SIZE)
+    frames = val_frames(Path(args.cache_dir), args.eval_scenarios, frames=args.eval_frames, run=0, every=1,
+                        size=frame_size)
     cms = {"fp32": evaluate_onnx(fp32, frames), "int8": evaluate_onnx(int8, frames),
            "int8_bilinear": evaluate_onnx(int8, frames, upsample="bilinear")}
     reps = {k: v.report() for k, v in cms.items()}
@@ -344,9 +409,10 @@ def main(args: argparse.Namespace) -> dict:
 
         meta = load_checkpoint_model(Path(args.meta_checkpoint))[1]
     record = {k: v.matrix.tolist() for k, v in cms.items()} | {
-        "meta": {k: meta[k] for k in ("config", "step", "images_seen", "train_s", "best_miou") if k in meta},
-        "input_size": list(input_size), "excluded": excluded, "int8_path": str(int8),
-        "eval_desc": f"scenarios 0..{args.eval_scenarios - 1}, run 0, all 5 frames each: {len(frames)} frames",
+        "meta": {k: meta[k] for k in ("config", "step", "images_seen", "train_s", "best_miou", "init") if k in meta},
+        "input_size": list(input_size), "excluded": excluded, "int8_path": str(int8), "frame_size": list(frame_size),
+        "eval_desc": f"scenarios 0..{args.eval_scenarios - 1}, run 0, all {args.eval_frames} frames each: "
+                     f"{len(frames)} frames",
         "calib_desc": f"{len(calib)} frames of `val` scenarios 0..{args.calib_scenarios - 1}, run 1 "
                       "(a different noise run from the evaluation frames)",
     }
@@ -367,6 +433,10 @@ def cli(argv: list[str] | None = None) -> None:
     p.add_argument("--int8-out", default=str(DEFAULT_MODEL_PATH))
     p.add_argument("--calib-scenarios", type=int, default=8)
     p.add_argument("--eval-scenarios", type=int, default=16)
+    p.add_argument("--eval-frames", type=int, default=5, help="frames per scenario (evaluation and calibration)")
+    p.add_argument("--frame-size", type=int, nargs=2, default=FRAME_SIZE, metavar=("H", "W"),
+                   help="size the val frames are rendered at (the camera's)")
+    p.add_argument("--cache-dir", default=str(DATA_DIR / "cache"), help="where rendered val frames are cached")
     p.add_argument("--card", default=str(DEFAULT_MODEL_PATH.parent / "MODEL_CARD.md"), help="'' to skip")
     p.add_argument("--latency-json", help="output of `python -m nsl_eval.bench_segmenter --json` for the card")
     p.add_argument("--latency-note", default="", help="a remark printed under the latency table")

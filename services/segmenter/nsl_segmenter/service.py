@@ -22,7 +22,7 @@ def to_message(frame: CameraFrame, seg, model_name: str) -> SegmenterLabels:
         vehicle=frame.vehicle, frame_id=frame.frame_id, stamp_ns=frame.stamp_ns,
         labels=seg.labels, confidence=seg.confidence, posteriors=seg.posteriors,
         intrinsics=frame.intrinsics, altitude_m=frame.altitude_m, attitude=frame.attitude,
-        inference_ms=seg.inference_ms, model=model_name,
+        inference_ms=seg.inference_ms, model=model_name, relief=getattr(seg, "relief", None),
     )
 
 

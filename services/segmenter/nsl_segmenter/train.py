@@ -50,7 +50,7 @@ from transformers import SegformerConfig, SegformerForSemanticSegmentation
 from .data import Augmenter, CropStream, class_frequencies, render_train_cache, stream_class_frequencies, val_frames
 from .losses import segmentation_loss
 from .metrics import IGNORE, ConfusionMatrix, IoUReport
-from .preprocess import DEFAULT_INPUT_SIZE, normalize, to_input_tensor
+from .preprocess import DEFAULT_INPUT_SIZE, MEAN, STD, to_input_tensor
 
 __all__ = ["TrainConfig", "build_model", "main", "cli", "evaluate_torch", "load_checkpoint_model", "class_weights"]
 
@@ -88,6 +88,7 @@ class TrainConfig:
     class_weight_power: float = 0.5  # 0 = unweighted CE; 0.5 = sqrt inverse frequency
     max_minutes: float = 0.0  # time budget: the LR schedule ends and training stops by then; 0 = no limit
     stop_at: int = 0  # stop at this step without ending the schedule (as an interruption would); 0 = off
+    deadline: float = 0.0  # wall clock (time.time()) by which training ends, setup included; 0 = none
     device: str = "cpu"
     amp: str = "auto"  # auto (bf16 on cuda if supported, else fp16; off on cpu) | bf16 | fp16 | off
     init_onnx: str = ""  # initialise a fresh run from this exported ONNX model (e.g. the shipped INT8 one)
@@ -142,7 +143,9 @@ def use_fast_decoder(model: SegformerForSemanticSegmentation) -> SegformerForSem
 
 
 class _Groups(Dataset):
-    """Item j: group start + j of the crop stream, as tensors (k, 3, h, w), (k, h, w) and maybe (k, h, w)."""
+    """Item j: group start + j of the crop stream as uint8 tensors: images (k, h, w, 3), labels (k, h, w)
+    and maybe relief (k, h, w). They become float / int64 only on the device (`_to_input`): an eighth
+    of the shared memory per prefetched batch, which a container's small /dev/shm needs."""
 
     def __init__(self, stream: CropStream, start: int, length: int):
         self.stream, self.start, self.length = stream, start, length
@@ -152,9 +155,17 @@ class _Groups(Dataset):
 
     def __getitem__(self, j: int) -> tuple[torch.Tensor, ...]:
         imgs, labs, rel = self.stream.group(self.start + j)
-        x = torch.from_numpy(np.stack([normalize(a) for a in imgs]))
-        y = torch.from_numpy(labs.astype(np.int64))
+        x = torch.from_numpy(imgs)
+        y = torch.from_numpy(labs)
         return (x, y) if rel is None else (x, y, torch.from_numpy(rel))
+
+
+def _to_input(x: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """uint8 (B, h, w, 3) RGB -> float32 (B, 3, h, w) on `device`, normalised as `preprocess.normalize`."""
+    x = x.to(device, non_blocking=True).permute(0, 3, 1, 2).float()
+    mean = torch.as_tensor(MEAN * 255.0, device=device).view(1, 3, 1, 1)
+    std = torch.as_tensor(STD * 255.0, device=device).view(1, 3, 1, 1)
+    return (x - mean) / std
 
 
 def _cat(items: list[tuple[torch.Tensor, ...]]) -> tuple[torch.Tensor, ...]:
@@ -378,8 +389,11 @@ def main(cfg: TrainConfig) -> dict:
     loader = DataLoader(ds, batch_size=groups_per_step, shuffle=False, num_workers=cfg.workers, collate_fn=_cat,
                         worker_init_fn=_worker_init, pin_memory=device.type == "cuda",
                         generator=torch.Generator().manual_seed(cfg.seed),
-                        prefetch_factor=4 if cfg.workers else None, persistent_workers=False)
+                        prefetch_factor=2 if cfg.workers else None, persistent_workers=False)
 
+    if cfg.deadline:  # the schedule ends at the deadline: what is left of it after setup, plus earlier phases
+        left_min = (train_s + cfg.deadline - time.time()) / 60.0
+        cfg.max_minutes = max(0.05, min(cfg.max_minutes or left_min, left_min))
     phase = {"phase": len(cfg.phases) + 1, "start_step": start, "end_step": start, "minutes": 0.0,
              "images": 0, "batch": cfg.batch, "crop": list(cfg.crop), "device": device.type,
              "amp": str(amp).replace("torch.", "") if amp else "fp32", "hardware": _hardware(device, cfg.threads),
@@ -434,7 +448,7 @@ def main(cfg: TrainConfig) -> dict:
 
     lr = _lr_at(step, _progress(step, elapsed(), cfg), cfg)
     for batch in loader:
-        x, y = batch[0].to(device, non_blocking=True), batch[1].to(device, non_blocking=True)
+        x, y = _to_input(batch[0], device), batch[1].to(device, non_blocking=True).long()
         lr = _lr_at(step, _progress(step, elapsed(), cfg), cfg)
         for g in opt.param_groups:
             g["lr"] = lr
