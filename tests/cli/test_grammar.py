@@ -117,3 +117,8 @@ def test_stack_show_prints_the_definition_and_refuses_a_bad_one(tmp_path):
     bad.write_text("version: 1\nlauncher: [x]\nstages:\n  - name: camera\n    run: [c]\n    outputs: [frames]\n")
     res = runner.invoke(app, ["stack", "show", "--definition", str(bad)])
     assert res.exit_code == 2 and f"{bad}:6: stages[0].outputs[0]: 'frames' is not the name of a key" in res.stderr
+
+
+def test_stack_up_names_an_unknown_stage():
+    res = runner.invoke(app, ["stack", "up", "--only", "lidar"])
+    assert res.exit_code == 2 and "--only lidar: no such stage; known: router, ground, gateway" in res.stderr

@@ -26,6 +26,11 @@ def up(
     from nsl_runtime.supervisor import Supervisor
 
     setup_logging(log_level)
+    from nsl_schemas.dataflow import pipeline
+
+    unknown = sorted(set(only or ()) - set(pipeline().start_order))
+    if unknown:
+        raise fail(f"--only {unknown[0]}: no such stage; known: {', '.join(pipeline().start_order)}")
     try:
         prof = load_profile(profile)
         if port_offset is not None:
