@@ -258,8 +258,8 @@ def provision(out: Path, vehicle: str = "uav0", router_hosts: Sequence[str] = ("
                               (f"{ident}.json5", "Zenoh config: " + ("TLS router with access control" if ident == ROUTER
                                                                      else f"TLS client of {endpoint}"))]
                 result.files[sub] = items
-            # A passphrase, not the raw key: the key is its SHA-256, as MAVProxy's `signing setup`,
-            # Mission Planner and QGroundControl derive it, so the same text works in each of them.
+            # A passphrase, not the raw key: the key is its SHA-256, as MAVProxy's `signing setup` and
+            # Mission Planner derive it, so the same text works in both.
             _write(dirs["vehicle"] / "mavlink.key", secrets.token_urlsafe(32) + "\n")
             result.files["vehicle"].append(("mavlink.key", "MAVLink 2 signing passphrase (key = its SHA-256): set the same on the autopilot"))
             return result
