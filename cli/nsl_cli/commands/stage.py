@@ -34,6 +34,8 @@ def _serve(stage_factory, vehicle: str, zopts, log_level: str) -> None:
         stage = stage_factory()
     except (ValueError, FileNotFoundError) as exc:  # bad config / missing model / bad rule file
         raise fail(str(exc)) from None
+    except Exception as exc:  # building a stage only reads its inputs: a restart would fail the same way
+        raise fail(f"cannot set up the stage: {type(exc).__name__}: {exc}") from None
     _wire(stage, vehicle)
     with stop_on_signals() as stop:
         try:
@@ -101,6 +103,7 @@ def reasoner(
     zenoh_config: ZenohConfigFile = None, cfg: ZenohOverride = None, log_level: LogLevel = "info",
 ) -> None:
     """Infer hazard / safe with proofs: pssg/graph -> reasoner/assessment."""
+    from nsl_engine.errors import ReasonerError
     from nsl_reasoner.bridge import Reasoner
     from nsl_reasoner.service import reasoner_stage
 
@@ -108,7 +111,10 @@ def reasoner(
         kwargs = {"provenance": provenance, "k": k}
         if rules:
             kwargs["rules"] = rules
-        return reasoner_stage(vehicle, Reasoner(**kwargs))
+        try:
+            return reasoner_stage(vehicle, Reasoner(**kwargs))
+        except ReasonerError as exc:
+            raise ValueError(f"--rules {rules or 'landing.scl'}: {exc}") from None
 
     _serve(build, vehicle, zenoh_options(mode, connect, listen, zenoh_config, cfg), log_level)
 
@@ -139,7 +145,8 @@ def gateway(
     mavlink: Annotated[str, typer.Option("--mavlink", help="pymavlink connection: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT or /dev/ttyACM0,57600")],
     autopilot: Annotated[str, typer.Option(help="LANDING_TARGET frame convention: auto (from the autopilot's HEARTBEAT), px4 or ardupilot")] = "auto",
     rate: Annotated[float, typer.Option(help="LANDING_TARGET rate (Hz) while a valid proposal exists")] = 10.0,
-    ttl: Annotated[float, typer.Option(help="never forward a proposal older than this (s)")] = 1.0,
+    ttl: Annotated[float, typer.Option(help="never forward a proposal longer than this after it was produced (s)")] = 1.0,
+    max_clock_skew: Annotated[float, typer.Option(help="refuse a proposal stamped more than this ahead of the gateway's clock (s)")] = 0.5,
     require: Annotated[str | None, typer.Option(help="comma-separated stages whose liveliness is required ('' for none; default: the pipeline definition's)")] = None,
     sysid: Annotated[int, typer.Option(help="MAVLink system id (normally the autopilot's)")] = 1,
     compid: Annotated[int, typer.Option(help="MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)")] = 191,
@@ -177,7 +184,7 @@ def gateway(
     stages = tuple(s.strip() for s in require.split(",") if s.strip())
     try:
         gcfg = GatewayConfig(vehicle=vehicle, ttl_s=ttl, target_rate_hz=rate, required_stages=stages,
-                             autopilot=autopilot)  # type: ignore[arg-type]
+                             autopilot=autopilot, max_clock_skew_s=max_clock_skew)  # type: ignore[arg-type]
         conf = GatewayServiceConfig(mavlink=mavlink, gateway=gcfg, source_system=sysid, source_component=compid,
                                     signing_key=key, allow_unsigned=allow_unsigned, telemetry_rate_hz=telemetry_rate,
                                     request_streams=request_streams, duration_s=duration)
