@@ -22,6 +22,7 @@ from .api import (
     run_source,
 )
 from .errors import (
+    BudgetExceededError,
     EvaluationError,
     IterationLimitError,
     ReasonerError,
@@ -31,6 +32,7 @@ from .errors import (
     UnknownRelationError,
 )
 from .provenance import PROVENANCES
+from .runtime import Budget
 
 __all__ = [
     "compile_program",
@@ -50,6 +52,8 @@ __all__ = [
     "UnknownRelationError",
     "StratificationError",
     "IterationLimitError",
+    "BudgetExceededError",
+    "Budget",
     "EvaluationError",
     "ScallopContext",
 ]

@@ -23,7 +23,7 @@ from .compiler import CompiledProgram, FactSpec, compile_items
 from .errors import ReasonerError
 from .parser import parse
 from .provenance import flatten_rules, make_provenance
-from .runtime import DEFAULT_ITER_LIMIT, Database, evaluate
+from .runtime import DEFAULT_ITER_LIMIT, Budget, Database, evaluate
 
 __all__ = [
     "compile_program",
@@ -81,14 +81,16 @@ def _family(v) -> str:
 
 def run(program: CompiledProgram, provenance: str = "topkproofs", k: int = 3, *,
         iter_limit: int = DEFAULT_ITER_LIMIT, outputs: Sequence[str] | None = None,
-        facts: Iterable[InputFact] | dict = (), check: bool = True, track_rules: set[int] | None = None) -> Result:
+        facts: Iterable[InputFact] | dict = (), check: bool = True, track_rules: set[int] | None = None,
+        budget: Budget | None = None) -> Result:
     """Evaluate a compiled program. Only what `outputs` (default: the program's queries) needs is computed.
 
     facts: input facts added to this run only (the program is not recompiled); their relations must
     be declared in the program and their values must match the declared types. check=False skips
     that validation for callers that build well-typed facts themselves (the PSSG bridge), which may
     then also pass {relation: [(relation, values, prob, group)]}. track_rules: ids of the rules whose
-    names proofs record (None = every rule).
+    names proofs record (None = every rule). budget: tuple / time bounds of this run
+    (`runtime.Budget`; BudgetExceededError when spent).
     """
     prov = make_provenance(provenance, k)
     wanted = list(outputs) if outputs is not None else list(program.outputs)
@@ -99,7 +101,8 @@ def run(program: CompiledProgram, provenance: str = "topkproofs", k: int = 3, *,
         extra = check_facts(program, itertools.chain.from_iterable(facts.values()) if isinstance(facts, dict) else facts)
     else:
         extra = facts if isinstance(facts, dict) else list(facts)
-    db = evaluate(program, prov, iter_limit=iter_limit, needed=set(wanted), facts=extra, track_rules=track_rules)
+    db = evaluate(program, prov, iter_limit=iter_limit, needed=set(wanted), facts=extra, track_rules=track_rules,
+                  budget=budget)
     return Result(db, wanted)
 
 

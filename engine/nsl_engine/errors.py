@@ -9,6 +9,7 @@ __all__ = [
     "UnknownRelationError",
     "StratificationError",
     "IterationLimitError",
+    "BudgetExceededError",
     "EvaluationError",
 ]
 
@@ -55,6 +56,12 @@ class StratificationError(ReasonerError):
 
 class IterationLimitError(ReasonerError):
     kind = "iteration limit"
+
+
+class BudgetExceededError(ReasonerError):
+    """A run derived more tuples, or took longer, than its `runtime.Budget` allows."""
+
+    kind = "budget exceeded"
 
 
 class EvaluationError(ReasonerError):

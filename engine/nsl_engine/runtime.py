@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import gc
 import math
+import time
 from dataclasses import dataclass, field
 
 from . import ast as A
@@ -35,12 +36,38 @@ from .compiler import (
     Stratum,
     _expr_vars,
 )
-from .errors import EvaluationError, IterationLimitError
+from .errors import BudgetExceededError, EvaluationError, IterationLimitError
 from .provenance import Certain, Provenance, _topk
 
-__all__ = ["Database", "evaluate", "DEFAULT_ITER_LIMIT"]
+__all__ = ["Budget", "Database", "evaluate", "DEFAULT_ITER_LIMIT"]
 
 DEFAULT_ITER_LIMIT = 5000
+
+
+@dataclass
+class Budget:
+    """What one run may spend: `max_tuples` derived and stored tuples in all, `time_s` seconds.
+
+    Checked after each rule application and each fixpoint iteration, so one rule's join runs to its
+    end before a run stops; None = no bound. `check` raises BudgetExceededError naming the bound.
+    """
+
+    max_tuples: int | None = None
+    time_s: float | None = None
+    _deadline: float | None = None
+
+    def start(self) -> None:
+        self._deadline = None if self.time_s is None else time.monotonic() + self.time_s
+
+    def check(self, tuples: int, where: str) -> None:
+        if self.max_tuples is not None and tuples > self.max_tuples:
+            raise BudgetExceededError(f"more than {self.max_tuples} tuples ({tuples}) while evaluating {where}")
+        if self._deadline is not None and time.monotonic() > self._deadline:
+            raise BudgetExceededError(f"over the time budget of {self.time_s:g} s while evaluating {where}")
+
+
+def _stored(rels: dict, *more) -> int:
+    return sum(len(r.data) for r in rels.values()) + sum(len(m) for m in more)
 
 
 class _Drop(Exception):
@@ -653,28 +680,32 @@ class Database:
 
 def evaluate(program: CompiledProgram, prov: Provenance, *, iter_limit: int = DEFAULT_ITER_LIMIT,
              needed: set[str] | None = None, facts: list | dict | None = None,
-             track_rules: set[int] | None = None) -> Database:
+             track_rules: set[int] | None = None, budget: Budget | None = None) -> Database:
     """Run the strata in order. `needed` limits evaluation to what those relations depend on.
 
     facts: extra input facts (`FactSpec`-like: rel, values, prob, group) whose values already have
     their runtime types; `group` is any hashable naming a mutually exclusive set, None = independent.
     A dict {relation: [facts]} is taken as already grouped. track_rules: the rule ids whose names
     proofs record (None = all); leaving out rules nobody reads saves work under topkproofs.
+    budget: bounds on tuples and time (BudgetExceededError when spent).
     """
     ex = executable(program)
+    if budget is not None:
+        budget.start()
     # Evaluation allocates millions of small acyclic tuples; the cyclic GC would rescan them again and
     # again (half the time at 1000 regions), so it is paused for the run.
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        return _evaluate(ex, program, prov, iter_limit, needed, facts, track_rules)
+        return _evaluate(ex, program, prov, iter_limit, needed, facts, track_rules, budget)
     finally:
         if gc_was_enabled:
             gc.enable()
 
 
 def _evaluate(ex: _Executable, program: CompiledProgram, prov: Provenance, iter_limit: int,
-              needed: set[str] | None, facts: list | dict | None, track_rules: set[int] | None) -> Database:
+              needed: set[str] | None, facts: list | dict | None, track_rules: set[int] | None,
+              budget: Budget | None = None) -> Database:
     extra: dict[str, list] = {}
     if isinstance(facts, dict):
         extra = facts
@@ -699,10 +730,10 @@ def _evaluate(ex: _Executable, program: CompiledProgram, prov: Provenance, iter_
         plans = ex.plans[si]
         if not stratum.recursive:
             _run_flat(stratum, plans, ex, extra, prov, family, rels, group_ids, track, fact_rel, fact_values, add,
-                      track_rules)
+                      track_rules, budget)
         else:
             _run_recursive(stratum, plans, ex, extra, prov, family, rels, group_ids, track, fact_rel, fact_values,
-                           iter_limit, track_rules)
+                           iter_limit, track_rules, budget)
     return Database(program, prov, {n: r.data for n, r in rels.items()}, fact_rel, fact_values)
 
 
@@ -750,7 +781,7 @@ def _input_data(name: str, ex: _Executable, extra: dict, prov: Provenance, group
 
 def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict, prov: Provenance, family: str,
               rels: dict, group_ids: dict, track: bool, fact_rel: list, fact_values: list, add,
-              track_rules: set[int] | None) -> None:
+              track_rules: set[int] | None, budget: Budget | None = None) -> None:
     """A non-recursive stratum: one pass, then facts `add` derivations (Scallop's result, exactly)."""
     if not plans and not stratum.aggs and len(stratum.relations) == 1:
         # input facts only (most strata of a rule set over a scene graph)
@@ -767,8 +798,10 @@ def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict
             # the same loop as the generated function, in the C accelerator
             c_rule(prov.k, prov.fact_probs, prov.fact_group, plan.c_spec, S, N, buckets[plan.rule.head], one,
                    _rid(plan, track_rules))
-            continue
-        plan.function(family)(S, N, buckets[plan.rule.head], mult, minus, one, with_rule, _rid(plan, track_rules))
+        else:
+            plan.function(family)(S, N, buckets[plan.rule.head], mult, minus, one, with_rule, _rid(plan, track_rules))
+        if budget is not None:
+            budget.check(_stored(rels, *buckets.values()), f"a rule for `{plan.rule.head}`")
     if stratum.aggs:
         discard = prov.discard
         for agg in stratum.aggs:
@@ -812,7 +845,7 @@ def _run_flat(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict
 
 def _run_recursive(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra: dict, prov: Provenance,
                    family: str, rels: dict, group_ids: dict, track: bool, fact_rel: list, fact_values: list,
-                   iter_limit: int, track_rules: set[int] | None) -> None:
+                   iter_limit: int, track_rules: set[int] | None, budget: Budget | None = None) -> None:
     live = {name: _Live() for name in stratum.relations}
     for name in stratum.relations:
         for src in (ex.facts_by_rel.get(name), extra.get(name)):
@@ -855,6 +888,9 @@ def _run_recursive(stratum: Stratum, plans: list[_Plan], ex: _Executable, extra:
                         S.append(rel.view_index(view, step.positions) if step.kind == "join" else rel.view_items(view))
                 N = [rels[n].data for n in plan.negs]
                 fn(S, N, target, mult, minus, one, with_rule, _rid(plan, track_rules))
+                if budget is not None:
+                    budget.check(_stored(rels) + sum(len(r.stable) + len(r.to_add) for r in live.values()),
+                                 f"a rule for `{plan.rule.head}` (iteration {iteration})")
         if iteration == 0:
             discard = prov.discard
             for agg in stratum.aggs:

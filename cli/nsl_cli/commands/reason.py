@@ -27,6 +27,8 @@ def reason(
     backend: Annotated[str, typer.Option("--backend", help="ours (this engine) or scallopy (the reference, if installed)")] = "ours",
     explain: Annotated[bool, typer.Option("--explain", help="after the relations, print each tuple with its proofs")] = False,
     iter_limit: Annotated[int, typer.Option("--iter-limit", help="iterations a recursive stratum may take")] = 5000,
+    max_tuples: Annotated[int, typer.Option("--max-tuples", help="tuples the run may hold in all")] = 10_000_000,
+    time_limit: Annotated[float, typer.Option("--time-limit", help="seconds the run may take")] = 300.0,
 ) -> None:
     """Run a Scallop program and print its relations (like Scallop's scli)."""
     if provenance not in PROVENANCES:
@@ -35,6 +37,8 @@ def reason(
         raise fail(f"--k must be at least 1; got {k}")
     if iter_limit < 1:
         raise fail(f"--iter-limit must be at least 1; got {iter_limit}")
+    if max_tuples < 1 or not time_limit > 0:
+        raise fail(f"--max-tuples and --time-limit must be positive; got {max_tuples}, {time_limit}")
     if backend not in ("ours", "scallopy"):
         raise fail(f"--backend must be ours or scallopy; got {backend!r}")
     check_json_out(json_out)
@@ -60,9 +64,10 @@ def reason(
             if str(json_out) != "-":
                 typer.echo(result.text(), nl=False)
             return
-        from nsl_engine import compile_program, run
+        from nsl_engine import Budget, compile_program, run
 
-        result = run(compile_program(source), provenance, k, iter_limit=iter_limit)
+        result = run(compile_program(source), provenance, k, iter_limit=iter_limit,
+                     budget=Budget(max_tuples=max_tuples, time_s=time_limit))
         write_json(result.to_json(), json_out, indent=None)
         echo = say(json_out)
         if str(json_out) != "-":

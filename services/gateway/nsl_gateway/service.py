@@ -110,20 +110,26 @@ def gateway_stage(cfg: GatewayServiceConfig, link: MavlinkLink, summary: Gateway
         raw = inbox.get(timeout=0)
         if raw is None:
             return
+        # Counted by kind and logged rate-limited (ctx.drop): a flood of bad proposals costs a line per
+        # kind every 10 s, and nothing one proposal triggers may end the gateway's loop.
         try:
             msg = decode(raw)
         except SchemaError as exc:
-            ctx.counters.on_error(f"{ctx.keys.proposal}: {exc}")
-            log.error("gateway: dropped a message on %s: %s", ctx.keys.proposal, exc)
+            ctx.drop("decode", f"{ctx.keys.proposal}: {exc}")
             return
         if not isinstance(msg, Proposal):
-            ctx.counters.on_error(f"{ctx.keys.proposal}: schema {msg.SCHEMA} is not {Proposal.SCHEMA}")
+            ctx.drop("schema", f"{ctx.keys.proposal}: schema {msg.SCHEMA} is not {Proposal.SCHEMA}")
             return
         t0 = time.perf_counter()
-        if core.on_proposal(msg, now_ns):
+        try:
+            taken = core.on_proposal(msg, now_ns)
+        except Exception as exc:  # the core's checks should refuse first; this is the last net
+            ctx.drop(f"process:{type(exc).__name__}", f"{ctx.keys.proposal}: frame {msg.frame_id}: {exc}", exc)
+            return
+        if taken:
             ctx.counters.on_processed((time.perf_counter() - t0) * 1e3)
         else:
-            ctx.counters.on_error(f"{ctx.keys.proposal}: refused, {core.counters.last_rejected}")
+            ctx.counters.on_error(f"{ctx.keys.proposal}: refused, {core.counters.last_rejected}", "refused")
 
     def account_link_errors(ctx: StageContext) -> None:
         c = link.counters
