@@ -6,7 +6,9 @@
     result.proposal, result.timings_ms
 
 `perception="gt"` skips the network: ground-truth labels (`labels=`) become posteriors through
-`nsl_pssg.posteriors.from_labels`, so the symbolic half can be evaluated on perfect perception.
+`nsl_pssg.posteriors.from_labels`, so the symbolic half can be evaluated on perfect perception; a
+ground-truth relief map (`relief=`, e.g. `nsl_sim.relief`) is the relief cue there. With the model,
+the cue is the segmenter's relief output when its model has one, else there is none.
 The Zenoh services and the SIL evaluator call the same stage cores this composes.
 """
 
@@ -117,12 +119,15 @@ class Pipeline:
         attitude: Attitude | None = None,
         stamp_ns: int | None = None,
         frame_id: int | None = None,
+        relief: np.ndarray | None = None,
     ) -> FrameResult:
         """Run one frame (the newest of the sequence) through every stage.
 
         rgb: (H, W, 3) uint8 RGB (needed for perception="model"). labels: (H, W) uint8 class ids
         (needed for perception="gt"). intrinsics: pinhole px for the frame. altitude_m: above
         ground; gsd_m (m/px at the image centre) defaults to altitude_m / fx. One of them is needed.
+        relief: (h, w) P(not flat) in [0, 1] for perception="gt" (ignored with the model, whose own
+        relief output, if any, is used).
         """
         if not isinstance(intrinsics, Intrinsics):
             raise PipelineError(f"intrinsics must be an nsl_schemas Intrinsics, got {type(intrinsics).__name__}")
@@ -144,6 +149,7 @@ class Pipeline:
                 raise PipelineError("perception='model' needs the RGB frame")
             seg = self.segmenter.segment(rgb)
             labels_used, confidence, posteriors = seg.labels, seg.confidence, seg.posteriors
+            relief = getattr(seg, "relief", None)
         else:
             if labels is None:
                 raise PipelineError("perception='gt' needs the ground-truth labels")
@@ -155,7 +161,7 @@ class Pipeline:
         timings["segmenter"] = (t1 - t0) * 1e3
 
         graph = self.pssg.build(labels_used, posteriors, gsd_m, intr, altitude_m=altitude_m, attitude=attitude,
-                                frame_id=fid, stamp_ns=stamp, vehicle=self.vehicle)
+                                frame_id=fid, stamp_ns=stamp, vehicle=self.vehicle, relief=relief)
         t2 = clock()
         timings["pssg"] = (t2 - t1) * 1e3
 
