@@ -12,6 +12,8 @@ PACKAGES := $(sort $(dir $(wildcard schemas/pyproject.toml engine/pyproject.toml
 # What `make install` puts into the venv: every package, editable, with the extras the tests use.
 INSTALL_ARGS := $(foreach p,$(patsubst %/,%,$(PACKAGES)),-e '$(p)')
 STAMP := $(VENV)/.installed
+# The engine's C accelerator is rebuilt whenever its source changes (nsl_engine refuses a stale one).
+TOPK_BUILT := $(VENV)/.topk-built
 
 .PHONY: install install-mavproxy install-train test demo bench fuzz lint model clean help
 
@@ -23,13 +25,17 @@ help:
 	@echo "make lint   - ruff"
 	@echo "make model  - train, export and quantize the segmenter (CPU, hours; needs torch)"
 
-install: $(STAMP)
+install: $(STAMP) $(TOPK_BUILT)
 
 $(STAMP): constraints.txt $(addsuffix pyproject.toml,$(PACKAGES))
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; install Python 3.11 or pass PYTHON=/path/to/python3.11" >&2; exit 1; }
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PIP) install -q -c constraints.txt $(INSTALL_ARGS) pytest pytest-timeout hypothesis ruff onnx scipy
+	touch $@
+
+$(TOPK_BUILT): $(STAMP) engine/nsl_engine/_topk.c
+	cd engine && ../$(PY) setup.py -q build_ext --inplace
 	touch $@
 
 $(MAVPROXY_VENV)/.installed: constraints-mavproxy.txt

@@ -9,15 +9,21 @@
  * fallback when this module is not built):
  * merge / mult / add / add_many_rules / with_rule / negate (cnf2dnf_k with Rust's BinaryHeap
  * order) / minus / recover (weighted model count, the same floating-point operations in the same
- * order as provenance.wmc, so bit-identical). Beyond the algebra it runs the measured hot loops:
- * run_rule (the join loop runtime._codegen generates for a rule of a non-recursive stratum) and
- * proofs (bridge._ProofBuilder: top-k clauses -> Proof / Fact messages).
+ * order as provenance.wmc, so bit-identical). Beyond the algebra it runs the two hot loops that
+ * buy a real share of a frame (docs/RESULTS.md, "What the C accelerator buys"): ingest + run_rule
+ * (input facts to tags, and the join loop runtime._codegen generates for a rule of a non-recursive
+ * stratum) and proofs (top-k clauses -> the caller's proof / fact message objects, the loop of
+ * nsl_reasoner.bridge._ProofBuilder.proofs).
  *
- * Build: setuptools compiles it as an optional extension (setup.py); without a C compiler the
- * package still installs and uses the pure-Python code.
+ * Build: setuptools compiles it as an optional extension (setup.py, which records this file's
+ * SHA-256 in the module as SOURCE_SHA256); without a C compiler the package still installs and
+ * uses the pure-Python code.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#ifndef NSL_TOPK_SOURCE_SHA256
+#define NSL_TOPK_SOURCE_SHA256 ""  /* setup.py passes the SHA-256 of this file */
+#endif
 #include <math.h>
 #include <stddef.h>
 #include <stdlib.h>
@@ -1959,7 +1965,7 @@ static PyObject *new_message(PyObject *cls, PyObject *names, PyObject *const *va
 
 /*
  * proofs(tag, fpos, fneg, fact_rel, fact_values, probs, rule_cache, make_rules, proof_cls,
- *        proof_names, fact_cls, fact_names, fast) -> [Proof]: bridge._ProofBuilder.proofs.
+ *        proof_names, fact_cls, fact_names, fast) -> [Proof]: nsl_reasoner.bridge._ProofBuilder.proofs.
  * For each clause (in order) a Proof(prob=, rules=, facts=) with facts = the clause's facts by
  * ascending fact id, each Fact(pred=fact_rel[f], args=list(fact_values[f]), p=probs[f],
  * negated=f in neg) built once and kept in fpos / fneg (lists indexed by fact id, None = not built
@@ -2061,79 +2067,6 @@ fail:
     if (codes != stack_buf) PyMem_Free(codes);
     Py_DECREF(out);
     return NULL;
-}
-
-/* t's probability as recover gives it: the C weighted model count, else (too many facts) fallback(t) */
-static PyObject *recover_or(PyObject *probs, PyObject *fallback, PyObject *t) {
-    PyObject *argv[2] = {probs, t};
-    PyObject *r = py_recover(NULL, argv, 2);
-    if (r == Py_None) { Py_DECREF(r); r = PyObject_CallOneArg(fallback, t); }
-    return r;
-}
-
-/*
- * verdicts(regions, hazard, safe, landable, recover, proof_args, verdict_cls, verdict_names, fast)
- * -> [RegionVerdict]: bridge.verdicts_from_result's loop for unary hazard / safe / landable
- * relations ({(id,): tag}). For each region, in order: id = int(region.id); the three
- * probabilities (0.0 without a tuple; recover = the provenance's, for tags the C count cannot
- * take); the hazard and safe proofs (proofs(tag, *proof_args), [] without a tuple); then
- * verdict_cls with the fields verdict_names (fast: a plain dataclass, see new_message).
- */
-static PyObject *py_verdicts(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 9 || !PyDict_Check(args[1]) || !PyDict_Check(args[2]) || !PyDict_Check(args[3])
-        || !PyTuple_CheckExact(args[5]) || PyTuple_GET_SIZE(args[5]) != 12 || !PyTuple_CheckExact(args[7])
-        || PyTuple_GET_SIZE(args[7]) != 6) {
-        PyErr_SetString(PyExc_TypeError, "verdicts(regions, hazard, safe, landable, recover, proof_args, verdict_cls, verdict_names, fast)");
-        return NULL;
-    }
-    PyObject *rels[3] = {args[1], args[2], args[3]};
-    PyObject *recover = args[4], *pargs = args[5], *vcls = args[6], *vnames = args[7];
-    PyObject *probs = PyTuple_GET_ITEM(pargs, 4);
-    int fast = PyObject_IsTrue(args[8]);
-    if (fast < 0) return NULL;
-    static PyObject *s_id = NULL;
-    if (!s_id && !(s_id = PyUnicode_InternFromString("id"))) return NULL;
-    PyObject *seq = PySequence_Fast(args[0], "regions must be a sequence");
-    if (!seq) return NULL;
-    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
-    PyObject *out = PyList_New(n);
-    if (!out) { Py_DECREF(seq); return NULL; }
-    PyObject *pv[13];
-    for (Py_ssize_t j = 0; j < 12; j++) pv[j + 1] = PyTuple_GET_ITEM(pargs, j);
-    for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *fields[6] = {NULL, NULL, NULL, NULL, NULL, NULL}, *key = NULL, *tags[3];
-        PyObject *raw = PyObject_GetAttr(PySequence_Fast_GET_ITEM(seq, i), s_id);
-        int ok = 0;
-        fields[0] = raw ? PyNumber_Long(raw) : NULL;
-        Py_XDECREF(raw);
-        key = fields[0] ? PyTuple_Pack(1, fields[0]) : NULL;
-        if (!key) goto next;
-        for (int r = 0; r < 3; r++) {
-            tags[r] = PyDict_GetItemWithError(rels[r], key);  /* borrowed */
-            if (!tags[r] && PyErr_Occurred()) goto next;
-        }
-        for (int r = 0; r < 3; r++) {
-            fields[1 + r] = tags[r] ? recover_or(probs, recover, tags[r]) : PyFloat_FromDouble(0.0);
-            if (!fields[1 + r]) goto next;
-        }
-        for (int r = 0; r < 2; r++) {  /* hazard, safe */
-            if (tags[r]) { pv[0] = tags[r]; fields[4 + r] = py_proofs(NULL, pv, 13); }
-            else fields[4 + r] = PyList_New(0);
-            if (!fields[4 + r]) goto next;
-        }
-        {
-            PyObject *v = new_message(vcls, vnames, fields, fast);
-            if (!v) goto next;
-            PyList_SET_ITEM(out, i, v);
-        }
-        ok = 1;
-    next:
-        Py_XDECREF(key);
-        for (int j = 0; j < 6; j++) Py_XDECREF(fields[j]);
-        if (!ok) { Py_DECREF(out); Py_DECREF(seq); return NULL; }
-    }
-    Py_DECREF(seq);
-    return out;
 }
 
 /* ------------------------------------------------------------------ rule executor */
@@ -2402,243 +2335,6 @@ static PyObject *py_run_rule(PyObject *self, PyObject *const *args, Py_ssize_t n
     Py_RETURN_NONE;
 }
 
-/* ------------------------------------------------------------------ PSSG -> facts */
-
-/* x as float(x) would give it: a new reference to an exact float, NULL on error */
-static inline PyObject *as_float(PyObject *x) {
-    if (PyFloat_CheckExact(x)) { Py_INCREF(x); return x; }
-    return PyNumber_Float(x);
-}
-
-/* append (name, values, p, group) to lst; steals nothing */
-static inline int append_fact(PyObject *lst, PyObject *name, PyObject *values, PyObject *p, PyObject *group) {
-    PyObject *f = PyTuple_Pack(4, name, values, p, group);
-    if (!f) return -1;
-    int r = PyList_Append(lst, f);
-    Py_DECREF(f);
-    return r;
-}
-
-/* Appends the certain fact name(rid, int(num)); steals the reference to `num` (NULL: an error is set). */
-static int append_int_fact(PyObject *lst, PyObject *name, PyObject *rid, PyObject *num) {
-    PyObject *n = num ? PyNumber_Long(num) : NULL;
-    Py_XDECREF(num);
-    PyObject *v = n ? PyTuple_Pack(2, rid, n) : NULL;
-    Py_XDECREF(n);
-    if (!v) return -1;
-    int r = append_fact(lst, name, v, Py_None, Py_None);
-    Py_DECREF(v);
-    return r;
-}
-
-/*
- * grouped_facts(regions, det, floor, threshold, region_l, area_l, pct_l, class_l,
- *               attr_l, negated, unknown, landable_ids, sum, round, floor_fn) -> None:
- * the region loop of bridge.grouped_facts (which sets up the buckets and passes them here),
- * appending the same fact tuples in the same order (relations come from the graph's columns in
- * bridge._relation_facts). region_l / area_l / pct_l: list or None; class_l:
- * [(cid, name, list, negated)]; attr_l: [(name, list, negated)];
- * sum / round / floor_fn: the builtins sum and round and math.floor, so that landable_pct and
- * area_m2 are computed by exactly the Python operations.
- */
-static PyObject *py_grouped_facts(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 15) { PyErr_SetString(PyExc_TypeError, "grouped_facts: 15 arguments"); return NULL; }
-    PyObject *regions = args[0];
-    int det = PyObject_IsTrue(args[1]);
-    double floor_p = PyFloat_AsDouble(args[2]);
-    double thr = PyFloat_AsDouble(args[3]);
-    if (det < 0 || PyErr_Occurred()) return NULL;
-    PyObject *region_l = args[4] == Py_None ? NULL : args[4];
-    PyObject *area_l = args[5] == Py_None ? NULL : args[5];
-    PyObject *pct_l = args[6] == Py_None ? NULL : args[6];
-    PyObject *class_l = args[7], *attr_l = args[8], *negated = args[9];
-    PyObject *unknown = args[10], *landable_ids = args[11], *sum_fn = args[12], *round_fn = args[13];
-    PyObject *floor_fn = args[14];
-    if (!PyList_CheckExact(class_l) || !PyList_CheckExact(attr_l) || !PyTuple_CheckExact(landable_ids)) {
-        PyErr_SetString(PyExc_TypeError, "grouped_facts: bad bucket arguments");
-        return NULL;
-    }
-    static PyObject *s_id, *s_post, *s_area, *s_attrs, *s_region, *s_area_m2, *s_pct, *s_class, *s_get, *hundred;
-    if (!s_id) {
-        s_id = PyUnicode_InternFromString("id"); s_post = PyUnicode_InternFromString("posterior");
-        s_area = PyUnicode_InternFromString("area_m2"); s_attrs = PyUnicode_InternFromString("attributes");
-        s_region = PyUnicode_InternFromString("region"); s_area_m2 = PyUnicode_InternFromString("area_m2");
-        s_pct = PyUnicode_InternFromString("landable_pct"); s_class = PyUnicode_InternFromString("class");
-        s_get = PyUnicode_InternFromString("get"); hundred = PyFloat_FromDouble(100.0);
-        if (!s_id || !s_post || !s_area || !s_attrs || !s_region
-            || !s_area_m2 || !s_pct || !s_class || !s_get || !hundred) return NULL;
-    }
-    Py_ssize_t ncls = PyList_GET_SIZE(class_l), nattr = PyList_GET_SIZE(attr_l);
-    Py_ssize_t nland = PyTuple_GET_SIZE(landable_ids);
-    PyObject *rseq = PySequence_Fast(regions, "regions must be a sequence");
-    if (!rseq) return NULL;
-    PyObject *result = NULL;
-    Py_ssize_t nreg = PySequence_Fast_GET_SIZE(rseq);
-    for (Py_ssize_t i = 0; i < nreg; i++) {
-        PyObject *reg = PySequence_Fast_GET_ITEM(rseq, i);
-        PyObject *rid = NULL, *key = NULL, *post = NULL, *pseq = NULL, *attrs = NULL, *group = NULL, *tmp = NULL;
-        int ok = 0;
-        tmp = PyObject_GetAttr(reg, s_id);
-        if (!tmp) goto reg_done;
-        rid = PyNumber_Long(tmp);
-        Py_CLEAR(tmp);
-        if (!rid) goto reg_done;
-        key = PyTuple_Pack(1, rid);
-        post = key ? PyObject_GetAttr(reg, s_post) : NULL;
-        pseq = post ? PySequence_Fast(post, "posterior must be a sequence") : NULL;
-        if (!pseq) goto reg_done;
-        if (region_l && append_fact(region_l, s_region, key, Py_None, Py_None) < 0) goto reg_done;
-        if (area_l) {
-            PyObject *a = PyObject_GetAttr(reg, s_area);
-            PyObject *fl = a ? PyObject_CallOneArg(floor_fn, a) : NULL;
-            Py_XDECREF(a);
-            if (append_int_fact(area_l, s_area_m2, rid, fl) < 0) goto reg_done;
-        }
-        if (pct_l) {
-            PyObject *items = PyTuple_New(nland);
-            if (!items) goto reg_done;
-            for (Py_ssize_t j = 0; j < nland; j++) {
-                PyObject *c = PySequence_GetItem(pseq, PyLong_AsSsize_t(PyTuple_GET_ITEM(landable_ids, j)));
-                if (!c) { Py_DECREF(items); goto reg_done; }
-                PyTuple_SET_ITEM(items, j, c);
-            }
-            PyObject *s = PyObject_CallOneArg(sum_fn, items);
-            Py_DECREF(items);
-            PyObject *m = s ? PyNumber_Multiply(hundred, s) : NULL;
-            Py_XDECREF(s);
-            PyObject *rd = m ? PyObject_CallOneArg(round_fn, m) : NULL;
-            Py_XDECREF(m);
-            if (append_int_fact(pct_l, s_pct, rid, rd) < 0) goto reg_done;
-        }
-        if (!det) {
-            group = PyTuple_Pack(2, s_class, rid);
-            if (!group) goto reg_done;
-        }
-        for (Py_ssize_t j = 0; j < ncls; j++) {
-            PyObject *spec = PyList_GET_ITEM(class_l, j);
-            Py_ssize_t cid = PyLong_AsSsize_t(PyTuple_GET_ITEM(spec, 0));
-            PyObject *name = PyTuple_GET_ITEM(spec, 1), *lst = PyTuple_GET_ITEM(spec, 2);
-            int neg = PyTuple_GET_ITEM(spec, 3) == Py_True;
-            PyObject *raw = PySequence_GetItem(pseq, cid);
-            if (!raw) goto reg_done;
-            if (det) {
-                int ge = PyObject_RichCompareBool(raw, args[3], Py_GE);  /* threshold */
-                Py_DECREF(raw);
-                if (ge < 0) goto reg_done;
-                if (ge && append_fact(lst, name, key, Py_None, Py_None) < 0) goto reg_done;
-            } else {
-                PyObject *p = as_float(raw);
-                Py_DECREF(raw);
-                if (!p) goto reg_done;
-                if ((PyFloat_AS_DOUBLE(p) >= floor_p || neg) && append_fact(lst, name, key, p, group) < 0) {
-                    Py_DECREF(p); goto reg_done;
-                }
-                Py_DECREF(p);
-            }
-        }
-        attrs = PyObject_GetAttr(reg, s_attrs);
-        if (!attrs) goto reg_done;
-        for (Py_ssize_t j = 0; j < nattr; j++) {
-            PyObject *spec = PyList_GET_ITEM(attr_l, j);
-            PyObject *name = PyTuple_GET_ITEM(spec, 0), *lst = PyTuple_GET_ITEM(spec, 1);
-            int neg = PyTuple_GET_ITEM(spec, 2) == Py_True;
-            PyObject *raw;
-            if (PyDict_CheckExact(attrs)) {
-                raw = PyDict_GetItemWithError(attrs, name);
-                if (!raw) { if (PyErr_Occurred()) goto reg_done; raw = unknown; }
-                Py_INCREF(raw);
-            } else {
-                raw = PyObject_CallMethodObjArgs(attrs, s_get, name, unknown, NULL);
-                if (!raw) goto reg_done;
-            }
-            PyObject *p = as_float(raw);
-            Py_DECREF(raw);
-            if (!p) goto reg_done;
-            double pv = PyFloat_AS_DOUBLE(p);
-            int r = 0;
-            if (det) { if (pv >= thr) r = append_fact(lst, name, key, Py_None, Py_None); }
-            else if (pv >= floor_p || neg) r = append_fact(lst, name, key, p, Py_None);
-            Py_DECREF(p);
-            if (r < 0) goto reg_done;
-        }
-        ok = 1;
-    reg_done:
-        Py_XDECREF(rid); Py_XDECREF(key); Py_XDECREF(post); Py_XDECREF(pseq); Py_XDECREF(attrs);
-        Py_XDECREF(group);
-        if (!ok) goto fail;
-    }
-    result = Py_None; Py_INCREF(result);
-fail:
-    Py_DECREF(rseq);
-    return result;
-}
-
-/*
- * index(data, positions) -> {key: [(tuple, tag), ...]}: runtime._Final.index, the hash index of a
- * relation {tuple: tag} on the argument positions (key = t[p] for one position, else the tuple of
- * them), the items of each key in the dict's order.
- */
-static PyObject *py_index(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 2 || !PyDict_Check(args[0]) || !PyTuple_CheckExact(args[1]) || PyTuple_GET_SIZE(args[1]) == 0) {
-        PyErr_SetString(PyExc_TypeError, "index(data: dict, positions: non-empty tuple)");
-        return NULL;
-    }
-    PyObject *data = args[0], *positions = args[1];
-    Py_ssize_t np = PyTuple_GET_SIZE(positions), pbuf[16];
-    if (np > 16) { PyErr_SetString(PyExc_ValueError, "index: too many positions"); return NULL; }
-    for (Py_ssize_t i = 0; i < np; i++) {
-        pbuf[i] = PyLong_AsSsize_t(PyTuple_GET_ITEM(positions, i));
-        if (pbuf[i] < 0) {
-            if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "index: negative position");
-            return NULL;
-        }
-    }
-    PyObject *idx = PyDict_New();
-    if (!idx) return NULL;
-    Py_ssize_t pos = 0;
-    PyObject *t, *tag;
-    while (PyDict_Next(data, &pos, &t, &tag)) {
-        if (!PyTuple_Check(t)) { PyErr_SetString(PyExc_TypeError, "index: tuples expected"); goto fail; }
-        Py_ssize_t n = PyTuple_GET_SIZE(t);
-        for (Py_ssize_t i = 0; i < np; i++)
-            if (pbuf[i] >= n) { PyErr_SetString(PyExc_IndexError, "tuple index out of range"); goto fail; }
-        PyObject *key;
-        if (np == 1) { key = PyTuple_GET_ITEM(t, pbuf[0]); Py_INCREF(key); }
-        else {
-            key = PyTuple_New(np);
-            if (!key) goto fail;
-            for (Py_ssize_t i = 0; i < np; i++) {
-                PyObject *v = PyTuple_GET_ITEM(t, pbuf[i]);
-                Py_INCREF(v);
-                PyTuple_SET_ITEM(key, i, v);
-            }
-        }
-        PyObject *item = PyTuple_Pack(2, t, tag);
-        if (!item) { Py_DECREF(key); goto fail; }
-        PyObject *lst = PyDict_GetItemWithError(idx, key);
-        int rc;
-        if (lst) rc = PyList_Append(lst, item);
-        else if (PyErr_Occurred()) rc = -1;
-        else {
-            lst = PyList_New(1);
-            if (!lst) rc = -1;
-            else {
-                Py_INCREF(item);
-                PyList_SET_ITEM(lst, 0, item);
-                rc = PyDict_SetItem(idx, key, lst);
-                Py_DECREF(lst);
-            }
-        }
-        Py_DECREF(item);
-        Py_DECREF(key);
-        if (rc < 0) goto fail;
-    }
-    return idx;
-fail:
-    Py_DECREF(idx);
-    return NULL;
-}
-
 /* init(certain_type, empty_frozenset): provenance.Certain (the type of certain tags); the clauses
  * built here use the module's own empty IdSet, equal to the empty frozenset. */
 static PyObject *py_init(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -2664,9 +2360,6 @@ static PyMethodDef methods[] = {
     {"minus", (PyCFunction)(void (*)(void))py_minus, METH_FASTCALL, "minus(k, probs, groups, a, b)"},
     {"recover", (PyCFunction)(void (*)(void))py_recover, METH_FASTCALL, "recover(probs, t)"},
     {"finalize", (PyCFunction)(void (*)(void))py_finalize, METH_FASTCALL, "finalize(k, probs, groups, buckets)"},
-    {"grouped_facts", (PyCFunction)(void (*)(void))py_grouped_facts, METH_FASTCALL, "grouped_facts(regions, det, floor, threshold, region_l, area_l, pct_l, class_l, attr_l, negated, unknown, landable_ids, sum, round, floor_fn)"},
-    {"verdicts", (PyCFunction)(void (*)(void))py_verdicts, METH_FASTCALL, "verdicts(regions, hazard, safe, landable, recover, proof_args, verdict_cls, verdict_names, fast)"},
-    {"index", (PyCFunction)(void (*)(void))py_index, METH_FASTCALL, "index(data, positions)"},
     {"ingest", (PyCFunction)(void (*)(void))py_ingest, METH_FASTCALL, "ingest(probs, groups, group_ids, one, facts, name, fact_rel, fact_values[, as_dict])"},
     {NULL, NULL, 0, NULL},
 };
@@ -2706,5 +2399,7 @@ PyMODINIT_FUNC PyInit__topk(void) {
     if (!m) return NULL;
     Py_INCREF(&IdSetType);
     if (PyModule_AddObject(m, "ids", (PyObject *)&IdSetType) < 0) { Py_DECREF(&IdSetType); Py_DECREF(m); return NULL; }
+    /* which _topk.c this was built from: provenance.py refuses a module whose source has changed since */
+    if (PyModule_AddStringConstant(m, "SOURCE_SHA256", NSL_TOPK_SOURCE_SHA256) < 0) { Py_DECREF(m); return NULL; }
     return m;
 }

@@ -16,10 +16,13 @@ frozenset of the same ids, so both paths' tags compare equal and either is a val
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from functools import partial
+from pathlib import Path
 
 from .errors import EvaluationError
 
@@ -31,6 +34,7 @@ __all__ = [
     "TopKProofsProvenance",
     "make_provenance",
     "accelerator",
+    "ACCELERATOR_STATUS",
     "PROVENANCES",
     "Clause",
 ]
@@ -926,16 +930,37 @@ def make_provenance(name: str, k: int = 3) -> Provenance:
         raise ValueError(f"unknown provenance {name!r}; known: {', '.join(PROVENANCES)}") from None
 
 
-try:  # optional C accelerator (setup.py builds it when a compiler is available)
-    from . import _topk
+def _load_accelerator() -> tuple[object | None, str]:
+    """(the C module or None, why not): the optional accelerator, refused when its source changed.
 
-    _topk.init(Certain, _EMPTY)
-except ImportError:  # pragma: no cover - depends on the build
-    _topk = None
+    setup.py records the SHA-256 of `_topk.c` in the module; when the source next to it no longer
+    has that hash the module is stale (built from other code) and the Python path runs instead,
+    with one RuntimeWarning (the test suite turns it into an error). Without a source file (an
+    installed wheel) the module is trusted.
+    """
+    try:
+        from . import _topk as module
+    except ImportError as exc:
+        return None, f"not built ({exc})"
+    source = Path(__file__).with_name("_topk.c")
+    if source.is_file():
+        built = getattr(module, "SOURCE_SHA256", "")
+        have = hashlib.sha256(source.read_bytes()).hexdigest()
+        if built != have:
+            why = (f"nsl_engine._topk is stale: built from a _topk.c with SHA-256 {built[:12] or '(none recorded)'},"
+                   f" the source is {have[:12]}; rebuild it (make install, or python setup.py build_ext --inplace"
+                   " in engine/)")
+            warnings.warn(why + "; using the pure-Python path", RuntimeWarning, stacklevel=3)
+            return None, why
+    module.init(Certain, _EMPTY)
+    return module, "built"
+
+
+_topk, ACCELERATOR_STATUS = _load_accelerator()
 
 
 def accelerator():
-    """The C accelerator module when it is built and NSL_REASONER_PURE is unset, else None.
+    """The C accelerator module when it is built (and not stale) and NSL_REASONER_PURE is unset, else None.
 
     The one place that decides between the C and the pure-Python paths (read at each call, so a
     test can switch it with the environment variable)."""

@@ -8,7 +8,6 @@ extension is not built (no C compiler): the package then runs the Python code th
 
 from __future__ import annotations
 
-import json
 import random
 from pathlib import Path
 
@@ -68,22 +67,6 @@ def test_c_and_python_agree(k, seed):
     _ops(c, py, tags, rng)
 
 
-def test_conformance_vectors_with_the_accelerator(monkeypatch):
-    from nsl_engine import run_source
-
-    monkeypatch.delenv("NSL_REASONER_PURE", raising=False)
-    for scl in sorted(VECTORS.glob("*.scl"))[:12]:
-        src = scl.read_text()
-        for e in json.loads(scl.with_suffix("").with_suffix(".expected.json").read_text()):
-            if e["provenance"] != "topkproofs":
-                continue
-            res = run_source(src, "topkproofs", e["k"])
-            assert res.db.provenance.accelerated
-            for rel, rows in e["output"].items():
-                got = {d.tuple: d.prob for d in res.relation(rel, with_proofs=False)}
-                assert got == pytest.approx({tuple(r["tuple"]): r["prob"] for r in rows}, abs=1e-9)
-
-
 @pytest.mark.parametrize("k", [1, 3, 10])
 def test_landing_rules_same_assessment_with_and_without_the_accelerator(monkeypatch, k):
     """The shipped rules on synthetic PSSGs: the accelerated and the pure-Python paths give the same
@@ -105,63 +88,6 @@ def test_landing_rules_same_assessment_with_and_without_the_accelerator(monkeypa
             assert a == b, (n, seed, a.id)
             for pa, pb in zip(a.hazard_proofs + a.safe_proofs, b.hazard_proofs + b.safe_proofs, strict=True):
                 assert pa.prob.hex() == pb.prob.hex()
-
-
-@pytest.mark.parametrize("deterministic", [False, True])
-def test_graph_facts_same_with_and_without_the_accelerator(monkeypatch, deterministic):
-    """PSSG -> facts in C appends the same tuples (same values, same types, same order) as the Python
-    loop, also for numpy scalars, missing attributes, integer areas and a relation listed twice."""
-    import numpy as np
-    from nsl_reasoner import bridge as B
-    from nsl_reasoner.synthetic import synthetic_graph
-
-    graph = synthetic_graph(60, seed=5)
-    for i, reg in enumerate(graph.regions):
-        reg.posterior = list(np.asarray(reg.posterior, dtype=np.float32 if i % 2 else np.float64))
-        reg.id = np.int64(reg.id)
-        reg.area_m2 = np.float32(reg.area_m2) if i % 3 else int(reg.area_m2)
-        if i % 4 == 0:
-            reg.attributes.pop("is_moving", None)
-            reg.attributes.pop("is_flat_surface", None)
-    # Relations are columns (RelationTable); pairs listed twice keep their first copy, whatever its p.
-    from nsl_schemas.messages import Relation, RelationTable
-
-    rels = list(graph.relations)
-    again = [Relation(name=r.name, a=r.a, b=r.b, p=1.0 - r.p) for r in rels[:5]]
-    graph.relations = RelationTable.from_relations(rels + again + [rels[0]])
-    reasoner = B.Reasoner(provenance="unit" if deterministic else "topkproofs", deterministic=deterministic)
-
-    def facts():
-        return B.grouped_facts(graph, reasoner.program, deterministic=deterministic, info=reasoner._info)
-
-    monkeypatch.setenv("NSL_REASONER_PURE", "1")
-    pure = facts()
-    monkeypatch.delenv("NSL_REASONER_PURE")
-    fast = facts()
-    assert list(pure) == list(fast)
-    for name in pure:
-        assert repr(pure[name]) == repr(fast[name]), name
-        assert [[type(v) for v in f[1]] + [type(f[2])] for f in pure[name]] == \
-            [[type(v) for v in f[1]] + [type(f[2])] for f in fast[name]], name
-
-
-def test_relation_index_same_in_c_and_python():
-    """runtime._Final.index in C builds the same dict (same keys, same items, same order) as the Python loop."""
-    from nsl_engine.runtime import _Final
-
-    rng = random.Random(3)
-    data = {(rng.randrange(5), rng.choice(["a", "b"]), rng.randrange(3)): rng.random() for _ in range(60)}
-    data[(1.0, "a", 0)] = 0.5  # 1.0 == 1: one key, as in a Python dict
-    for positions in [(0,), (1,), (2, 0), (0, 1, 2), (1, 1)]:
-        py = _Final(data).index(positions)
-        c = P._topk.index(data, positions)
-        assert list(py) == list(c) and [type(k) for k in py] == [type(k) for k in c], positions
-        assert py == c
-    assert P._topk.index({}, (0,)) == {}
-    with pytest.raises(IndexError):
-        P._topk.index({(1,): 0.5}, (1,))
-    with pytest.raises(TypeError):
-        P._topk.index({(1,): 0.5}, ())
 
 
 def test_recover_numbers_facts_by_id_across_tags():

@@ -129,9 +129,9 @@ query landable
 
 @pytest.mark.parametrize("rules", ["landing", "many_proofs", "binary_hazard"])
 def test_verdicts_same_with_and_without_the_accelerator(monkeypatch, rules):
-    """The verdict loop in C: regions without tuples (0, no proofs), numpy ids, a hazard tag of more
-    than 60 proofs (its probability from the Python count) and, for a non-unary hazard relation, the
-    Python loop; the same verdicts bit for bit as the pure-Python path."""
+    """Proof messages built in C: regions without tuples (0, no proofs), numpy ids, a hazard tag of
+    more than 60 proofs and a non-unary hazard relation; the same verdicts bit for bit as the
+    pure-Python path."""
     import numpy as np
     from nsl_engine import compile_program
     from nsl_reasoner.bridge import Reasoner

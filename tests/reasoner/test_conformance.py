@@ -4,22 +4,48 @@ Every vector in `tests/reasoner/vectors/` (a copy of `../shared/scallop-vectors/
 clone can run it) under the six settings: unit, minmaxprob, addmultprob, topkproofs k = 1, 3, 5.
 Where the reference printed a result, we must derive exactly the same tuples with probabilities
 within 1e-9; where a vector has no reference output for a setting, the run must still succeed with
-probabilities in [0, 1].
+probabilities in [0, 1]. Every case runs on both paths of the engine: with the C accelerator and
+pure Python (`NSL_REASONER_PURE=1`); the C cases fail, rather than skip, when the accelerator is
+not in use, unless the machine has no C compiler to build it with.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
+import sysconfig
 from pathlib import Path
 
 import pytest
-from nsl_engine import run_source
+from nsl_engine import provenance, run_source
 
 VECTORS = Path(__file__).resolve().parent / "vectors"
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "scallop-vectors"
 SETTINGS = [("unit", None), ("minmaxprob", None), ("addmultprob", None),
             ("topkproofs", 1), ("topkproofs", 3), ("topkproofs", 5)]
 TOLERANCE = 1e-9
+PATHS = ["c", "python"]
+_CAN_BUILD = shutil.which(sysconfig.get_config_var("CC").split()[0] if sysconfig.get_config_var("CC") else "cc")
+
+
+@pytest.fixture(params=PATHS)
+def path(request, monkeypatch) -> str:
+    """The engine path a case runs on; the C path needs the accelerator built and current."""
+    if request.param == "python":
+        monkeypatch.setenv("NSL_REASONER_PURE", "1")
+    else:
+        monkeypatch.delenv("NSL_REASONER_PURE", raising=False)
+        if provenance.accelerator() is None:
+            if not _CAN_BUILD:
+                pytest.skip(f"no C compiler, so no accelerator: {provenance.ACCELERATOR_STATUS}")
+            pytest.fail(f"the C accelerator is not in use: {provenance.ACCELERATOR_STATUS}")
+    return request.param
+
+
+def _run(source: str, prov: str, k: int, path: str):
+    res = run_source(source, prov, k)
+    assert getattr(res.db.provenance, "accelerated", False) == (path == "c" and prov == "topkproofs")
+    return res
 
 
 def _cases():
@@ -54,8 +80,8 @@ def test_in_repo_copy_matches_shared():
 
 
 @pytest.mark.parametrize("scl,expected", PRESENT)
-def test_vector_matches_reference(scl: Path, expected: dict):
-    res = run_source(scl.read_text(), expected["provenance"], expected["k"] or 3)
+def test_vector_matches_reference(scl: Path, expected: dict, path: str):
+    res = _run(scl.read_text(), expected["provenance"], expected["k"] or 3, path)
     for rel, rows in expected["output"].items():
         got = {tuple(d.tuple): d.prob for d in res.relation(rel, with_proofs=False)}
         want = {tuple(r["tuple"]): r["prob"] for r in rows}
@@ -65,9 +91,9 @@ def test_vector_matches_reference(scl: Path, expected: dict):
 
 
 @pytest.mark.parametrize("scl,setting", MISSING)
-def test_vector_runs_where_reference_is_absent(scl: Path, setting: tuple):
-    provenance, k = setting
-    res = run_source(scl.read_text(), provenance, k or 3)
+def test_vector_runs_where_reference_is_absent(scl: Path, setting: tuple, path: str):
+    prov, k = setting
+    res = _run(scl.read_text(), prov, k or 3, path)
     for rel in res.outputs:
         for d in res.relation(rel, with_proofs=False):
             assert 0.0 <= d.prob <= 1.0 + 1e-12

@@ -43,3 +43,35 @@ def test_same_facts_in_the_same_order(seed):
     assert got == want
     for facts in got.values():
         assert all(type(f[1][0]) is int and (f[2] is None or type(f[2]) is float) for f in facts)
+
+
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_region_facts_are_plain_python_values(deterministic):
+    """PSSG -> facts gives Python ints and floats (never numpy scalars), also for numpy-typed ids,
+    posteriors and areas and missing attributes; a relation pair listed twice keeps its first copy."""
+    from nsl_reasoner import bridge as B
+    from nsl_reasoner.synthetic import synthetic_graph
+    from nsl_schemas.messages import Relation
+
+    graph = synthetic_graph(60, seed=5)
+    for i, reg in enumerate(graph.regions):
+        reg.posterior = list(np.asarray(reg.posterior, dtype=np.float32 if i % 2 else np.float64))
+        reg.id = np.int64(reg.id)
+        reg.area_m2 = np.float32(reg.area_m2) if i % 3 else int(reg.area_m2)
+        if i % 4 == 0:
+            reg.attributes.pop("is_moving", None)
+            reg.attributes.pop("is_flat_surface", None)
+    rels = list(graph.relations)
+    again = [Relation(name=r.name, a=r.a, b=r.b, p=1.0 - r.p) for r in rels[:5]]
+    graph.relations = RelationTable.from_relations(rels + again + [rels[0]])
+    reasoner = B.Reasoner(provenance="unit" if deterministic else "topkproofs", deterministic=deterministic)
+    facts = B.grouped_facts(graph, reasoner.program, deterministic=deterministic, info=reasoner._info)
+    assert facts["region"] and facts["near_to"]
+    for name, rows in facts.items():
+        for rel, values, p, _group in rows:
+            assert rel == name and all(type(v) is int for v in values), (name, values)
+            assert (p is None) if deterministic else (p is None or type(p) is float), (name, p)
+    first = {(r.name, r.a, r.b): r.p for r in reversed(rels)}  # the first copy of each pair wins
+    if not deterministic:
+        for rel, (a, b), p, _ in facts["near_to"]:
+            assert p == first[(rel, a, b)]

@@ -31,7 +31,7 @@ import numpy as np
 from nsl_engine.api import InputFact, Result, compile_program, run
 from nsl_engine.compiler import BNeg, CompiledProgram
 from nsl_engine.errors import ReasonerError
-from nsl_engine.provenance import _topk, accelerator, flatten_rules
+from nsl_engine.provenance import accelerator, flatten_rules
 from nsl_schemas.messages import Assessment, Fact, Proof, PssgGraph, RegionVerdict, RelationTable
 from nsl_schemas.taxonomy import CLASS_NAMES, LANDABLE
 from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
@@ -51,20 +51,18 @@ __all__ = [
 DEFAULT_RULES = "landing.scl"
 UNKNOWN_ATTRIBUTE_PROB = 0.5
 _LANDABLE_IDS = tuple(sorted(LANDABLE))
-_PROOF_FIELDS = ("prob", "rules", "facts")
-_FACT_FIELDS = ("pred", "args", "p", "negated")
 
 
 def _plain_dataclass(cls: type, names: tuple[str, ...]) -> bool:
-    """True when building `cls` is only setting `names` in order (what the C accelerator may do directly)."""
+    """True when building `cls` is only setting `names` in order (what the C `proofs` may then do directly)."""
     return (dataclasses.is_dataclass(cls) and tuple(f.name for f in dataclasses.fields(cls)) == names
             and not hasattr(cls, "__post_init__") and "__slots__" not in vars(cls)
             and cls.__new__ is object.__new__ and cls.__setattr__ is object.__setattr__)
 
 
+_PROOF_FIELDS = ("prob", "rules", "facts")
+_FACT_FIELDS = ("pred", "args", "p", "negated")
 _PLAIN_MESSAGES = _plain_dataclass(Proof, _PROOF_FIELDS) and _plain_dataclass(Fact, _FACT_FIELDS)
-_VERDICT_FIELDS = ("id", "hazard", "safe", "landable", "hazard_proofs", "safe_proofs")
-_PLAIN_VERDICT = _plain_dataclass(RegionVerdict, _VERDICT_FIELDS)
 
 
 def load_rules(path: str | Path | None = None) -> tuple[str, str]:
@@ -164,13 +162,7 @@ def grouped_facts(graph: PssgGraph, program: CompiledProgram, *, deterministic: 
     pct_l = bucket("landable_pct") if info.has_landable_pct else None
     class_l = [(cid, name, bucket(name), name in info.negated) for cid, name in info.classes]
     attr_l = [(name, bucket(name), name in info.negated) for name in info.attributes]
-    c = accelerator()
-    if c is not None:
-        # the same loop in the C accelerator, appending the same tuples to the same buckets
-        c.grouped_facts(graph.regions, deterministic, floor, threshold, region_l, area_l, pct_l, class_l, attr_l,
-                        info.negated, UNKNOWN_ATTRIBUTE_PROB, _LANDABLE_IDS, sum, round, math.floor)
-    else:
-        _region_facts(graph.regions, deterministic, floor, threshold, region_l, area_l, pct_l, class_l, attr_l)
+    _region_facts(graph.regions, deterministic, floor, threshold, region_l, area_l, pct_l, class_l, attr_l)
     _relation_facts(graph.relations, {r: bucket(r) for r in info.relations}, deterministic, floor, threshold,
                     info.negated)
     return out
@@ -180,38 +172,45 @@ def _region_facts(regions: list, deterministic: bool, floor: float, threshold: f
                   area_l: list | None, pct_l: list | None, class_l: list, attr_l: list) -> None:
     """The per-region facts (region, area, landable share, classes, attributes) into their buckets.
 
-    class_l: [(class id, name, bucket, negated)]; attr_l: [(name, bucket, negated)]. The C
-    accelerator's `grouped_facts` is this loop.
+    class_l: [(class id, name, bucket, negated)]; attr_l: [(name, bucket, negated)]. Each bucket
+    gets its facts in region order; values are Python ints and floats whatever the graph holds
+    (numpy scalars from an in-process PSSG). One comprehension per bucket, not one append per fact:
+    this is a large part of a frame's Python time.
     """
-    landable_ids = _LANDABLE_IDS
-    for reg in regions:
-        rid = int(reg.id)
-        post = reg.posterior
-        if region_l is not None:
-            region_l.append(("region", (rid,), None, None))
-        if area_l is not None:
-            area_l.append(("area_m2", (rid, int(math.floor(reg.area_m2))), None, None))
-        if pct_l is not None:
-            pct_l.append(("landable_pct", (rid, int(round(100.0 * sum(post[c] for c in landable_ids)))), None, None))
-        key = (rid,)
-        if deterministic:
-            for cid, name, lst, _neg in class_l:
-                if post[cid] >= threshold:
-                    lst.append((name, key, None, None))
-        else:
-            group = ("class", rid)
-            for cid, name, lst, neg in class_l:
-                p = float(post[cid])
-                if p >= floor or neg:
-                    lst.append((name, key, p, group))
-        attrs = reg.attributes
+    if not regions:
+        return
+    ids = [int(r.id) for r in regions]
+    keys = [(rid,) for rid in ids]
+    if region_l is not None:
+        region_l += [("region", key, None, None) for key in keys]
+    if area_l is not None:
+        area_l += [("area_m2", (rid, int(math.floor(r.area_m2))), None, None) for rid, r in zip(ids, regions, strict=True)]
+    posts = [list(map(float, r.posterior)) for r in regions] if class_l or pct_l is not None else []
+    if pct_l is not None:
+        lids = _LANDABLE_IDS
+        pct_l += [("landable_pct", (rid, int(round(100.0 * sum([post[c] for c in lids])))), None, None)
+                  for rid, post in zip(ids, posts, strict=True)]
+    if deterministic:
+        for cid, name, lst, _neg in class_l:
+            lst += [(name, key, None, None) for key, post in zip(keys, posts, strict=True) if post[cid] >= threshold]
+    else:
+        groups = [("class", rid) for rid in ids]
+        for cid, name, lst, neg in class_l:
+            if neg:  # a missing fact would make `not <class>(r)` certain
+                lst += [(name, key, post[cid], g) for key, post, g in zip(keys, posts, groups, strict=True)]
+            else:
+                lst += [(name, key, p, g) for key, post, g in zip(keys, posts, groups, strict=True) if (p := post[cid]) >= floor]
+    if attr_l:
+        unknown = UNKNOWN_ATTRIBUTE_PROB
+        attrs = [r.attributes for r in regions]
         for name, lst, neg in attr_l:
-            p = float(attrs.get(name, UNKNOWN_ATTRIBUTE_PROB))
+            col = [float(a.get(name, unknown)) for a in attrs]
             if deterministic:
-                if p >= threshold:
-                    lst.append((name, key, None, None))
-            elif p >= floor or neg:
-                lst.append((name, key, p, None))
+                lst += [(name, key, None, None) for key, p in zip(keys, col, strict=True) if p >= threshold]
+            elif neg:
+                lst += [(name, key, p, None) for key, p in zip(keys, col, strict=True)]
+            else:
+                lst += [(name, key, p, None) for key, p in zip(keys, col, strict=True) if p >= floor]
 
 
 def _relation_facts(table: RelationTable, rel_lists: dict[str, list], deterministic: bool, floor: float,
@@ -246,85 +245,84 @@ def _relation_facts(table: RelationTable, rel_lists: dict[str, list], determinis
 
 
 class _ProofBuilder:
-    """Proof messages straight from top-k clauses, sharing one Fact message per input fact."""
+    """Proof messages straight from top-k clauses, sharing one Fact message per input literal."""
 
     def __init__(self, result: Result) -> None:
         db = result.db
-        self.db = db
         self.names = db.program.rule_names
+        self.fact_rel = db.fact_rel
+        self.fact_values = db.fact_values
         self.probs = db.provenance.fact_probs
-        self.facts: dict[tuple[int, bool], Fact] = {}
+        n = len(self.probs)
+        # Fact messages by fact id, built on first use (lists: cheaper than a dict keyed by (id, negated))
+        self._pos: list[Fact | None] = [None] * n
+        self._neg: list[Fact | None] = [None] * n
         self.rules: dict[tuple, list[str]] = {}
-        # C accelerator: the same messages, built from per-literal caches indexed by fact id
-        self._c = _topk if db.provenance.accelerated else None
-        if self._c is not None:
-            n = len(self.probs)
-            self._fpos: list = [None] * n
-            self._fneg: list = [None] * n
+        # The C accelerator builds the same messages from the same caches (docs/RESULTS.md: it buys
+        # about a sixth of a frame); `_c_args` are its arguments after the tag.
+        c = accelerator() if db.provenance.accelerated else None
+        self._c = c.proofs if c is not None else None
+        self._c_args = (self._pos, self._neg, self.fact_rel, self.fact_values, self.probs, self.rules, self.rule_names,
+                        Proof, _PROOF_FIELDS, Fact, _FACT_FIELDS, _PLAIN_MESSAGES)
 
     def fact(self, fid: int, negated: bool) -> Fact:
-        key = (fid, negated)
-        msg = self.facts.get(key)
+        cache = self._neg if negated else self._pos
+        msg = cache[fid]
         if msg is None:
-            rel, values = self.db.fact(fid)
-            msg = self.facts[key] = Fact(pred=rel, args=list(values), p=self.probs[fid], negated=negated)
+            msg = cache[fid] = Fact(pred=self.fact_rel[fid], args=list(self.fact_values[fid]), p=self.probs[fid],
+                                    negated=negated)
         return msg
 
     def rule_names(self, chain) -> list[str]:
-        key = chain  # chains are small nested tuples of rule ids: cheap to hash, often repeated
-        hit = self.rules.get(key)
+        hit = self.rules.get(chain)  # chains are small nested tuples of rule ids: cheap to hash, often repeated
         if hit is None:
             names = [self.names[r] for r in reversed(flatten_rules(chain))]
             named = [n for n in names if n.startswith("r_")]
-            hit = self.rules[key] = named or names[:1]
+            hit = self.rules[chain] = named or names[:1]
         return hit
 
-    def c_args(self) -> tuple:
-        """The accelerator's proofs(tag, *c_args()) arguments after the tag."""
-        db = self.db
-        return (self._fpos, self._fneg, db.fact_rel, db.fact_values, self.probs, self.rules, self.rule_names,
-                Proof, _PROOF_FIELDS, Fact, _FACT_FIELDS, _PLAIN_MESSAGES)
-
     def proofs(self, tag) -> list[Proof]:
+        """One Proof per clause, in the tag's order; its facts by ascending fact id (`not` where negated)."""
         if self._c is not None:
-            return self._c.proofs(tag, *self.c_args())
+            return self._c(tag, *self._c_args)
+        pos_msgs, fact, rule_names = self._pos, self.fact, self.rule_names
         out = []
         for p, pos, neg, _g, chain in tag:
-            facts = [self.fact(f, f in neg) for f in sorted(pos | neg)] if neg else [self.fact(f, False)
-                                                                                   for f in sorted(pos)]
-            out.append(Proof(prob=p, rules=self.rule_names(chain), facts=facts))
+            if neg:
+                facts = [fact(f, f in neg) for f in sorted(pos | neg)]
+            else:
+                facts = [m if (m := pos_msgs[f]) is not None else fact(f, False) for f in sorted(pos)]
+            out.append(Proof(prob=p, rules=rule_names(chain), facts=facts))
         return out
 
 
 def verdicts_from_result(graph: PssgGraph, result: Result) -> list[RegionVerdict]:
-    """One verdict per graph region (0 where a relation has no tuple for it)."""
+    """One verdict per graph region, in graph order (0 and no proofs where a relation has no tuple for it)."""
     db = result.db
     prov = db.provenance
     recover = prov.recover
     builder = _ProofBuilder(result) if prov.tracks_proofs else None
-    if builder is not None and builder._c is not None and all(
-            _arity(db.program.relations, r) == 1 for r in ("hazard", "safe", "landable")):
-        # the same loop in the C accelerator (unary relations: a tag per (id,) tuple)
-        get = db.relations.get
-        return builder._c.verdicts(graph.regions, get("hazard", {}), get("safe", {}), get("landable", {}), recover,
-                                   builder.c_args(), RegionVerdict, _VERDICT_FIELDS, _PLAIN_VERDICT)
+    c_proofs = builder._c if builder is not None else None
+    c_args = builder._c_args if builder is not None else ()
+    py_proofs = builder.proofs if builder is not None else None
+
+    def proofs(tag) -> list[Proof]:
+        if tag is None or builder is None:
+            return []
+        return c_proofs(tag, *c_args) if c_proofs is not None else py_proofs(tag)
 
     def rel(name: str) -> dict:
         return {t[0]: tag for t, tag in db.relations.get(name, {}).items()}
 
     hazard, safe, landable = rel("hazard"), rel("safe"), rel("landable")
     verdicts = []
+    append = verdicts.append
     for reg in graph.regions:
         rid = int(reg.id)
         h, s, lnd = hazard.get(rid), safe.get(rid), landable.get(rid)
-        verdicts.append(RegionVerdict(
-            id=rid,
-            hazard=recover(h) if h is not None else 0.0,
-            safe=recover(s) if s is not None else 0.0,
-            landable=recover(lnd) if lnd is not None else 0.0,
-            hazard_proofs=builder.proofs(h) if builder is not None and h is not None else [],
-            safe_proofs=builder.proofs(s) if builder is not None and s is not None else [],
-        ))
+        append(RegionVerdict(id=rid, hazard=0.0 if h is None else recover(h), safe=0.0 if s is None else recover(s),
+                             landable=0.0 if lnd is None else recover(lnd), hazard_proofs=proofs(h),
+                             safe_proofs=proofs(s)))
     return verdicts
 
 
