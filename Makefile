@@ -15,13 +15,14 @@ STAMP := $(VENV)/.installed
 # The engine's C accelerator is rebuilt whenever its source changes (nsl_engine refuses a stale one).
 TOPK_BUILT := $(VENV)/.topk-built
 
-.PHONY: install install-mavproxy install-train test demo bench fuzz lint model clean help
+.PHONY: install install-mavproxy install-train test demo bench fuzz faults lint model clean help
 
 help:
 	@echo "make demo   - run the pipeline on a simulated scenario (sets itself up)"
 	@echo "make test   - run the test suite (sets itself up)"
 	@echo "make bench  - stage-wise latency, throughput and memory"
 	@echo "make fuzz   - 100k mutated messages per type through decode and every stage (FUZZ_N=...)"
+	@echo "make faults - kill / freeze each stage, cut / degrade the vehicle-ground link (root; about 10 min)"
 	@echo "make lint   - ruff"
 	@echo "make model  - train, export and quantize the segmenter (CPU, hours; needs torch)"
 
@@ -63,6 +64,10 @@ demo: install
 fuzz: install
 	mkdir -p out
 	$(PY) tests/security/fuzz_stages.py --n $(or $(FUZZ_N),100000) --json out/fuzz.json
+
+faults: install
+	mkdir -p out
+	$(PY) tests/faults/matrix.py --json out/faults.json
 
 bench: install
 	$(VENV)/bin/nsl bench run
