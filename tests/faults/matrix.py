@@ -253,7 +253,7 @@ def _fresh_after(ev: Events, t: float, n: int = 3) -> bool:
     return sum(1 for _, produced, _ in _sources(ev, t) if produced is not None and produced > t) >= n
 
 
-def _analyse(ev: Events, t0: float, t_restore: float) -> dict:
+def _analyse(ev: Events, t0: float, t_restore: float, judge_ttl: float = TTL_S) -> dict:
     rows = _sources(ev, t0)
     old = [t for t, produced, _ in rows if produced is not None and produced <= t0]
     stop_s = max(old) - t0 if old else 0.0
@@ -261,7 +261,7 @@ def _analyse(ev: Events, t0: float, t_restore: float) -> dict:
     recover_s = min(fresh) - t_restore if fresh else None
     during = [t for t, produced, _ in rows if produced is not None and t0 < produced and t <= t_restore]
     ages = [t - produced if produced is not None else float("inf") for t, produced, _ in rows]
-    stale = sum(1 for a in ages if a > TTL_S + 0.05)  # 50 ms for the gateway -> probe hop and scheduling
+    stale = sum(1 for a in ages if a > judge_ttl + 0.05)  # 50 ms for the gateway -> probe hop and scheduling
     worst = max(ages, default=0.0)
     return {"stop_s": round(stop_s, 2), "stale": stale,
             "recover_s": None if recover_s is None else round(recover_s, 2),
@@ -333,7 +333,7 @@ def run_matrix(args: argparse.Namespace) -> list[dict]:
                 t_restore = time.time()
             _wait(lambda t_restore=t_restore: _fresh_after(ev, t_restore), 120)
             time.sleep(1.5)
-            row = {"fault": label, **_analyse(ev, t0, t_restore)}
+            row = {"fault": label, **_analyse(ev, t0, t_restore, args.judge_ttl)}
             print(json.dumps(row), file=sys.stderr)
             results.append(row)
         with ev.lock:
@@ -373,6 +373,9 @@ def main() -> None:
     ap.add_argument("--hold", type=float, default=8.0, help="how long a SIGSTOP or link fault lasts (s)")
     ap.add_argument("--warmup", type=float, default=240.0, help="wait this long for the first steady stream (s)")
     ap.add_argument("--only", action="append", help="run only faults whose label contains this (repeatable)")
+    ap.add_argument("--judge-ttl", type=float, default=TTL_S,
+                    help=f"count a target stale above this proposal age (s; default the gateway's {TTL_S}); a "
+                         "smaller value checks that the matrix does count stale targets")
     args = ap.parse_args()
     if os.geteuid() != 0:
         raise SystemExit("make faults needs root (network namespaces, TUN devices)")
