@@ -32,6 +32,8 @@ MdOut = Annotated[Path | None, typer.Option("--md", help="Write the Markdown tab
 PngOut = Annotated[Path | None, typer.Option("--png", help="Write the figure here")]
 NoProgress = Annotated[bool, typer.Option("--no-progress", help="No progress bar")]
 Size = Annotated[str, typer.Option("--size", help="Rendered frame size HxW in px")]
+NoRelief = Annotated[bool, typer.Option("--no-relief", help="With --perception gt: withhold the simulator's relief cue "
+                                                          "(slopes, steps), class map only")]
 Cache = Annotated[Path | None, typer.Option("--cache", help="Keep rendered scenarios in this folder (keyed by the simulator's source hash) and reuse them")]
 
 
@@ -87,7 +89,7 @@ def _pssg_settings(items: list[str] | None) -> tuple[tuple[str, object], ...]:
 def _config(scenario: str, methods: str, runs: int, perception: str,
             perturb: str, strength: float, seed: int, mission: str, model: Path | None, workers: int,
             size: str = "480x640", cache: Path | None = None, missions: Path | None = None,
-            pssg: list[str] | None = None):
+            pssg: list[str] | None = None, relief: bool = True):
     from nsl_eval.sil import SilConfig, SilError, scenario_indices
 
     if model is not None and not model.is_file():
@@ -102,7 +104,7 @@ def _config(scenario: str, methods: str, runs: int, perception: str,
                         scenarios=chosen, runs=runs, perception=perception, perturb=perturb, strength=strength,
                         seed=seed, mission=mission, model_path=str(model) if model else None, workers=workers,
                         size=_size(size), cache_dir=str(cache) if cache else None,
-                        missions_path=str(missions) if missions else None, pssg=pssg_settings)
+                        missions_path=str(missions) if missions else None, pssg=pssg_settings, relief=relief)
         cfg.validate()
     except SilError as exc:
         raise fail(str(exc)) from None
@@ -136,11 +138,11 @@ def register(app: typer.Typer) -> None:
             strength: Strength = 1.0, seed: Seed = 0, mission: MissionOpt = "safe", model: Model = None,
             workers: Workers = 2, size: Size = "480x640", cache: Cache = None, missions: Missions = None,
             pssg: PssgSet = None, json_out: JsonOut = None, md_out: MdOut = None,
-            png_out: PngOut = None, no_progress: NoProgress = False) -> None:
+            png_out: PngOut = None, no_progress: NoProgress = False, no_relief: NoRelief = False) -> None:
         """Every method on every scenario x run of a suite: Safe / Land, Succ, MOD median and P20 (px)."""
         _check_out(json_out, md_out, png_out)
         cfg = _config(scenario, methods, runs, perception, perturb, strength, seed, mission, model, workers,
-                      size, cache, missions, pssg)
+                      size, cache, missions, pssg, relief=not no_relief)
         from nsl_eval.sil import evaluate
 
         doc = evaluate(cfg, progress=not no_progress)
