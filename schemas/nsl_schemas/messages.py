@@ -179,6 +179,8 @@ class SegmenterLabels(Message):
 
     def __post_init__(self) -> None:
         _require_array(self.labels, "labels", 2, ("u1",))
+        _require(not self.labels.size or int(self.labels.max()) < NUM_CLASSES,
+                 f"labels must be class ids below {NUM_CLASSES}, got {int(self.labels.max()) if self.labels.size else 0}")
         _require_array(self.confidence, "confidence", 2, ("u1",))
         _require(self.confidence.shape == self.labels.shape,
                  f"confidence shape {self.confidence.shape} differs from labels {self.labels.shape}")
@@ -212,6 +214,7 @@ class Region:
     def __post_init__(self) -> None:
         _require(len(self.posterior) == NUM_CLASSES,
                  f"region {self.id} posterior must have {NUM_CLASSES} entries, got {len(self.posterior)}")
+        _require(0 <= self.cls < NUM_CLASSES, f"region {self.id} class id must be in [0, {NUM_CLASSES - 1}], got {self.cls}")
         _require(0 <= self.cls < NUM_CLASSES, f"region {self.id} class id must be in [0, {NUM_CLASSES - 1}], got {self.cls}")
 
 
@@ -331,6 +334,9 @@ class PssgGraph(Message):
             self.relations = RelationTable.from_relations(self.relations)
         _require_array(self.region_map, "region_map", 2, ("u2",))
         _require(self.gsd_m > 0, f"gsd_m must be positive, got {self.gsd_m}")
+        # A map value past the regions would index outside them in every consumer (the fuzz found it).
+        top = int(self.region_map.max()) if self.region_map.size else 0
+        _require(top <= len(self.regions), f"region_map refers to region {top} of {len(self.regions)}")
         if self.relief is not None:
             _require_array(self.relief, "relief", 2, ("f2", "f4"))
             _require(self.relief.shape == self.region_map.shape,

@@ -54,7 +54,7 @@ def segmenter_labels(draw) -> m.SegmenterLabels:
     h, w = draw(st.integers(1, 6)), draw(st.integers(1, 6))
     return m.SegmenterLabels(
         **draw(envelope()),
-        labels=draw(_u8((h, w))),
+        labels=draw(hnp.arrays(np.uint8, (h, w), elements=st.integers(0, NUM_CLASSES - 1))),
         confidence=draw(_u8((h, w))),
         posteriors=draw(hnp.arrays(np.float16, (NUM_CLASSES, 2, 2), elements=st.floats(0, 1, width=16))),
         intrinsics=draw(intrinsics(w, h)),
@@ -80,12 +80,13 @@ region = st.builds(
 @st.composite
 def pssg_graph(draw) -> m.PssgGraph:
     h, w = draw(st.integers(1, 6)), draw(st.integers(1, 6))
+    regions = draw(st.lists(region, max_size=3))
     return m.PssgGraph(
         **draw(envelope()),
-        regions=draw(st.lists(region, max_size=3)),
+        regions=regions,
         relations=draw(st.lists(st.builds(m.Relation, name=st.sampled_from(RELATIONS), a=small_int, b=small_int,
                                            p=st.floats(0, 1)), max_size=3)),
-        region_map=draw(hnp.arrays(np.uint16, (h, w))),
+        region_map=draw(hnp.arrays(np.uint16, (h, w), elements=st.integers(0, len(regions)))),
         intrinsics=draw(intrinsics(w, h)),
         gsd_m=draw(st.floats(1e-3, 10)),
     )
