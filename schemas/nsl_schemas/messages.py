@@ -215,7 +215,6 @@ class Region:
         _require(len(self.posterior) == NUM_CLASSES,
                  f"region {self.id} posterior must have {NUM_CLASSES} entries, got {len(self.posterior)}")
         _require(0 <= self.cls < NUM_CLASSES, f"region {self.id} class id must be in [0, {NUM_CLASSES - 1}], got {self.cls}")
-        _require(0 <= self.cls < NUM_CLASSES, f"region {self.id} class id must be in [0, {NUM_CLASSES - 1}], got {self.cls}")
 
 
 @dataclass(kw_only=True)
