@@ -102,14 +102,13 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
         for s in UPSTREAM:  # the ranker ranks only while its upstream is alive
             stack.enter_context(session.liveliness().declare_token(keys.alive(s)))
         time.sleep(0.5)
-        seeds = _seeds(ctxs["pssg"], stages)
-        if types:
-            seeds = {k: v for k, v in seeds.items() if k in types}
+        all_seeds = _seeds(ctxs["pssg"], stages)
+        seeds = {k: v for k, v in all_seeds.items() if not types or k in types}
         worker = _Worker(GroundConfig(vehicle="all"), None, HeadlessView(Console(file=io.StringIO(), width=120)),
                          Inbox(lambda _k: 8))
         translator = tr.Translator()
         ranker = Ranker()
-        assessment = decode(seeds["nsl.reasoner.assessment"][0])
+        assessment = decode(all_seeds["nsl.reasoner.assessment"][0])
         assert isinstance(assessment, Assessment)
         gateway = GatewayCore()
         for s in UPSTREAM + ("ranker",):
