@@ -620,6 +620,7 @@ class _RuleSetWorker:
         boundary = np.asarray(sc.obstacle_boundary)
         rec = RuleSetRecord(index, run, family)
         reliefs = relief_cues(sc, cfg)
+        ground = ground_truth(sc)
         graphs: list[Any] | None = None  # built by the first rule set, replayed to the others
         for name, reasoner in self.reasoners.items():
             replay = None
@@ -641,7 +642,7 @@ class _RuleSetWorker:
             prop = frames[-1].proposal
             ok = prop.status == "ok" and prop.touchdown_px is not None
             touch = (float(prop.touchdown_px[0]), float(prop.touchdown_px[1])) if ok else None
-            outcome = score_run(name, index, run, family, touch, safe, boundary)
+            outcome = score_run(name, index, run, family, touch, safe, boundary, ground)
             rec.outcomes[name] = outcome
             if self.inspect is not None:
                 rec.details[name] = self.inspect(RuleSetRun(name, index, run, sc, labels, frames, reasoner, outcome))
@@ -654,8 +655,9 @@ def run_rule_sets(cfg: SilConfig, rules: Sequence[tuple[str, str | None]], tasks
 
     rules: (name, rule file) pairs, None = the shipped landing.scl. Per task the approach is rendered
     (`render`), segmented and turned into PSSG graphs once; every rule set then runs on the *same*
-    graphs, so a difference in outcome comes from the rules alone. The frames are fed as `evaluate`
-    feeds them (attitude, altitude, stamps). `inspect(run)` runs inside the worker for each rule set
+    graphs, so a difference in outcome comes from the rules alone. The frames are fed and the final
+    touchdown scored as `evaluate` does it (attitude, altitude, stamps, relief cue; near_living and
+    terrain counts). `inspect(run)` runs inside the worker for each rule set
     and its (picklable) result lands in `RuleSetRecord.details`; with `cfg.workers` > 1 it must be
     picklable itself (a module-level function or an instance of a module-level class). A run that
     raises becomes a record with `error` set. Only `cfg`'s suite, perception, frames, size, mission,
