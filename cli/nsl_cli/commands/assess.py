@@ -113,7 +113,10 @@ def assess(
     model: Annotated[Path | None, typer.Option(help="segmenter ONNX model (default: the shipped one)")] = None,
     reasons: Annotated[int, typer.Option(min=1, help="how many reasons to print")] = 8,
 ) -> None:
-    """Assess an image sequence and propose a touchdown point for its last frame, with the reasons."""
+    """Assess an image sequence and propose a touchdown point for its last frame, with the reasons.
+
+    Images are PNG, JPEG or BMP files of 32 to 8192 px a side (checked from the header before decoding).
+    """
     if not images:
         raise fail("no images given: nsl site assess IMAGE... (the sequence, oldest first)")
     if mission not in ("safe", "emergency", "rescue"):
