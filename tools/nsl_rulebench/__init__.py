@@ -8,12 +8,14 @@ nothing here touches a network.
 - `fixtures`: YAML/JSON rule unit tests through the real bridge (`run_fixtures`)
 - `stats`: per-rule trigger statistics over Assessments (`RuleStats`), from JSON lines or a Rerun .rrd
 - `record`: Assessment <-> JSON lines (`AssessmentRecorder`, `RecordingReasoner` for a Pipeline)
-- `evaluate`: baseline vs candidate over validation scenarios (`EvalConfig`, `evaluate_rules`)
+- `evaluate`: baseline vs candidate over validation scenarios (`EvalConfig`, `evaluate_rules`), run
+  by the evaluator (`nsl_eval.sil.run_rule_sets`)
 - `prompt`: the drafting prompt for an expert's LLM (`build_prompt`)
 - `importer`: `import_draft`: strip fences, check, test, then write the candidate
 
-Heavy dependencies (simulator, PSSG, ranker, evaluator, pyyaml) are imported inside the functions
-that need them; `lint` needs only the engine and nsl_schemas.
+Heavy dependencies (the evaluator, the PSSG, rerun, zenoh, pyyaml) are imported inside the functions
+that need them; `lint` needs only the engine and nsl_schemas. This package sits beside the
+evaluator: nothing at runtime imports it (tests/architecture/test_dependencies.py).
 """
 
 from __future__ import annotations
