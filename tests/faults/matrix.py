@@ -11,7 +11,7 @@ userspace forwarder (per packet, both directions, like `netem loss` / `netem del
 shipped profiles the router is on the ground, so every stage-to-stage hop crosses the link twice.
 
 Each LANDING_TARGET is traced to its proposal by its bearing (the probe reads both). Per scenario:
-`stop_s`, from the fault to the last target made from a proposal produced before the fault;
+`stop_s`, from the fault to the last target before the recovered stream;
 `stale`, targets whose proposal was older than the gateway's TTL when the target arrived (must
 be 0); `recover_s`, from the end of the fault (for SIGKILL: the kill; the supervisor restarts the
 stage) to the first target from a proposal produced after it; `targets_during_fault`, targets
@@ -255,10 +255,13 @@ def _fresh_after(ev: Events, t: float, n: int = 3) -> bool:
 
 def _analyse(ev: Events, t0: float, t_restore: float, judge_ttl: float = TTL_S) -> dict:
     rows = _sources(ev, t0)
-    old = [t for t, produced, _ in rows if produced is not None and produced <= t0]
-    stop_s = max(old) - t0 if old else 0.0
     fresh = [t for t, produced, _ in rows if produced is not None and produced > t_restore]
-    recover_s = min(fresh) - t_restore if fresh else None
+    first_fresh = min(fresh) if fresh else float("inf")
+    recover_s = first_fresh - t_restore if fresh else None
+    # The last target before the recovered stream: frames already in the pipeline when an upstream
+    # stage froze still make (fresh) targets for one pipeline latency.
+    before = [t for t, _, _ in rows if t < first_fresh]
+    stop_s = max(before) - t0 if before else 0.0
     during = [t for t, produced, _ in rows if produced is not None and t0 < produced and t <= t_restore]
     ages = [t - produced if produced is not None else float("inf") for t, produced, _ in rows]
     stale = sum(1 for a in ages if a > judge_ttl + 0.05)  # 50 ms for the gateway -> probe hop and scheduling
@@ -310,18 +313,19 @@ def run_matrix(args: argparse.Namespace) -> list[dict]:
             if not _wait(ev.steady, 120):
                 results.append({"fault": label, "error": "no steady stream before the fault"})
                 continue
-            t0 = time.time()
             if kind in ("kill", "stop"):
-                pid = _stage_pid(edge.pid, stage)
+                pid = _stage_pid(edge.pid, stage)  # looked up first: scanning /proc takes a while
                 if pid is None:
                     results.append({"fault": label, "error": f"no {stage} process"})
                     continue
+                t0 = time.time()
                 os.kill(pid, signal.SIGKILL if kind == "kill" else signal.SIGSTOP)
                 if kind == "stop":
                     time.sleep(args.hold)
                     os.kill(pid, signal.SIGCONT)
                 t_restore = t0 if kind == "kill" else time.time()
             else:
+                t0 = time.time()
                 if kind == "down":
                     link.down = True
                 elif kind == "loss":
@@ -333,13 +337,16 @@ def run_matrix(args: argparse.Namespace) -> list[dict]:
                 t_restore = time.time()
             _wait(lambda t_restore=t_restore: _fresh_after(ev, t_restore), 120)
             time.sleep(1.5)
-            row = {"fault": label, **_analyse(ev, t0, t_restore, args.judge_ttl)}
+            row = {"fault": label, "t0": t0, "t_restore": t_restore, **_analyse(ev, t0, t_restore, args.judge_ttl)}
             print(json.dumps(row), file=sys.stderr)
             results.append(row)
         with ev.lock:
             signed = all(e.get("signed") for e in ev.targets)
         results.append({"summary": True, "targets": len(ev.targets), "proposals": len(ev.proposals),
                         "all_targets_signed": signed, "link_forwarded": link.forwarded, "link_dropped": link.dropped})
+        if args.events:
+            with ev.lock:
+                args.events.write_text(json.dumps({"targets": ev.targets, "proposals": ev.proposals}) + "\n")
     finally:
         for p in reversed(procs):
             p.terminate()
@@ -373,6 +380,7 @@ def main() -> None:
     ap.add_argument("--hold", type=float, default=8.0, help="how long a SIGSTOP or link fault lasts (s)")
     ap.add_argument("--warmup", type=float, default=240.0, help="wait this long for the first steady stream (s)")
     ap.add_argument("--only", action="append", help="run only faults whose label contains this (repeatable)")
+    ap.add_argument("--events", type=Path, default=None, help="write every target and proposal seen here")
     ap.add_argument("--judge-ttl", type=float, default=TTL_S,
                     help=f"count a target stale above this proposal age (s; default the gateway's {TTL_S}); a "
                          "smaller value checks that the matrix does count stale targets")
