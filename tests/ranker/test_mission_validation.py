@@ -83,6 +83,19 @@ def _get(session: zenoh.Session, key: str):
     raise AssertionError(f"no reply on {key}")
 
 
+def _rank(pub, proposals: list, assessment) -> bool:
+    """Puts `assessment` until its proposal arrives (the stage keeps only the newest input, and our
+    subscription may reach it after the first put)."""
+
+    def answered() -> bool:
+        if not any(p.frame_id == assessment.frame_id for p in proposals):
+            pub.put(encode(assessment))
+            return False
+        return True
+
+    return _wait(answered)
+
+
 def _nan_mission_bytes() -> bytes:
     """A NaN target as it arrives from a hostile peer (the codec refuses it before the ranker)."""
     wire = msgpack.unpackb(encode(Mission(mode="rescue", target_px=(1.0, 1.0))), raw=False)
@@ -106,8 +119,7 @@ def test_ranker_stage_refuses_bad_missions_counts_them_and_keeps_ranking(kit):
         time.sleep(0.3)
         pub_m.put(encode(Mission(mode="emergency", target_px=(160.0, 120.0))))
         assert _wait(lambda: _get(s, KEYS.mission).mode == "emergency")
-        pub_a.put(encode(scene))
-        assert _wait(lambda: any(p.frame_id == 0 for p in proposals))
+        assert _rank(pub_a, proposals, scene)
         bad = [encode(c[1]) for c in REFUSED if c[0] not in ("NaN target", "infinite target", "NaN weight")]
         bad.append(_nan_mission_bytes())
         for raw in bad:
@@ -119,11 +131,11 @@ def test_ranker_stage_refuses_bad_missions_counts_them_and_keeps_ranking(kit):
         assert "refused a mission" in h.last_error
         current = _get(s, KEYS.mission)
         assert (current.mode, current.target_px) == ("emergency", (160.0, 120.0))
-        for i in range(1, 4):  # one at a time: the stage keeps only the newest input
-            pub_a.put(encode(kit.assessment([kit.background(), kit.Spec(id=2, cls="paved_area", rect=(100, 60, 220, 180))], frame=i)))
-            assert _wait(lambda i=i: any(p.frame_id == i for p in proposals))
+        for i in range(1, 4):
+            assert _rank(pub_a, proposals, kit.assessment([kit.background(),
+                                                           kit.Spec(id=2, cls="paved_area", rect=(100, 60, 220, 180))], frame=i))
         assert all(p.mission == "emergency" for p in proposals if p.frame_id >= 0)
-        assert _get(s, KEYS.health("ranker")).processed == 4
+        assert _get(s, KEYS.health("ranker")).processed >= 4
         for t in tokens:
             t.undeclare()
     stop.set()

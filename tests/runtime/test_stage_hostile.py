@@ -16,6 +16,17 @@ from .test_stage import _client, _frame, _health, _start, _wait
 KEYS = Keys("uav0")
 
 
+def _until_answered(pub, got: list, frame_id: int) -> bool:
+    """Puts a valid frame until the stage's answer arrives (our subscription may reach it late)."""
+
+    def answered() -> bool:
+        if not got:
+            pub.put(encode(_frame(frame_id)))
+        return bool(got)
+
+    return _wait(answered)
+
+
 def _overflow_frame() -> bytes:
     """The issue's message: an image shape whose int64 product wraps to 0, and no data."""
     wire = msgpack.unpackb(encode(_frame(1)), raw=False)
@@ -51,13 +62,12 @@ def test_stage_survives_hostile_messages_and_counts_them_by_kind(endpoint, caplo
         hostile = [_overflow_frame()] * 50 + [_nan_proposal()] * 50 + [encode(_frame(13))] * 20 + [encode(_frame(14))]
         for raw in hostile:
             pub.put(raw)
-        pub.put(encode(_frame(2)))
-        assert _wait(lambda: len(got) == 1)
+        assert _until_answered(pub, got, 2)
         assert thread.is_alive()
         h = _health(s, "fragile")
         assert h.errors == len(hostile)
         assert h.error_kinds == {"decode": 100, "process:_Boom": 20, "process:KeyError": 1}
-        assert h.processed == 1
+        assert h.processed >= 1
     stop.set()
     thread.join(5)
     lines = [r for r in caplog.records if r.name == "nsl.stage" and "dropped input" in r.getMessage()]
@@ -99,8 +109,7 @@ def test_stage_keeps_serving_after_each_payload(endpoint, payload):
     with _client(endpoint) as s, s.declare_subscriber(KEYS.mission, lambda smp: got.append(1)):
         pub = s.declare_publisher(KEYS.frame)
         pub.put(payload)
-        pub.put(encode(_frame(3)))
-        assert _wait(lambda: len(got) == 1)
+        assert _until_answered(pub, got, 3)
         assert _health(s, "echo").error_kinds == {"decode": 1}
     stop.set()
     thread.join(5)

@@ -8,7 +8,7 @@ Seeds are one approach of a rendered scenario run through the real segmenter, PS
 ranker (frames, labels, graphs, assessments, proposals), plus `nsl_schemas.fuzz.seed_messages`
 for the messages those stages do not make. Each mutant that decodes goes through
 - the ground station's worker (every type; its translation to Rerun entries too),
-- its stage's loop step (`nsl_runtime.stage._handle`: segmenter, PSSG, reasoner, ranker), which
+- its stage's loop step (`nsl_runtime.stage.handle_message`: segmenter, PSSG, reasoner, ranker), which
   must drop or process it, never raise; what the cores raised is counted by kind and reported,
 - missions: the ranker's mission check, then one frame ranked under the mission if it was taken,
 - proposals: the gateway core's checks and decision.
@@ -70,7 +70,7 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
     from nsl_ranker.service import UPSTREAM, ranker_stage
     from nsl_reasoner.service import reasoner_stage
     from nsl_runtime import HealthCounters, StageContext, ZenohOptions, zenoh_config
-    from nsl_runtime.stage import _handle
+    from nsl_runtime.stage import handle_message
     from nsl_schemas import Assessment, Keys, Mission, Proposal, decode
     from nsl_schemas.fuzz import fuzz
     from nsl_segmenter.service import segmenter_stage
@@ -123,7 +123,7 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
             name = consumer.get(schema)
             if name is not None and (name != "segmenter" or stage_runs[name] < heavy):
                 stage_runs[name] += 1
-                _handle(stages[name], ctxs[name], data)
+                handle_message(stages[name], ctxs[name], data)
             if isinstance(msg, Mission):
                 try:
                     check_mission(msg, ranker.config, vehicle="uav0", image_size=(160, 120))

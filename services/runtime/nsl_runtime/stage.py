@@ -25,7 +25,7 @@ from .health import LOG_PERIOD_S, HealthCounters
 from .latest import LatestQueue
 from .zconfig import ZenohOptions, open_session, zenoh_config
 
-__all__ = ["Stage", "StageContext", "run_stage", "stop_on_signals", "LOG_PERIOD_S"]
+__all__ = ["Stage", "StageContext", "run_stage", "handle_message", "stop_on_signals", "LOG_PERIOD_S"]
 
 log = logging.getLogger("nsl.stage")
 
@@ -134,12 +134,14 @@ def _serve(stage: Stage, ctx: StageContext, inbox: LatestQueue[bytes]) -> None:
         if raw is None:
             continue
         try:
-            _handle(stage, ctx, raw)
+            handle_message(stage, ctx, raw)
         except Exception as exc:  # anything a message can trigger; only the process ending stops the loop
             ctx.drop(f"unexpected:{type(exc).__name__}", f"{stage.input_key}: {type(exc).__name__}: {exc}", exc)
 
 
-def _handle(stage: Stage, ctx: StageContext, raw: bytes) -> None:
+def handle_message(stage: Stage, ctx: StageContext, raw: bytes) -> None:
+    """One turn of the loop: decode `raw`, check schema and vehicle, process, publish; a failure is dropped
+    and counted by kind (decode, schema, vehicle, process:<exception>). Raises only on a bug of its own."""
     t0 = time.perf_counter()
     try:
         msg = decode(raw)
