@@ -73,11 +73,11 @@ def _painted_labels() -> np.ndarray:
 
 def test_stats_of_a_ground_station_recording(tmp_path):
     """A real .rrd written by the ground station's translator and recorder from a pipeline run."""
-    from nsl_pipeline import Pipeline
     from nsl_groundstation.blueprint import blueprint
     from nsl_groundstation.explain import chosen_site_proofs
     from nsl_groundstation.recorder import Outputs, Recorder
     from nsl_groundstation.translate import Translator
+    from nsl_pipeline import Pipeline
     from nsl_schemas.messages import Intrinsics
 
     k = Intrinsics(fx=160.0, fy=160.0, cx=80.0, cy=60.0, width=160, height=120)
