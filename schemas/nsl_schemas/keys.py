@@ -28,6 +28,9 @@ class Keys:
         self.gateway_status = f"{root}/gateway/status"
         self.telemetry = f"{root}/vehicle/telemetry"
         self.mission = f"{root}/mission"
+        # Commands from the ground live under mission/** and rules/**: the router's access control
+        # lets only the ground's identity put or query there (docs/SECURITY.md).
+        self.rules = f"{root}/rules"
         self.alive_all = f"{root}/alive/*"
 
     def health(self, stage: str) -> str:

@@ -68,8 +68,8 @@ def common_name(vehicle: str, identity: str) -> str:
 
 def command_keys(vehicle: str) -> list[str]:
     """Key expressions only the ground may write or query: the mission and rule sets."""
-    root = Keys(vehicle).root
-    return [f"{root}/mission/**", f"{root}/rules/**"]
+    keys = Keys(vehicle)
+    return [f"{keys.mission}/**", f"{keys.rules}/**"]
 
 
 def access_control(vehicle: str) -> dict:
