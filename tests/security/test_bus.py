@@ -292,3 +292,17 @@ def test_router_refuses_to_start_on_every_interface(tmp_path: Path) -> None:
     res = subprocess.run([sys.executable, "-m", "nsl_cli.main", "stack", "router", "--listen", "tcp/0.0.0.0:7999"],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "leaves this machine" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_the_real_ground_station_works_under_the_access_control(deployment: Deployment) -> None:
+    """The rules must not break the operator: with the ground's identity the ground station sees
+    the gateway's liveliness and gets its health replies through the router."""
+    dep = deployment
+    res = subprocess.run([sys.executable, "-m", "nsl_cli.main", "ground", "view", "--headless", "--vehicle", "uav0",
+                          "--mode", "client", "--connect", dep.endpoint,
+                          "--zenoh-config", str(dep.secrets / "ground" / "ground.json5"), "--duration", "4"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "uav0/gateway is alive" in res.stdout
+    replies = int(res.stdout.split("health replies ")[1].split(";")[0].split()[0])
+    assert replies > 0
