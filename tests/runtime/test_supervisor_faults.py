@@ -113,3 +113,14 @@ def test_port_offset_keeps_two_deployments_apart():
     ea, eb = endpoints(a), endpoints(b)
     assert len(ea) == len(a.stages) and len(eb) == len(b.stages) and not ea & eb
     assert "tcp/127.0.0.1:7554" in eb  # the ranker's 7454 moved by 100
+
+
+def test_missing_device_is_a_config_error_of_the_real_stage():
+    events: list[str] = []
+    sup = Supervisor([ChildSpec("gateway", _nsl("stage", "run", "gateway", "--mavlink", "/dev/nonexistent-nsl-serial,57600",
+                                                "--insecure-no-signing", "--listen", f"tcp/127.0.0.1:{free_port()}"))],
+                     on_event=events.append, max_backoff_s=0.05)
+    assert sup.run(poll_s=0.05) == CONFIG_ERROR
+    assert sup.children[0].restarts == 0
+    line = next(e for e in events if "configuration error" in e)
+    assert "/dev/nonexistent-nsl-serial" in line and "cannot open" in line
