@@ -15,13 +15,14 @@ STAMP := $(VENV)/.installed
 # The engine's C accelerator is rebuilt whenever its source changes (nsl_engine refuses a stale one).
 TOPK_BUILT := $(VENV)/.topk-built
 
-.PHONY: install install-mavproxy install-train test demo bench fuzz faults lint model clean help
+.PHONY: install install-mavproxy install-train test demo bench fuzz faults soak lint model clean help
 
 help:
 	@echo "make demo   - run the pipeline on a simulated scenario (sets itself up)"
 	@echo "make test   - run the test suite (sets itself up)"
 	@echo "make bench  - stage-wise latency, throughput and memory"
 	@echo "make fuzz   - 100k mutated messages per type through decode and every stage (FUZZ_N=...)"
+	@echo "make soak   - the all profile for 30 min with the camera at 2x the shipped rate: RSS, losses (SOAK_MIN=...)"
 	@echo "make faults - kill / freeze each stage, cut / degrade the vehicle-ground link (root; about 10 min)"
 	@echo "make lint   - ruff"
 	@echo "make model  - train, export and quantize the segmenter (CPU, hours; needs torch)"
@@ -68,6 +69,10 @@ fuzz: install
 faults: install
 	mkdir -p out
 	$(PY) tests/faults/matrix.py --json out/faults.json
+
+soak: install
+	mkdir -p out
+	$(PY) tests/faults/soak.py --minutes $(or $(SOAK_MIN),30) --json out/soak.json
 
 bench: install
 	$(VENV)/bin/nsl bench run
