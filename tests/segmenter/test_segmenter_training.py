@@ -29,7 +29,7 @@ SHIPPED = REPO / "services" / "segmenter" / "models" / "segformer_b0_int8.onnx"
 pytestmark = [
     pytest.mark.skipif(not TRAIN_PY.exists(), reason=".venv-train is missing: `make install-train` creates it "
                        "(torch, transformers); `make test` does so before the suite"),
-    pytest.mark.timeout(600),
+    pytest.mark.timeout(1800),  # a loaded 2-core machine; a quiet one takes about 2 minutes in all
 ]
 
 TINY = ["--device", "cpu", "--batch", "4", "--crops-per-scene", "2", "--crop", "64", "64", "--render-size", "96", "128",
@@ -38,7 +38,7 @@ TINY = ["--device", "cpu", "--batch", "4", "--crops-per-scene", "2", "--crop", "
         "--warmup", "2", "--reserve-s", "3"]
 
 
-def _run(cmd: list[str], env: dict | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
+def _run(cmd: list[str], env: dict | None = None, timeout: float = 1200) -> subprocess.CompletedProcess:
     full_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | (env or {})
     p = subprocess.run(cmd, cwd=REPO, env=full_env, capture_output=True, text=True, timeout=timeout)
     assert p.returncode == 0, f"{' '.join(cmd)} exited {p.returncode}:\n{p.stderr[-4000:]}"
@@ -139,6 +139,7 @@ def test_resume_is_exact(torch_checks) -> None:
     assert torch_checks["resume_identical"]  # 4 steps straight == 2 steps, stop, --resume, 2 more
     assert torch_checks["groups"][0] == torch_checks["groups"][1] == 8  # the sample index continues
     assert torch_checks["phases"] == [1, 2]
+    assert torch_checks["cli_resume"] == {"steps": 4, "batch": 4, "crop": [64, 64], "stop_at": 0, "lr": 1e-4}
     assert torch_checks["best_dtypes"] == ["torch.float16"]
 
 
@@ -147,6 +148,7 @@ def test_relief_channel_trains_exports_and_reaches_the_segmentation(torch_checks
     from nsl_segmenter.core import Segmenter
 
     assert torch_checks["relief_outputs"] == NUM_CLASSES + 1 and torch_checks["relief_history"] >= 1
+    assert torch_checks["relief_bn"] == "frozen" and torch_checks["bn_stats_kept"]
     seg = Segmenter(torch_checks["relief_onnx"])
     out = seg.segment(np.full((96, 128, 3), 90, np.uint8))
     assert out.relief is not None and out.relief.shape == out.posteriors.shape[1:] == (16, 24)

@@ -16,7 +16,7 @@ from nsl_segmenter.export import export_fp32
 from nsl_segmenter.losses import lovasz_softmax, segmentation_loss
 from nsl_segmenter.metrics import ConfusionMatrix
 from nsl_segmenter.onnx_init import compare_with_onnx
-from nsl_segmenter.train import TrainConfig, load_checkpoint_model
+from nsl_segmenter.train import TrainConfig, _parse, load_checkpoint_model
 from nsl_segmenter.train import main as train_main
 
 REPO = Path(__file__).resolve().parents[2]
@@ -55,6 +55,10 @@ def resume_checks(work: Path) -> dict:
     train_main(tiny(work / "straight"))
     train_main(tiny(work / "split", stop_at=2))
     mid = torch.load(work / "split" / "ckpt" / "last.pt", weights_only=False)
+    # the CLI's --resume takes the saved options over (not the one-off --stop-at); given ones win
+    cli_cfg = _parse(["--out", str(work / "split"), "--resume", "--lr", "1e-4"])
+    cli_resume = {"steps": cli_cfg.steps, "batch": cli_cfg.batch, "crop": list(cli_cfg.crop),
+                  "stop_at": cli_cfg.stop_at, "lr": cli_cfg.lr}
     train_main(tiny(work / "split", resume=True))
     a = torch.load(work / "straight" / "ckpt" / "last.pt", weights_only=False)
     b = torch.load(work / "split" / "ckpt" / "last.pt", weights_only=False)
@@ -62,17 +66,21 @@ def resume_checks(work: Path) -> dict:
     moved = not all(torch.equal(mid["model"][k], b["model"][k]) for k in a["model"])
     best = torch.load(work / "split" / "ckpt" / "best.pt", weights_only=False)
     return {"resume_identical": same, "resume_trained_on": moved, "mid_step": mid["step"], "end_step": b["step"],
-            "groups": [a["groups"], b["groups"]], "phases": [p["phase"] for p in b["config"]["phases"]],
+            "groups": [a["groups"], b["groups"]], "cli_resume": cli_resume, "phases": [p["phase"] for p in b["config"]["phases"]],
             "best_dtypes": sorted({str(v.dtype) for v in best["model"].values() if v.is_floating_point()})}
 
 
 def relief_checks(work: Path) -> dict:
     summary = train_main(tiny(work / "relief", steps=2, relief=True, init_onnx=str(SHIPPED)))
     model, meta = load_checkpoint_model(work / "relief" / "ckpt" / "best.pt")
+    last = torch.load(work / "relief" / "ckpt" / "last.pt", weights_only=False)
     onnx_path = work / "relief_fp32.onnx"
     export_fp32(work / "relief" / "ckpt" / "best.pt", onnx_path, (64, 96))
     return {"relief_outputs": int(model.decode_head.classifier.weight.shape[0]), "relief_onnx": str(onnx_path),
-            "relief_steps": summary["step"], "relief_history": len(meta["config"]["history"])}
+            "relief_steps": summary["step"], "relief_history": len(meta["config"]["history"]),
+            # initialised from ONNX: the decoder BatchNorm is frozen, its running statistics unchanged
+            "relief_bn": last["config"]["bn"],
+            "bn_stats_kept": int(last["model"]["decode_head.batch_norm.num_batches_tracked"]) == 0}
 
 
 def main() -> None:

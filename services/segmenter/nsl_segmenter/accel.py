@@ -11,7 +11,11 @@ checkpoints every minute, and leaves in --out only what comes back small:
 
     DIR/best.pt          fp16 weights of the best val mIoU + config, phases, history (~7.5 MB)
     DIR/history.json     validation history and the phases
-    DIR/accel_report.json  hardware, versions, steps, crops, throughput, timings
+    DIR/accel_report.json  hardware, versions, steps, crops, throughput, the fraction of time the
+                         GPU loop waited for the renderers (high: raise --crops-per-scene)
+
+best.pt and history.json are rewritten at every validation (every --val-minutes), so a run cut
+short still returns its latest best.
 
 The full checkpoint (fp32 weights, optimizer, RNG; ~45 MB) stays in --work, so a second call on
 the same warm machine can --resume. Needs only the standard library, numpy, OpenCV, torch,
@@ -26,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -78,6 +81,8 @@ def main(args: argparse.Namespace) -> dict:
     workers = args.workers or max(1, (os.cpu_count() or 2) - 1)
     facts["workers"] = workers
     print(f"accel: {json.dumps(facts)}", file=sys.stderr, flush=True)
+    # written now and again at the end, so a run cut short still says what machine it had
+    (out / "accel_report.json").write_text(json.dumps(facts | {"status": "running"}, indent=1))
     init = "" if args.resume else args.init_onnx
     cfg = TrainConfig(
         out=str(work), steps=args.steps, batch=args.batch, lr=args.lr, warmup=args.warmup, crop=tuple(args.crop),
@@ -86,21 +91,18 @@ def main(args: argparse.Namespace) -> dict:
         val_scenarios=args.val_scenarios, val_frames=args.val_frames, val_size=tuple(args.val_size),
         val_every=10**9, val_minutes=args.val_minutes, ckpt_minutes=args.ckpt_minutes, seed=args.seed,
         threads=args.threads, workers=workers, device=args.device, amp=args.amp, init_onnx=init,
-        relief=args.relief, resume=args.resume, deadline=t0 + args.minutes * 60.0 - args.reserve_s,
+        relief=args.relief, resume=args.resume, deadline=t0 + args.minutes * 60.0 - args.reserve_s, mirror=str(out),
         argv="nsl_segmenter.accel " + " ".join(args.argv),
     )
-    summary = train_main(cfg)
-    best = work / "ckpt" / "best.pt"
-    if best.exists():
-        shutil.copyfile(best, out / "best.pt")
-    shutil.copyfile(work / "history.json", out / "history.json")
+    summary = train_main(cfg)  # mirrors best.pt and history.json into --out as they change
     wall = time.time() - t0
-    report = facts | {
+    report = facts | {"status": "done",
         "steps": summary["step"], "images_seen": summary["images_seen"], "best_miou": summary["best_miou"],
         "best_step": summary["best_step"], "train_minutes": summary["train_minutes"], "setup_s": summary["setup_s"],
         "wall_minutes": round(wall / 60, 2), "batch": args.batch, "crop": list(args.crop),
         "crops_per_scene": args.crops_per_scene,
         "crops_per_s": round(summary["phase"]["images"] / max(1e-6, summary["phase"]["minutes"] * 60), 1),
+        "data_wait_frac": summary["phase"].get("data_wait_frac"),
         "phase": summary["phase"],
     }
     if args.device == "cuda":

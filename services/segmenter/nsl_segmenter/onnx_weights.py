@@ -200,8 +200,8 @@ def read_onnx(path: str | Path) -> OnnxGraph:
             elif num == 5:
                 name, arr = _tensor(v)
                 inits[name] = arr
-    except (IndexError, struct.error, UnicodeDecodeError) as exc:
-        raise OnnxWeightsError(f"{path}: not a readable ONNX protobuf ({exc})") from exc
+    except (IndexError, struct.error, UnicodeDecodeError, OnnxWeightsError) as exc:
+        raise OnnxWeightsError(f"{path}: not a readable ONNX protobuf ({exc})") from None
     return OnnxGraph(nodes, inits, meta)
 
 

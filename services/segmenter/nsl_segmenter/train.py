@@ -33,6 +33,7 @@ import json
 import os
 import platform
 import random
+import shutil
 import sys
 import time
 import types
@@ -89,11 +90,16 @@ class TrainConfig:
     max_minutes: float = 0.0  # time budget: the LR schedule ends and training stops by then; 0 = no limit
     stop_at: int = 0  # stop at this step without ending the schedule (as an interruption would); 0 = off
     deadline: float = 0.0  # wall clock (time.time()) by which training ends, setup included; 0 = none
+    mirror: str = ""  # a folder that gets a copy of best.pt and history.json whenever they change
     device: str = "cpu"
     amp: str = "auto"  # auto (bf16 on cuda if supported, else fp16; off on cpu) | bf16 | fp16 | off
     init_onnx: str = ""  # initialise a fresh run from this exported ONNX model (e.g. the shipped INT8 one)
     relief: bool = False
     relief_weight: float = 1.0
+    # The decoder BatchNorm: "train" (batch statistics) or "frozen" (its running statistics, affine
+    # part still trained); auto = frozen when initialised from ONNX, where batch statistics of crops
+    # would move the function away from the model's (77 % argmax agreement at the first step).
+    bn: str = "auto"
     resume: bool = False
     argv: str = ""  # the command line, recorded for the model card
     history: list[dict] = field(default_factory=list)
@@ -143,9 +149,10 @@ def use_fast_decoder(model: SegformerForSemanticSegmentation) -> SegformerForSem
 
 
 class _Groups(Dataset):
-    """Item j: group start + j of the crop stream as uint8 tensors: images (k, h, w, 3), labels (k, h, w)
-    and maybe relief (k, h, w). They become float / int64 only on the device (`_to_input`): an eighth
-    of the shared memory per prefetched batch, which a container's small /dev/shm needs."""
+    """Item j: group start + j of the crop stream as uint8 numpy arrays: images (k, h, w, 3), labels
+    (k, h, w) and maybe relief (k, h, w). Numpy arrays travel from the worker processes pickled through
+    a pipe, not in /dev/shm as tensors do (a container's /dev/shm is often 64 MB); they become float /
+    int64 tensors only on the device (`_to_input`)."""
 
     def __init__(self, stream: CropStream, start: int, length: int):
         self.stream, self.start, self.length = stream, start, length
@@ -155,21 +162,24 @@ class _Groups(Dataset):
 
     def __getitem__(self, j: int) -> tuple[torch.Tensor, ...]:
         imgs, labs, rel = self.stream.group(self.start + j)
-        x = torch.from_numpy(imgs)
-        y = torch.from_numpy(labs)
-        return (x, y) if rel is None else (x, y, torch.from_numpy(rel))
+        return (imgs, labs) if rel is None else (imgs, labs, rel)
 
 
-def _to_input(x: torch.Tensor, device: torch.device) -> torch.Tensor:
+def _to_input(x: np.ndarray, device: torch.device) -> torch.Tensor:
     """uint8 (B, h, w, 3) RGB -> float32 (B, 3, h, w) on `device`, normalised as `preprocess.normalize`."""
-    x = x.to(device, non_blocking=True).permute(0, 3, 1, 2).float()
+    x = _to_device(x, device).permute(0, 3, 1, 2).float()
     mean = torch.as_tensor(MEAN * 255.0, device=device).view(1, 3, 1, 1)
     std = torch.as_tensor(STD * 255.0, device=device).view(1, 3, 1, 1)
     return (x - mean) / std
 
 
-def _cat(items: list[tuple[torch.Tensor, ...]]) -> tuple[torch.Tensor, ...]:
-    return tuple(torch.cat(parts) for parts in zip(*items, strict=True))
+def _to_device(a: np.ndarray, device: torch.device) -> torch.Tensor:
+    t = torch.from_numpy(a)
+    return t.pin_memory().to(device, non_blocking=True) if device.type == "cuda" else t
+
+
+def _cat(items: list[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
+    return tuple(np.concatenate(parts) for parts in zip(*items, strict=True))
 
 
 def _worker_init(_: int) -> None:
@@ -211,6 +221,12 @@ def _autocast(device: torch.device, amp: torch.dtype | None):
     return torch.autocast(device_type=device.type, dtype=amp) if amp is not None else contextlib.nullcontext()
 
 
+def _grad_scaler(device: torch.device, enabled: bool):
+    if hasattr(torch.amp, "GradScaler"):  # torch >= 2.3
+        return torch.amp.GradScaler(device.type, enabled=enabled)
+    return torch.cuda.amp.GradScaler(enabled=enabled and device.type == "cuda")
+
+
 def _amp_dtype(cfg: TrainConfig, device: torch.device) -> torch.dtype | None:
     mode = cfg.amp
     if mode == "auto":
@@ -225,7 +241,7 @@ def evaluate_torch(model: torch.nn.Module, frames: list[tuple[np.ndarray, np.nda
                    input_size: tuple[int, int], device: torch.device | str = "cpu",
                    amp: torch.dtype | None = None) -> IoUReport:
     """mIoU of a torch model on (rgb, labels) frames, computed the way the runtime segments."""
-    was_training = model.training
+    modes = [(m, m.training) for m in model.modules()]  # restored per module (a frozen BatchNorm stays frozen)
     model.eval()
     device = torch.device(device)
     cm = ConfusionMatrix()
@@ -235,7 +251,8 @@ def evaluate_torch(model: torch.nn.Module, frames: list[tuple[np.ndarray, np.nda
             logits = model(pixel_values=x).logits[0, :NUM_CLASSES]
         low = logits.float().argmax(dim=0).to(torch.uint8).cpu().numpy()
         cm.update(gt, cv2.resize(low, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_NEAREST))
-    model.train(was_training)
+    for m, mode in modes:
+        m.training = mode
     return cm.report()
 
 
@@ -291,7 +308,8 @@ def _hardware(device: torch.device, threads: int) -> str:
 def _recipe(cfg: TrainConfig) -> str:
     data = f"fixed {cfg.train_samples} samples" if cfg.train_samples else "fresh scenes"
     return (f"{data}, {cfg.crops_per_scene} crops/scene, rare-p {cfg.rare_p}, CE^{cfg.class_weight_power}"
-            + (f" + {cfg.lovasz_weight} Lovász" if cfg.lovasz_weight > 0 else "") + (" + relief BCE" if cfg.relief else ""))
+            + (f" + {cfg.lovasz_weight} Lovász" if cfg.lovasz_weight > 0 else "") + (" + relief BCE" if cfg.relief else "")
+            + (", decoder BN frozen" if cfg.bn == "frozen" else ""))
 
 
 def _write_history(path: Path, cfg: TrainConfig, best: float, best_step: int) -> None:
@@ -344,6 +362,9 @@ def main(cfg: TrainConfig) -> dict:
         print(f"resumed from {last} at step {start}, sample group {groups} (best val mIoU {best:.3f})", file=sys.stderr)
     if start >= cfg.steps:
         print(f"already at step {start} >= --steps {cfg.steps}", file=sys.stderr)
+    if cfg.bn == "auto":  # resolved once per run and saved, so a resumed run keeps it
+        saved = ck["config"].get("bn", "train") if ck is not None else ("frozen" if cfg.init_onnx else "train")
+        cfg.bn = saved if saved != "auto" else "train"
 
     # The sim keeps the camera's horizontal FOV whatever the image size, so a sample W px wide has the
     # ground sample distance of a frame resized to W px: scale 1 = what the network sees at inference.
@@ -365,7 +386,7 @@ def main(cfg: TrainConfig) -> dict:
     # The model goes to the GPU only after the rendering pools above have forked.
     model = use_fast_decoder(build_model(relief=cfg.relief)).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    scaler = torch.amp.GradScaler(device.type, enabled=amp == torch.float16)
+    scaler = _grad_scaler(device, enabled=amp == torch.float16)
     init_meta: dict = {}
     if ck is not None:
         model.load_state_dict(ck["model"])
@@ -387,7 +408,7 @@ def main(cfg: TrainConfig) -> dict:
     ds = _Groups(stream, groups, steps_left * groups_per_step)
     # Its own generator: creating the loader must not draw from the global RNG that --resume restores.
     loader = DataLoader(ds, batch_size=groups_per_step, shuffle=False, num_workers=cfg.workers, collate_fn=_cat,
-                        worker_init_fn=_worker_init, pin_memory=device.type == "cuda",
+                        worker_init_fn=_worker_init,
                         generator=torch.Generator().manual_seed(cfg.seed),
                         prefetch_factor=2 if cfg.workers else None, persistent_workers=False)
 
@@ -400,7 +421,10 @@ def main(cfg: TrainConfig) -> dict:
              "recipe": _recipe(cfg), "lr": cfg.lr, "argv": cfg.argv,
              "init": cfg.init_onnx if ck is None and cfg.init_onnx else ("resume" if ck is not None else "random")}
     cfg.phases.append(phase)
+    bn_frozen = cfg.bn == "frozen"
     model.train()
+    if bn_frozen:
+        model.decode_head.batch_norm.eval()
     step = start
     t_start = time.monotonic()
     phase_train_s0 = train_s
@@ -418,14 +442,17 @@ def main(cfg: TrainConfig) -> dict:
         return train_s + time.monotonic() - t_start
 
     def checkpoint(at_step: int) -> None:
-        phase.update(end_step=at_step, minutes=round((elapsed() - phase_train_s0) / 60, 2),
-                     images=images_seen - phase_images0)
+        phase_s = elapsed() - phase_train_s0
+        phase.update(end_step=at_step, minutes=round(phase_s / 60, 2), images=images_seen - phase_images0,
+                     data_wait_frac=round(data_wait / max(phase_s, 1e-9), 3) if at_step > start else None)
         _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scaler": scaler.state_dict(),
                       "step": at_step, "groups": groups, "config": asdict(cfg), "best_miou": best,
                       "best_step": best_step, "images_seen": images_seen, "train_s": elapsed(),
                       "class_weight": None if weight_np is None else weight_np.tolist(),
                       "rng": _rng_state(device), "init": init_meta}, last)
         _write_history(out / "history.json", cfg, best, best_step)
+        if cfg.mirror:
+            _write_history(Path(cfg.mirror) / "history.json", cfg, best, best_step)
 
     def validate(at_step: int, lr: float) -> None:
         nonlocal miou, best, best_step
@@ -445,10 +472,18 @@ def main(cfg: TrainConfig) -> dict:
             _atomic_save({"model": sd, "precision": "fp16", "step": at_step, "config": asdict(cfg),
                           "best_miou": best, "images_seen": images_seen, "train_s": elapsed(),
                           "val_report": rep.per_class(), "init": init_meta}, ckpt_dir / "best.pt")
+            if cfg.mirror:
+                Path(cfg.mirror).mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(ckpt_dir / "best.pt", Path(cfg.mirror) / "best.tmp")
+                os.replace(Path(cfg.mirror) / "best.tmp", Path(cfg.mirror) / "best.pt")
 
     lr = _lr_at(step, _progress(step, elapsed(), cfg), cfg)
+    if ck is None and cfg.init_onnx and steps_left:
+        validate(step, 0.0)  # where the initial model stands: best.pt is never worse than it on val
+    data_wait, t_step_end = 0.0, time.monotonic()  # time the training loop waited for the renderers
     for batch in loader:
-        x, y = _to_input(batch[0], device), batch[1].to(device, non_blocking=True).long()
+        data_wait += time.monotonic() - t_step_end
+        x, y = _to_input(batch[0], device), _to_device(batch[1], device).long()
         lr = _lr_at(step, _progress(step, elapsed(), cfg), cfg)
         for g in opt.param_groups:
             g["lr"] = lr
@@ -458,7 +493,7 @@ def main(cfg: TrainConfig) -> dict:
         loss, parts = segmentation_loss(logits[:, :NUM_CLASSES], y, weight=weight,
                                         lovasz_weight=cfg.lovasz_weight, ignore=IGNORE)
         if cfg.relief:
-            rel = batch[2].to(device, non_blocking=True)
+            rel = _to_device(batch[2], device)
             keep = rel != IGNORE
             bce = F.binary_cross_entropy_with_logits(logits[:, RELIEF_CHANNEL].float()[keep], rel[keep].float())
             loss = loss + cfg.relief_weight * bce
@@ -490,6 +525,7 @@ def main(cfg: TrainConfig) -> dict:
             if step < cfg.steps and not (cfg.stop_at and step >= cfg.stop_at):
                 print(f"--max-minutes {cfg.max_minutes} reached at step {step}", file=sys.stderr)
             break
+        t_step_end = time.monotonic()
     if step > start and (not cfg.history or cfg.history[-1]["step"] != step):
         validate(step, lr)
         checkpoint(step)
@@ -506,6 +542,10 @@ def _calib_batch(stream: CropStream, cfg: TrainConfig, n: int = 4) -> np.ndarray
         img = stream.scene(10**8 + j, np.random.default_rng([stream.seed, 10**8 + j]))[0]
         out.append(to_input_tensor(img, tuple(cfg.input_size)))
     return np.concatenate(out)
+
+
+# What --resume does not take over from the saved run: its records, and options of one invocation.
+_NOT_RESUMED = ("history", "phases", "argv", "init_onnx", "stop_at", "deadline", "mirror", "resume")
 
 
 def _parse(argv: list[str] | None) -> TrainConfig:
@@ -547,10 +587,24 @@ def _parse(argv: list[str] | None) -> TrainConfig:
                    help="initialise from an exported ONNX model (e.g. services/segmenter/models/segformer_b0_int8.onnx)")
     p.add_argument("--relief", action="store_true", help="train the extra relief (not-flat) output channel")
     p.add_argument("--relief-weight", type=float, default=d.relief_weight)
+    p.add_argument("--bn", default=d.bn, choices=("auto", "train", "frozen"),
+                   help="decoder BatchNorm in training: auto = frozen when initialised from ONNX")
     p.add_argument("--resume", action="store_true")
     a = vars(p.parse_args(argv))
     names = {f.name for f in fields(TrainConfig)}
     kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in a.items() if k in names}
+    if kw.get("resume"):
+        # --resume continues the saved run's options (the LR schedule included); only options given
+        # on this command line change, e.g. `--resume --max-minutes 900` extends the budget.
+        unset = object()
+        given = vars(p.parse_args(argv, namespace=argparse.Namespace(**{k: unset for k in a})))
+        last = Path(kw["out"]) / "ckpt" / "last.pt"
+        if not last.is_file():
+            p.error(f"--resume: no checkpoint at {last}")
+        saved = torch.load(last, map_location="cpu", weights_only=False)["config"]
+        keep = {k: (tuple(v) if isinstance(v, list) and k not in ("history", "phases") else v)
+                for k, v in saved.items() if k in names and k not in _NOT_RESUMED}
+        kw = keep | {k: kw[k] for k, v in given.items() if v is not unset and k in names}
     cfg = TrainConfig(**kw, argv=" ".join(argv if argv is not None else sys.argv[1:]))
     _check(cfg, p)
     return cfg
