@@ -65,12 +65,14 @@ class Bound:
     max_len: most characters / bytes / items / entries of a str, bytes, list, tuple or dict.
     max_shape: arrays: the number of dimensions and each one's maximum.
     finite: floats (scalars: default True) and float arrays (default False) must be finite.
+    max_abs: floats: the largest magnitude that is physically meaningful (e.g. an altitude in m).
     Applies to the outermost container; its items keep their own (default) bounds.
     """
 
     max_len: int | None = None
     max_shape: tuple[int, ...] | None = None
     finite: bool | None = None
+    max_abs: float | None = None
 
 
 class SchemaError(ValueError):
@@ -215,15 +217,18 @@ def _int_decoder() -> Callable[[Any], Any]:
     return dec
 
 
-def _float_decoder(finite: bool) -> Callable[[Any], Any]:
+def _float_decoder(finite: bool, max_abs: float | None = None) -> Callable[[Any], Any]:
     def dec(value: Any) -> Any:
         if isinstance(value, float):
             if finite and not math.isfinite(value):
                 raise _Fail("finite float", repr(value))
-            return value
-        if isinstance(value, int) and not isinstance(value, bool):
-            return float(value)  # msgpack ints are at most 64 bits: always a finite float
-        raise _Fail("finite float" if finite else "float", _describe(value))
+        elif isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)  # msgpack ints are at most 64 bits: always a finite float
+        else:
+            raise _Fail("finite float" if finite else "float", _describe(value))
+        if max_abs is not None and not abs(value) <= max_abs:
+            raise _Fail(f"finite float of magnitude at most {max_abs:g}", repr(value))
+        return value
 
     return dec
 
@@ -308,7 +313,7 @@ def _build_bounded(tp: Any, bound: Bound) -> Callable[[Any], Any]:
     if tp is int:
         return _int_decoder()
     if tp is float:
-        return _float_decoder(bound.finite is not False)
+        return _float_decoder(bound.finite is not False, bound.max_abs)
     if tp is str:
         return _sized("str", str, bound.max_len or DEFAULT_MAX_LEN)
     if tp is bytes:

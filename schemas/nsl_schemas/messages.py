@@ -53,6 +53,7 @@ __all__ = [
     "MAX_PROOFS",
     "MAX_FACTS",
     "MAX_TEXT",
+    "MAX_METRES",
     "now_ns",
 ]
 
@@ -69,6 +70,9 @@ _NAMED_FLOATS = 64  # entries of attribute / descriptor / weight maps
 _Image = Annotated[np.ndarray, Bound(max_shape=(_SIDE, _SIDE, 3))]
 _Grid = Annotated[np.ndarray, Bound(max_shape=(_SIDE, _SIDE))]
 _ShortText = Annotated[str, Bound(max_len=_ID_TEXT)]
+# Heights and distances in m: 100 km bounds any flight (a value of 1e300 m overflowed the PSSG's area maths).
+MAX_METRES = 1e5
+_Metres = Annotated[float, Bound(max_abs=MAX_METRES)]
 _Reasons = Annotated[list[str], Bound(max_len=256)]
 
 
@@ -148,7 +152,7 @@ class CameraFrame(Message):
 
     image: _Image  # (H, W, 3) uint8 RGB
     intrinsics: Intrinsics
-    altitude_m: float | None = None  # above ground level, when known
+    altitude_m: _Metres | None = None  # above ground level, when known
     attitude: Attitude | None = None
     source: Annotated[str, Bound(max_len=1024)] = ""
 
@@ -169,7 +173,7 @@ class SegmenterLabels(Message):
     # (C, h, w) float32 (or float16) class posteriors at reduced resolution
     posteriors: Annotated[np.ndarray, Bound(max_shape=(NUM_CLASSES, _SIDE, _SIDE), finite=True)]
     intrinsics: Intrinsics
-    altitude_m: float | None = None
+    altitude_m: _Metres | None = None
     attitude: Attitude | None = None
     inference_ms: float = 0.0
     model: Annotated[str, Bound(max_len=256)] = ""
@@ -320,8 +324,8 @@ class PssgGraph(Message):
     # fraction of it (the PSSG's work grid: h = height / s); scale = w / intrinsics.width.
     region_map: _Grid
     intrinsics: Intrinsics
-    gsd_m: float  # metres per pixel at the image centre
-    altitude_m: float | None = None
+    gsd_m: _Metres  # metres per pixel at the image centre
+    altitude_m: _Metres | None = None
     attitude: Attitude | None = None
     build_ms: float = 0.0
     # (h, w) float16/float32 P(not flat) in [0, 1] on the region map's grid (the relief cue the
@@ -440,14 +444,14 @@ class GatewayStatus(Message):
 class VehicleTelemetry(Message):
     SCHEMA: ClassVar[str] = "nsl.vehicle.telemetry"
 
-    altitude_m: float | None = None  # above ground (rangefinder, else relative altitude)
+    altitude_m: _Metres | None = None  # above ground (rangefinder, else relative altitude)
     attitude: Attitude | None = None
     lat_deg: float | None = None
     lon_deg: float | None = None
-    alt_msl_m: float | None = None
-    relative_alt_m: float | None = None
+    alt_msl_m: _Metres | None = None
+    relative_alt_m: _Metres | None = None
     local_ned_m: tuple[float, float, float] | None = None
-    rangefinder_m: float | None = None
+    rangefinder_m: _Metres | None = None
 
 
 @register

@@ -10,16 +10,18 @@ import dataclasses
 import sys
 import types
 import typing
-from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+from typing import Annotated, Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import hypothesis.extra.numpy as hnp
 import numpy as np
 from hypothesis import strategies as st
 from nsl_schemas import messages as m
+from nsl_schemas.codec import Bound
 from nsl_schemas.taxonomy import NUM_CLASSES
 from nsl_schemas.vocab import RELATIONS
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+metres = st.floats(-m.MAX_METRES, m.MAX_METRES)
 small_int = st.integers(min_value=-(2**40), max_value=2**40)
 text = st.text(max_size=12)
 
@@ -43,7 +45,7 @@ def camera_frame(draw) -> m.CameraFrame:
         **draw(envelope()),
         image=draw(_u8((h, w, 3))),
         intrinsics=draw(intrinsics(w, h)),
-        altitude_m=draw(st.none() | finite),
+        altitude_m=draw(st.none() | metres),
         attitude=draw(st.none() | st.builds(m.Attitude, roll=finite, pitch=finite, yaw=finite)),
         source=draw(text),
     )
@@ -119,11 +121,17 @@ def envelope():
 
 
 def _hints(cls: type) -> dict[str, Any]:
-    return get_type_hints(cls, vars(sys.modules[cls.__module__]))
+    return get_type_hints(cls, vars(sys.modules[cls.__module__]), include_extras=True)
 
 
 def for_type(tp: Any) -> st.SearchStrategy:
     origin = get_origin(tp)
+    if origin is Annotated:  # values within the field's declared Bound
+        inner, *meta = get_args(tp)
+        bound = next((b for b in meta if isinstance(b, Bound)), Bound())
+        if inner is float and bound.max_abs is not None:
+            return st.floats(-bound.max_abs, bound.max_abs)
+        return for_type(inner)
     if origin in (Union, types.UnionType):
         return st.one_of([for_type(a) for a in get_args(tp)])
     if origin is Literal:

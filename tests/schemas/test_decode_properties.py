@@ -135,7 +135,10 @@ def test_float_arrays_declared_finite_refuse_nan():
     ("nsl.pssg.graph", ("regions", 0, "attributes"), {str(i): 0.5 for i in range(65)}, "at most 64 entries"),
     ("nsl.camera.frame", ("image", "shape"), [MAX_IMAGE_SIDE + 1, 1, 3], "dimension 0 of at most 8192"),
     ("nsl.health", ("received",), 2**64 - 1, "int64"),
-], ids=["reason text", "vehicle id", "region count", "proof count", "attribute count", "image size", "uint64"])
+    ("nsl.segmenter.labels", ("altitude_m",), 1e300, "magnitude at most 100000"),
+    ("nsl.vehicle.telemetry", ("rangefinder_m",), -2e5, "magnitude at most 100000"),
+], ids=["reason text", "vehicle id", "region count", "proof count", "attribute count", "image size", "uint64",
+        "altitude of 1e300 m", "range of -200 km"])
 def test_bounds_are_enforced_naming_the_field(schema, path, value, expected):
     with pytest.raises(SchemaError, match=expected.replace("(", r"\(")) as info:
         decode(_set(_wire(schema), path, value))
