@@ -87,7 +87,8 @@ def main(args: argparse.Namespace) -> dict:
     cfg = TrainConfig(
         out=str(work), steps=args.steps, batch=args.batch, lr=args.lr, warmup=args.warmup, crop=tuple(args.crop),
         input_size=tuple(args.input_size), crops_per_scene=args.crops_per_scene, rare_p=args.rare_p,
-        lovasz_weight=args.lovasz_weight, freq_scenes=args.freq_scenes, render_size=tuple(args.render_size),
+        lovasz_weight=args.lovasz_weight, lovasz_stride=args.lovasz_stride, freq_scenes=args.freq_scenes,
+        render_size=tuple(args.render_size),
         val_scenarios=args.val_scenarios, val_frames=args.val_frames, val_size=tuple(args.val_size),
         val_every=10**9, val_minutes=args.val_minutes, ckpt_minutes=args.ckpt_minutes, seed=args.seed,
         threads=args.threads, workers=workers, device=args.device, amp=args.amp, init_onnx=init,
@@ -135,6 +136,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=10**9, help="a step cap; the time budget normally ends the run")
     p.add_argument("--rare-p", type=float, default=0.5)
     p.add_argument("--lovasz-weight", type=float, default=1.0)
+    p.add_argument("--lovasz-stride", type=int, default=2, help="the Lovász term on every n-th row and column")
     p.add_argument("--freq-scenes", type=int, default=128)
     p.add_argument("--render-size", type=int, nargs=2, default=(384, 512), metavar=("H", "W"))
     p.add_argument("--input-size", type=int, nargs=2, default=(384, 512), metavar=("H", "W"))

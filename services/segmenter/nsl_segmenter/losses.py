@@ -49,14 +49,20 @@ def lovasz_softmax(probs: torch.Tensor, labels: torch.Tensor, ignore: int = 255)
 
 
 def segmentation_loss(logits: torch.Tensor, labels: torch.Tensor, *, weight: torch.Tensor | None = None,
-                      lovasz_weight: float = 0.0, ignore: int = 255) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+                      lovasz_weight: float = 0.0, lovasz_stride: int = 2, ignore: int = 255
+                      ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Class-weighted cross-entropy + lovasz_weight * Lovász-softmax on (B, C, H, W) logits at label resolution.
+
+    The Lovász term sorts every pixel once per class present (3.2 s of one CPU core per step at batch 8,
+    256x256, 20 classes); `lovasz_stride` s evaluates it on every s-th row and column (a regular
+    subsample: the IoU of a subsample estimates the crop's, and a 2-px-wide person keeps pixels at s=2).
 
     Returns the loss and its detached parts {"ce", "lovasz"} (tensors: no device sync per step)."""
     ce = F.cross_entropy(logits.float(), labels, weight=weight, ignore_index=ignore)
     parts = {"ce": ce.detach()}
     if lovasz_weight <= 0:
         return ce, parts
-    lv = lovasz_softmax(torch.softmax(logits.float(), dim=1), labels, ignore)
+    s = max(1, int(lovasz_stride))
+    lv = lovasz_softmax(torch.softmax(logits[:, :, ::s, ::s].float(), dim=1), labels[:, ::s, ::s], ignore)
     parts["lovasz"] = lv.detach()
     return ce + lovasz_weight * lv, parts

@@ -74,6 +74,7 @@ class TrainConfig:
     crops_per_scene: int = 4  # crops cut from each rendered scene (batch must be a multiple)
     rare_p: float = 0.5  # probability a crop is centred on a rare-class instance
     lovasz_weight: float = 1.0  # 0 = cross-entropy only
+    lovasz_stride: int = 2  # the Lovász term on every n-th row and column (CPU cost)
     freq_scenes: int = 64  # scenes the class frequencies (loss weights) are measured on
     render_size: tuple[int, int] = DEFAULT_INPUT_SIZE  # size passed to the renderer, (H, W) px
     scale: tuple[float, float] = (0.7, 1.5)
@@ -491,7 +492,8 @@ def main(cfg: TrainConfig) -> dict:
             logits = model(pixel_values=x).logits
             logits = F.interpolate(logits, size=y.shape[-2:], mode="bilinear", align_corners=False)
         loss, parts = segmentation_loss(logits[:, :NUM_CLASSES], y, weight=weight,
-                                        lovasz_weight=cfg.lovasz_weight, ignore=IGNORE)
+                                        lovasz_weight=cfg.lovasz_weight, lovasz_stride=cfg.lovasz_stride,
+                                        ignore=IGNORE)
         if cfg.relief:
             rel = _to_device(batch[2], device)
             keep = rel != IGNORE
@@ -566,6 +568,8 @@ def _parse(argv: list[str] | None) -> TrainConfig:
     p.add_argument("--crops-per-scene", type=int, default=d.crops_per_scene)
     p.add_argument("--rare-p", type=float, default=d.rare_p, help="probability a crop centres on a rare-class instance")
     p.add_argument("--lovasz-weight", type=float, default=d.lovasz_weight, help="0 = cross-entropy only")
+    p.add_argument("--lovasz-stride", type=int, default=d.lovasz_stride,
+                   help="evaluate the Lovász term on every n-th pixel row and column")
     p.add_argument("--freq-scenes", type=int, default=d.freq_scenes, help="scenes the class weights are measured on")
     p.add_argument("--render-size", type=int, nargs=2, default=d.render_size, metavar=("H", "W"))
     p.add_argument("--scale", type=float, nargs=2, default=d.scale, metavar=("MIN", "MAX"))
