@@ -34,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["main", "cli", "SHIPPED_ONNX"]
+__all__ = ["main", "cli", "usable_cores", "SHIPPED_ONNX"]
 
 SHIPPED_ONNX = Path(__file__).resolve().parent.parent / "models" / "segformer_b0_int8.onnx"
 MAX_RETURN_BYTES = 16_000_000  # what one file in --out may weigh
@@ -45,14 +45,28 @@ def _cuda_check() -> dict:
     import torch
 
     if not torch.cuda.is_available():
-        raise SystemExit("accel: torch.cuda.is_available() is False (no GPU, or a CPU-only torch); "
-                         "pass --device cpu for a dry run")
+        print("accel: torch.cuda.is_available() is False (no GPU, or a CPU-only torch); "
+              "pass --device cpu for a dry run", file=sys.stderr)
+        raise SystemExit(2)
     dev = torch.device("cuda")
     a = torch.randn(256, 256, device=dev)
     ok = bool(torch.isfinite((a.bfloat16() @ a.bfloat16()).float()).all())
     props = torch.cuda.get_device_properties(dev)
     return {"gpu": props.name, "gpu_memory_gib": round(props.total_memory / 2**30, 1),
             "bf16": torch.cuda.is_bf16_supported(), "matmul_ok": ok, "cuda": torch.version.cuda}
+
+
+def usable_cores() -> int:
+    """CPU cores this process may use: its affinity set, capped by a cgroup v2 CPU quota (a container
+    can see all of the host's cores in os.cpu_count() but be allowed only a few)."""
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            n = min(n, max(1, int(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass
+    return max(1, n)
 
 
 def _shm_free_gib() -> float | None:
@@ -74,11 +88,12 @@ def main(args: argparse.Namespace) -> dict:
     from .train import TrainConfig
     from .train import main as train_main
 
-    facts: dict = {"device": args.device, "cpu_count": os.cpu_count(), "torch": torch.__version__,
+    cores = usable_cores()
+    facts: dict = {"device": args.device, "cpu_count": os.cpu_count(), "usable_cores": cores, "torch": torch.__version__,
                    "transformers": transformers.__version__, "shm_free_gib": _shm_free_gib()}
     if args.device == "cuda":
         facts |= _cuda_check()
-    workers = args.workers or max(1, (os.cpu_count() or 2) - 1)
+    workers = args.workers or max(1, cores - 1)
     facts["workers"] = workers
     print(f"accel: {json.dumps(facts)}", file=sys.stderr, flush=True)
     # written now and again at the end, so a run cut short still says what machine it had
