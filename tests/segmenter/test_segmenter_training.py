@@ -30,6 +30,7 @@ pytestmark = [
     pytest.mark.skipif(not TRAIN_PY.exists(), reason=".venv-train is missing: `make install-train` creates it "
                        "(torch, transformers); `make test` does so before the suite"),
     pytest.mark.timeout(1800),  # a loaded 2-core machine; a quiet one takes about 2 minutes in all
+    pytest.mark.slow,
 ]
 
 TINY = ["--device", "cpu", "--batch", "4", "--crops-per-scene", "2", "--crop", "64", "64", "--render-size", "96", "128",
