@@ -13,7 +13,6 @@ from typing import Annotated
 
 import typer
 
-from ..images import ImageFileError, check_image_file
 from ..options import JsonOut, check_json_out, fail, say, write_json
 
 DEFAULT_HFOV_DEG = 73.7  # the simulator's camera (Intrinsics.for_size)
@@ -23,6 +22,8 @@ DEFAULT_ALTITUDE_M = 30.0  # only for scale when --altitude is not given; said s
 def _read_frames(images: list[Path]):
     import cv2
     import numpy as np
+
+    from ..images import ImageFileError, check_image_file  # imports numpy: keep `nsl --help` light
 
     frames = []
     for path in images:
@@ -55,6 +56,8 @@ def _read_frames(images: list[Path]):
 
 def _read_labels(paths: list[Path], images: list[Path], shape: tuple[int, int]):
     import cv2
+
+    from ..images import ImageFileError, check_image_file
 
     if len(paths) != len(images):
         raise fail(f"--labels: {len(paths)} label maps for {len(images)} images; give one per image, in order")
