@@ -45,9 +45,13 @@ def test_twenty_thousand_distinct_keys_keep_the_state_bounded(endpoint):
     st = out["stats"]
     assert st.ended_by == "1 proposal(s)" and st.proposals == 1
     assert sum(st.ignored.values()) == 7800 and len(st.ignored) <= st.ignored.max_keys + 1
-    # 3 more vehicles admitted (their garbage counted as malformed), 5997 refused; the first 8
-    # liveliness tokens took uav0's extra keys, the other tokens and every other stage name refused.
-    assert st.refused == {"vehicles": 5997, "keys": 6000 + 200 - 8}
+    # 3 more vehicles admitted (their garbage counted as malformed), 5997 refused. uav0's 8 extra
+    # keys go to whichever of the 200 liveliness tokens and 6000 stage names come first, the rest
+    # are refused; token declarations are not ordered with the puts, so some may still be on their
+    # way when the proposal ends the run: every stage name is refused or admitted, and no more than
+    # the 200 tokens.
+    assert st.refused["vehicles"] == 5997
+    assert 6000 - 8 <= st.refused["keys"] <= 6000 + 200 - 8
     assert sum(st.malformed.values()) == 3 and len(st.vehicles) <= 4
     assert st.received["nsl.health"] == 1
     assert st.inbox_peak_keys <= 4 * (21 + 8)  # never more rings than admitted keys

@@ -401,12 +401,16 @@ def main(
                 item = inbox.get(timeout=0.05)
                 if item is not None:
                     worker.handle(item)
-            # What already arrived is shown before leaving, so a recording ends complete.
+            # What already arrived, or is still arriving (a large frame sent before the last proposal
+            # can land after it), is shown before leaving, so a recording ends complete: drain until
+            # the inbox has stayed empty for a moment, 2 s at most.
             drain_until = time.monotonic() + 2.0
-            while len(inbox) and time.monotonic() < drain_until:
-                item = inbox.get(timeout=0)
+            quiet_since = time.monotonic()
+            while time.monotonic() < drain_until and time.monotonic() - quiet_since < 0.25:
+                item = inbox.get(timeout=0.05)
                 if item is not None:
                     worker.handle(item)
+                    quiet_since = time.monotonic()
         inbox.close()
     finally:
         if recorder is not None:
