@@ -195,13 +195,10 @@ def _decoder(tp: Any) -> Callable[[Any], Any]:
     return fn
 
 
-def _scalar(kind: type, name: str, accept: tuple[type, ...]):
-    def dec(value: Any) -> Any:
-        if isinstance(value, accept) and not (kind is not bool and isinstance(value, bool)):
-            return value
-        raise _Fail(name, _describe(value))
-
-    return dec
+def _bool_decoder(value: Any) -> bool:
+    if isinstance(value, bool):
+        return value
+    raise _Fail("bool", _describe(value))
 
 
 def _int_decoder() -> Callable[[Any], Any]:
@@ -309,7 +306,7 @@ def _build_bounded(tp: Any, bound: Bound) -> Callable[[Any], Any]:
     if tp is np.ndarray:
         return _array_decoder(bound)
     if tp is bool:
-        return _scalar(bool, "bool", (bool,))
+        return _bool_decoder
     if tp is int:
         return _int_decoder()
     if tp is float:
