@@ -438,21 +438,31 @@ def run_methods(methods: Sequence[str], sc: Any, rgbs: list[np.ndarray], labels:
                 replay = _Replay()
                 replay.load(segs)
             pipe = make_pipeline(m, replay)
-            res = None
-            for k, f in enumerate(sc.frames):
-                # What a drone knows and the camera stage sends: the image, the intrinsics, its
-                # height (rangefinder), its attitude (IMU) and the capture stamp; not the
-                # simulator's per-pixel GSD, which the pipeline derives from the altitude.
-                res = pipe.process(rgbs[k], intrinsics=f.intrinsics, labels=labels[k], altitude_m=_opt(f, "altitude_m"),
-                                   attitude=_attitude(f), frame_id=k,
-                                   stamp_ns=int(getattr(f, "stamp_ns", k * 500_000_000)),
-                                   relief=None if reliefs is None else reliefs[k])
-            prop = res.proposal
-            ok = prop.status == "ok" and prop.touchdown_px is not None
-            touch[m] = (float(prop.touchdown_px[0]), float(prop.touchdown_px[1])) if ok else None
+            prop = list(_feed_frames(pipe, sc, rgbs, labels, reliefs))[-1].proposal
+            touch[m] = _touchdown(prop)
             reasons[m] = list(prop.reasons[:3])
         times[m] = (time.perf_counter() - t) * 1e3
     return touch, reasons, times
+
+
+def _feed_frames(pipe: Any, sc: Any, rgbs: list[np.ndarray], labels: list[np.ndarray],
+                reliefs: list[np.ndarray] | None) -> Iterator[Any]:
+    """Each frame of `sc` (oldest first) through `pipe`; yields its `nsl_pipeline.FrameResult`.
+
+    What a drone knows and the camera stage sends: the image, the intrinsics, its height
+    (rangefinder), its attitude (IMU) and the capture stamp; not the simulator's per-pixel GSD,
+    which the pipeline derives from the altitude. reliefs: the gt relief cue per frame, or None.
+    """
+    for k, f in enumerate(sc.frames):
+        yield pipe.process(rgbs[k], intrinsics=f.intrinsics, labels=labels[k], altitude_m=_opt(f, "altitude_m"),
+                           attitude=_attitude(f), frame_id=k, stamp_ns=int(getattr(f, "stamp_ns", k * 500_000_000)),
+                           relief=None if reliefs is None else reliefs[k])
+
+
+def _touchdown(prop: Any) -> tuple[float, float] | None:
+    """A proposal's touchdown (x, y) px, or None when it proposes no site."""
+    ok = prop.status == "ok" and prop.touchdown_px is not None
+    return (float(prop.touchdown_px[0]), float(prop.touchdown_px[1])) if ok else None
 
 
 def _attitude(frame: Any) -> Any:
@@ -631,18 +641,10 @@ class _RuleSetWorker:
                          if graphs is None else _ReplayPssg(graphs))
             pipe = Pipeline(perception=cfg.perception, mission=cfg.mission, segmenter=replay, reasoner=reasoner,
                             ranker_config=self.ranker_cfg, pssg=pssg)
-            frames = []
-            for k, f in enumerate(sc.frames):
-                frames.append(pipe.process(rgbs[k], intrinsics=f.intrinsics, labels=labels[k],
-                                           altitude_m=_opt(f, "altitude_m"), attitude=_attitude(f), frame_id=k,
-                                           stamp_ns=int(getattr(f, "stamp_ns", k * 500_000_000)),
-                                           relief=None if reliefs is None else reliefs[k]))
+            frames = list(_feed_frames(pipe, sc, rgbs, labels, reliefs))
             if graphs is None:
                 graphs = pssg.graphs
-            prop = frames[-1].proposal
-            ok = prop.status == "ok" and prop.touchdown_px is not None
-            touch = (float(prop.touchdown_px[0]), float(prop.touchdown_px[1])) if ok else None
-            outcome = score_run(name, index, run, family, touch, safe, boundary, ground)
+            outcome = score_run(name, index, run, family, _touchdown(frames[-1].proposal), safe, boundary, ground)
             rec.outcomes[name] = outcome
             if self.inspect is not None:
                 rec.details[name] = self.inspect(RuleSetRun(name, index, run, sc, labels, frames, reasoner, outcome))
