@@ -92,6 +92,13 @@ def _require_array(arr: np.ndarray, name: str, ndim: int, dtypes: tuple[str, ...
              f"{name} dtype must be one of {dtypes}, got {arr.dtype}")
 
 
+def _require_relief(relief: np.ndarray, grid: tuple[int, ...], grid_name: str) -> None:
+    """A relief cue: (h, w) float16/float32 probabilities in [0, 1] on the `grid` shape."""
+    _require_array(relief, "relief", 2, ("f2", "f4"))
+    _require(relief.shape == grid, f"relief shape {relief.shape} differs from {grid_name} {grid}")
+    _require(bool(np.all((relief >= 0) & (relief <= 1))), "relief must hold probabilities in [0, 1] (no NaN)")
+
+
 @dataclass(kw_only=True)
 class Message:
     """Envelope (docs/DESIGN.md#messages). `stamp_ns` is the capture time of the frame this message derives from."""
@@ -192,11 +199,7 @@ class SegmenterLabels(Message):
         _require(self.posteriors.shape[0] == NUM_CLASSES,
                  f"posteriors must have {NUM_CLASSES} channels, got {self.posteriors.shape[0]}")
         if self.relief is not None:
-            _require_array(self.relief, "relief", 2, ("f2", "f4"))
-            _require(self.relief.shape == self.posteriors.shape[1:],
-                     f"relief shape {self.relief.shape} differs from the posteriors' grid {self.posteriors.shape[1:]}")
-            _require(bool(np.all((self.relief >= 0) & (self.relief <= 1))),
-                     "relief must hold probabilities in [0, 1] (no NaN)")
+            _require_relief(self.relief, self.posteriors.shape[1:], "the posteriors' grid")
 
 
 @dataclass(kw_only=True)
@@ -341,11 +344,7 @@ class PssgGraph(Message):
         top = int(self.region_map.max()) if self.region_map.size else 0
         _require(top <= len(self.regions), f"region_map refers to region {top} of {len(self.regions)}")
         if self.relief is not None:
-            _require_array(self.relief, "relief", 2, ("f2", "f4"))
-            _require(self.relief.shape == self.region_map.shape,
-                     f"relief shape {self.relief.shape} differs from region_map {self.region_map.shape}")
-            _require(bool(np.all((self.relief >= 0) & (self.relief <= 1))),
-                     "relief must hold probabilities in [0, 1] (no NaN)")
+            _require_relief(self.relief, self.region_map.shape, "region_map")
 
 
 @dataclass(kw_only=True)
