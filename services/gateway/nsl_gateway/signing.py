@@ -10,12 +10,13 @@ docs/SECURITY.md and docs/AUTOPILOTS.md#signing.
 
 from __future__ import annotations
 
-import ipaddress
 import logging
 import os
 import stat
 from dataclasses import dataclass
 from pathlib import Path
+
+from nsl_runtime.zconfig import is_loopback_host
 
 from .link import SigningKeyError, parse_mavlink_url, read_signing_key
 
@@ -36,13 +37,7 @@ def _loopback(url: str) -> bool:
     device, baud = parse_mavlink_url(url)
     if baud is not None:  # a serial line reaches a real autopilot
         return False
-    host = device.split(":")[1]
-    if host in ("localhost", ""):  # udpin::14550 binds every interface
-        return host == "localhost"
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+    return is_loopback_host(device.split(":")[1])  # "" (udpin::14550) binds every interface
 
 
 def signing_policy(mavlink: str, key_file: Path | None, insecure: bool) -> SigningPolicy:

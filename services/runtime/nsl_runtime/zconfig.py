@@ -19,7 +19,7 @@ from typing import Literal
 
 import zenoh
 
-__all__ = ["ZenohOptions", "zenoh_config", "open_session", "security_summary", "PLAIN_REMOTE_ENV"]
+__all__ = ["ZenohOptions", "zenoh_config", "open_session", "security_summary", "is_loopback_host", "PLAIN_REMOTE_ENV"]
 
 log = logging.getLogger("nsl.zenoh")
 
@@ -112,7 +112,8 @@ def _host(endpoint: str) -> tuple[str, str]:
     return proto.lower(), host
 
 
-def _is_loopback(host: str) -> bool:
+def is_loopback_host(host: str) -> bool:
+    """True for `localhost` and loopback IP literals (127.0.0.0/8, ::1); False for "" (every interface)."""
     if host == "localhost":
         return True
     try:
@@ -123,7 +124,7 @@ def _is_loopback(host: str) -> bool:
 
 def _check_plain_endpoints(conf: zenoh.Config) -> None:
     plain = [e for which in ("listen", "connect") for e in _endpoints(conf, which)
-             if _host(e)[0] in _PLAIN and not _is_loopback(_host(e)[1])]
+             if _host(e)[0] in _PLAIN and not is_loopback_host(_host(e)[1])]
     if not plain:
         return
     if os.environ.get(PLAIN_REMOTE_ENV) == "1":
@@ -143,7 +144,7 @@ def security_summary(conf: zenoh.Config) -> str:
     if eps and all(p in ("tls", "quic") for p in protos):
         auth = "mutual TLS" if tls.get("enable_mtls") else "TLS, server authenticated only"
         return auth + (", access control on" if acl.get("enabled") else "")
-    if all(_is_loopback(_host(e)[1]) for e in eps):
+    if all(is_loopback_host(_host(e)[1]) for e in eps):
         return "plain tcp on loopback: no encryption, authentication or access control (local use only)"
     return "plain tcp beyond loopback: INSECURE (no encryption, authentication or access control)"
 
