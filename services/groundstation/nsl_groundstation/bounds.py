@@ -92,11 +92,6 @@ class KeyAdmission:
             extra.add(key)
             return ""
 
-    @property
-    def vehicles(self) -> list[str]:
-        with self._lock:
-            return list(self._known)
-
 
 class DistinctRecent:
     """Counts distinct items while remembering only the newest `window` of them.
