@@ -146,7 +146,7 @@ def ground_offset(
 def relief_mask(graph: PssgGraph, shape: tuple[int, int]) -> np.ndarray | None:
     """(h, w) bool cells at `shape` (the region map's grid) the graph's relief cue calls not flat
     (P >= RELIEF_P), or None when the graph carries no relief cue or it sees none."""
-    relief = getattr(graph, "relief", None)
+    relief = graph.relief
     if relief is None:
         return None
     m = np.asarray(relief) >= RELIEF_P

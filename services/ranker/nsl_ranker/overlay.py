@@ -73,7 +73,7 @@ def draw_decision(rgb: np.ndarray, region_map: np.ndarray, evaluation: Evaluatio
     if evaluation.remembered is not None:
         # Hazards of earlier window frames the segmenter no longer shows, where they are now.
         _outline(out, evaluation.remembered, (255, 140, 0))
-    if getattr(evaluation, "relief", None) is not None:
+    if evaluation.relief is not None:
         _outline(out, evaluation.relief, (255, 255, 0))  # slopes and steps the relief cue saw
     if evaluation.footprint is not None:
         _outline(out, evaluation.footprint, (255, 0, 255))
