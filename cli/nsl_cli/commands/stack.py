@@ -147,11 +147,9 @@ def router(
     log_level: LogLevel = "info",
 ) -> None:
     """Run a Zenoh router (Python API, mode "router"). For production use zenohd (deploy/README.md)."""
-    import json
-
     from nsl_runtime import zenoh_config as build
     from nsl_runtime.stage import stop_on_signals
-    from nsl_runtime.zconfig import open_session, security_summary
+    from nsl_runtime.zconfig import endpoints, open_session, security_summary
 
     setup_logging(log_level)
     # Loopback unless told otherwise: a router on every interface must be asked for by address.
@@ -163,9 +161,8 @@ def router(
     except ValueError as exc:
         raise fail(str(exc)) from None
     with stop_on_signals() as stop, session:
-        eps = json.loads(conf.get_json("listen/endpoints"))
-        eps = eps.get("router", []) if isinstance(eps, dict) else eps
-        typer.echo(f"zenoh router {session.zid()} listening on {', '.join(eps)} ({security_summary(conf)})")
+        typer.echo(f"zenoh router {session.zid()} listening on {', '.join(endpoints(conf, 'listen'))} "
+                   f"({security_summary(conf)})")
         stop.wait()
 
 

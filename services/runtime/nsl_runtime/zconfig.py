@@ -19,7 +19,8 @@ from typing import Literal
 
 import zenoh
 
-__all__ = ["ZenohOptions", "zenoh_config", "open_session", "security_summary", "is_loopback_host", "PLAIN_REMOTE_ENV"]
+__all__ = ["ZenohOptions", "zenoh_config", "open_session", "security_summary", "endpoints", "is_loopback_host",
+           "PLAIN_REMOTE_ENV"]
 
 log = logging.getLogger("nsl.zenoh")
 
@@ -97,7 +98,8 @@ def _resolve_tls_paths(conf: zenoh.Config, base: Path) -> None:
             conf.insert_json5(f"transport/link/tls/{key}", json.dumps(str(target.resolve())))
 
 
-def _endpoints(conf: zenoh.Config, which: str) -> list[str]:
+def endpoints(conf: zenoh.Config, which: str) -> list[str]:
+    """The `which` ("listen" or "connect") endpoints of `conf` for its mode."""
     value = _json(conf, f"{which}/endpoints")
     if isinstance(value, dict):  # per-mode form {router: [...], peer: [...], client: [...]}
         value = value.get(_json(conf, "mode") or "peer")
@@ -123,7 +125,7 @@ def is_loopback_host(host: str) -> bool:
 
 
 def _check_plain_endpoints(conf: zenoh.Config) -> None:
-    plain = [e for which in ("listen", "connect") for e in _endpoints(conf, which)
+    plain = [e for which in ("listen", "connect") for e in endpoints(conf, which)
              if _host(e)[0] in _PLAIN and not is_loopback_host(_host(e)[1])]
     if not plain:
         return
@@ -137,7 +139,7 @@ def _check_plain_endpoints(conf: zenoh.Config) -> None:
 
 def security_summary(conf: zenoh.Config) -> str:
     """One line for the log: how this session's links are protected."""
-    eps = _endpoints(conf, "listen") + _endpoints(conf, "connect")
+    eps = endpoints(conf, "listen") + endpoints(conf, "connect")
     tls = _json(conf, "transport/link/tls") or {}
     acl = _json(conf, "access_control") or {}
     protos = sorted({_host(e)[0] for e in eps})
