@@ -4,7 +4,7 @@ Zenoh's receive thread only copies bytes into a `LatestQueue`; decoding and the 
 on the stage's own thread, so a slow stage drops stale frames instead of stalling Zenoh or growing
 memory. A message that fails to decode, has the wrong schema or vehicle, or makes the core (or
 anything else on the message's path) raise is counted by kind, logged once per kind and then at
-most every `LOG_PERIOD_S`, and dropped; the stage keeps serving whatever arrives.
+most every `health.LOG_PERIOD_S`, and dropped; the stage keeps serving whatever arrives.
 """
 
 from __future__ import annotations
@@ -21,11 +21,11 @@ from typing import Any
 import zenoh
 from nsl_schemas import Keys, Message, SchemaError, decode, encode
 
-from .health import LOG_PERIOD_S, HealthCounters
+from .health import HealthCounters
 from .latest import LatestQueue
 from .zconfig import ZenohOptions, open_session, zenoh_config
 
-__all__ = ["Stage", "StageContext", "run_stage", "handle_message", "stop_on_signals", "LOG_PERIOD_S"]
+__all__ = ["Stage", "StageContext", "run_stage", "handle_message", "stop_on_signals"]
 
 log = logging.getLogger("nsl.stage")
 
