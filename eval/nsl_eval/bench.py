@@ -78,7 +78,6 @@ def render_frames(n: int, path: Path, *, suite: str = "val", size: tuple[int, in
 
 def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: str | None = None) -> dict[str, Any]:
     """Runs in a fresh process: the in-process pipeline over the frames file; stats and peak RSS."""
-    from nsl_pipeline import STAGES as PIPE_STAGES
     from nsl_pipeline import Pipeline
     from nsl_schemas.messages import Intrinsics
     from nsl_segmenter import Segmenter
@@ -88,7 +87,7 @@ def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: s
     seg = Segmenter(model_path, threads=threads)
     pipe = Pipeline(perception="model", segmenter=seg)
     n = len(data["rgb"])
-    per: dict[str, list[float]] = {s: [] for s in (*PIPE_STAGES, "total")}
+    per: dict[str, list[float]] = {s: [] for s in (*STAGES, "total")}
     last_scen = None
     regions: list[int] = []
     for i in range(n):
@@ -104,19 +103,19 @@ def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: s
         wall = (time.perf_counter() - t) * 1e3
         if i < warmup:
             continue
-        for s in PIPE_STAGES:
+        for s in STAGES:
             per[s].append(res.timings_ms.get(s, 0.0))
         per["total"].append(wall)
         regions.append(len(res.graph.regions))
     total_mean = float(np.mean(per["total"]))
     stages = {}
-    for s in PIPE_STAGES:
+    for s in STAGES:
         st = _stats(per[s])
         st["share"] = round(float(np.mean(per[s])) / total_mean, 4)
         stages[s] = st
     e2e = _stats(per["total"])
     e2e["fps"] = round(1000.0 / e2e["median_ms"], 2)
-    after_seg = sum(float(np.mean(per[s])) for s in PIPE_STAGES if s != "segmenter")
+    after_seg = sum(float(np.mean(per[s])) for s in STAGES if s != "segmenter")
     return {
         "frames": len(per["total"]), "warmup": warmup, "segmenter_threads": threads,
         "stages": stages, "e2e": e2e,
