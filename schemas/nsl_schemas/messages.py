@@ -92,6 +92,11 @@ def _require_array(arr: np.ndarray, name: str, ndim: int, dtypes: tuple[str, ...
              f"{name} dtype must be one of {dtypes}, got {arr.dtype}")
 
 
+# A relief cell at or above this P(not flat) counts as a slope or step: the ranker keeps the touchdown
+# disk off it and the PSSG's overlay hatches it (one threshold, so the picture matches the decision).
+RELIEF_NOT_FLAT_P: float = 0.5
+
+
 def _require_relief(relief: np.ndarray, grid: tuple[int, ...], grid_name: str) -> None:
     """A relief cue: (h, w) float16/float32 probabilities in [0, 1] on the `grid` shape."""
     _require_array(relief, "relief", 2, ("f2", "f4"))

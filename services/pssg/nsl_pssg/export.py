@@ -18,7 +18,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from nsl_schemas.messages import PssgGraph
+from nsl_schemas.messages import RELIEF_NOT_FLAT_P, PssgGraph
 from nsl_schemas.taxonomy import CLASS_NAMES, HAZARD, LANDABLE, NUM_CLASSES, PALETTE
 from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
 
@@ -147,7 +147,7 @@ def _draw_relief(out: np.ndarray, relief: np.ndarray | None) -> int | None:
     """Hatch and outline (in place) the cells of `relief` with P >= 0.5; returns how many (None: no cue)."""
     if relief is None:
         return None
-    cells = np.asarray(relief) >= 0.5
+    cells = np.asarray(relief) >= RELIEF_NOT_FLAT_P
     H, W = out.shape[:2]
     m = cv2.resize(cells.astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) if cells.shape != (H, W) \
         else cells.astype(np.uint8)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from nsl_schemas.messages import Attitude, Intrinsics, PssgGraph
+from nsl_schemas.messages import RELIEF_NOT_FLAT_P, Attitude, Intrinsics, PssgGraph
 
 __all__ = [
     "map_frame",
@@ -33,7 +33,7 @@ __all__ = [
     "relief_mask",
 ]
 
-RELIEF_P = 0.5  # a relief cell at or above this P(not flat) is kept out of the touchdown disk
+RELIEF_P = RELIEF_NOT_FLAT_P  # a relief cell at or above this P(not flat) is kept out of the touchdown disk
 
 
 def map_frame(graph: PssgGraph) -> tuple[Intrinsics, float, float]:
