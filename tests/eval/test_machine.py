@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from nsl_eval.machine import BUSY_PER_CORE, busy_warning, cores, load_1min, load_record
 
@@ -22,5 +24,7 @@ def test_busy_is_judged_per_core_less_own_threads(before, after, own, busy):
         assert warning.startswith("WARNING: MACHINE BUSY") and "do not quote them" in warning
 
 
-def test_load_is_read_from_the_os():
-    assert load_1min() >= 0.0
+def test_load_is_the_one_minute_average_of_the_os():
+    # /proc/loadavg's first column is the 1-minute average; the two reads are moments apart
+    one_min = float(Path("/proc/loadavg").read_text().split()[0])
+    assert load_1min() >= 0.0 and abs(load_1min() - one_min) < 0.5
