@@ -200,6 +200,7 @@ AREAS: dict[str, str] = {
     "reasoner": "nsl_eval.bench_reasoner",
     "ranker": "nsl_ranker.bench",
     "sim": "nsl_eval.bench_sim",
+    "relief": "nsl_eval.bench_relief",
 }
 
 
