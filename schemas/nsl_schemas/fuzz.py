@@ -316,6 +316,8 @@ def seed_messages() -> dict[str, list[bytes]]:
         m.VehicleTelemetry(altitude_m=20.0, attitude=att, lat_deg=47.0, lon_deg=8.0, alt_msl_m=500.0, relative_alt_m=20.0,
                            local_ned_m=(1.0, 2.0, -20.0), rangefinder_m=19.5),
         m.Mission(mode="rescue", target_px=(10.0, 12.0), weights={"rescue": 0.6}),
+        m.RuleSet(name="landing.scl", text="rel landable(x) = grass(x)\nquery landable\n"),
+        m.RuleSetReply(accepted=False, rules="landing.scl@0", offered="x.scl@1", kind="lint", reason="x.scl:1:1: error"),
         m.Health(stage="ranker", received=10, processed=9, dropped=1, errors=1, latency_ms_p50=1.0, latency_ms_p95=2.0,
                  uptime_s=3.0, last_error="x", error_kinds={"decode": 1}),
     ]

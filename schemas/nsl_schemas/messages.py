@@ -45,6 +45,8 @@ __all__ = [
     "GatewayStatus",
     "VehicleTelemetry",
     "Mission",
+    "RuleSet",
+    "RuleSetReply",
     "Health",
     "MESSAGE_TYPES",
     "MAX_IMAGE_SIDE",
@@ -54,6 +56,7 @@ __all__ = [
     "MAX_FACTS",
     "MAX_TEXT",
     "MAX_METRES",
+    "MAX_RULE_TEXT",
     "now_ns",
 ]
 
@@ -420,6 +423,7 @@ class Proposal(Message):
     valid_until_ns: int = 0
     reasons: _Reasons = field(default_factory=list)
     candidates: Annotated[list[Candidate], Bound(max_len=MAX_REGIONS)] = field(default_factory=list)
+    rules: str = ""  # the rule-set identity of the assessment it was ranked from (Assessment.rules)
 
     def __post_init__(self) -> None:
         if self.status == "ok":
@@ -469,6 +473,35 @@ class Mission(Message):
     weights: Annotated[dict[str, float], Bound(max_len=_NAMED_FLOATS)] = field(default_factory=dict)
 
 
+# Characters of a rule set sent to the reasoners (the shipped landing.scl is about 4.5 k).
+MAX_RULE_TEXT = 256 * 1024
+
+
+@register
+@dataclass(kw_only=True)
+class RuleSet(Message):
+    """A rule set for the running reasoners: the payload of a query on `nsl/{v}/rules` (`nsl rules deploy`)."""
+
+    SCHEMA: ClassVar[str] = "nsl.rules.set"
+
+    name: _ShortText  # the file name, e.g. "landing.scl" (the first half of the rule-set identity)
+    text: Annotated[str, Bound(max_len=MAX_RULE_TEXT)]  # the Scallop-language source
+
+
+@register
+@dataclass(kw_only=True)
+class RuleSetReply(Message):
+    """A reasoner's answer to a `RuleSet` query: taken, or refused with the reason (the old set keeps running)."""
+
+    SCHEMA: ClassVar[str] = "nsl.rules.reply"
+
+    accepted: bool
+    rules: str  # the rule-set identity in force after this query (`name@sha256[:8]`)
+    offered: str = ""  # the identity of the offered set ("" when it could not be read)
+    kind: _ShortText = ""  # why it was refused: size, bytes, name, compile, lint, fixtures, decode, ...
+    reason: str = ""  # one line naming what failed and where (file:line:col, fixture and region)
+
+
 @register
 @dataclass(kw_only=True)
 class Health(Message):
@@ -495,5 +528,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     GatewayStatus,
     VehicleTelemetry,
     Mission,
+    RuleSet,
+    RuleSetReply,
     Health,
 )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from nsl_rulebench.lint import check_source
+from nsl_reasoner.lint import check_source
 
 from .conftest import invoke, variant
 

@@ -6,8 +6,8 @@ import json
 
 from nsl_engine import compile_program
 from nsl_reasoner.bridge import load_rules
-from nsl_rulebench.fixtures import coverage, discover, run_fixtures, shipped_fixture_dir
-from nsl_rulebench.lint import hazard_rule_names
+from nsl_reasoner.fixtures import coverage, discover, run_fixtures, shipped_fixture_dir
+from nsl_reasoner.lint import hazard_rule_names
 
 from .conftest import invoke, variant
 

@@ -125,7 +125,7 @@ def test_worked_example_of_docs_rules(tmp_path):
     assert "did you mean `gravel`?" in first.output
     second = invoke("rules", "import", ex / "answer2.md", "--out", tmp_path / "g.scl")
     assert second.exit_code == 0, second.output
-    from nsl_rulebench.fixtures import shipped_fixture_dir
+    from nsl_reasoner.fixtures import shipped_fixture_dir
 
     both = invoke("rules", "test", "--rules", tmp_path / "g.scl", shipped_fixture_dir(), fx)
     assert both.exit_code == 0 and "24/24 cases passed" in both.output

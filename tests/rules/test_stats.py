@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from nsl_rulebench.fixtures import fixture_graph
+from nsl_reasoner.fixtures import fixture_graph
 from nsl_rulebench.record import AssessmentRecorder, read_jsonl
 from nsl_rulebench.stats import RuleStats, parse_proof_line
 from nsl_schemas.messages import Assessment, Fact, Proof, RegionVerdict

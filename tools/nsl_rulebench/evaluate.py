@@ -317,8 +317,7 @@ def evaluate_rules(cfg: EvalConfig, *, progress: bool | Callable[[int, int], Non
     """
     from nsl_eval.metrics import majority, summarize
     from nsl_reasoner.bridge import load_rules
-
-    from .lint import check_source, hazard_rule_names
+    from nsl_reasoner.lint import check_source, hazard_rule_names
 
     indices = _validate(cfg)
     tasks = [(i, r) for i in indices for r in range(cfg.runs)]

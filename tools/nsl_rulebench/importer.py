@@ -16,7 +16,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .lint import CheckReport, Diagnostic, check_source
+from nsl_reasoner.lint import CheckReport, Diagnostic, check_source
 
 __all__ = ["ImportResult", "DraftError", "extract_code", "import_draft"]
 
@@ -88,7 +88,7 @@ def _shift(report: CheckReport, offset: int, name: str) -> CheckReport:
 def import_draft(text: str, source_name: str = "<draft>", *, fixtures: list[Path] | None = None,
                  strict: bool = False) -> ImportResult:
     """Every check of the module docstring; `fixtures` None = the shipped rule tests."""
-    from .fixtures import discover, run_fixtures, shipped_fixture_dir
+    from nsl_reasoner.fixtures import discover, run_fixtures, shipped_fixture_dir
 
     res = ImportResult(ok=False)
     try:

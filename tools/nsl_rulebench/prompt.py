@@ -12,10 +12,9 @@ then enforces. Pure: strings in, a Markdown string out.
 
 from __future__ import annotations
 
+from nsl_reasoner.lint import OUTPUT_RELATIONS
+from nsl_reasoner.vocabulary import INPUTS, class_groups
 from nsl_schemas.taxonomy import CLASS_NAMES
-
-from .lint import OUTPUT_RELATIONS
-from .vocabulary import INPUTS, class_groups
 
 __all__ = ["build_prompt", "PromptError", "choose_role"]
 

@@ -16,9 +16,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from nsl_reasoner.fixtures import FIRE_WEIGHT
 from nsl_schemas.messages import Assessment
-
-from .fixtures import FIRE_WEIGHT
 
 __all__ = ["RuleStat", "RuleStats", "stats_from_rrd", "parse_proof_line", "RrdError"]
 

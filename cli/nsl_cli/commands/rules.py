@@ -1,9 +1,10 @@
-"""`nsl rules`: the offline rule workbench (check, test, eval, stats, prompt, import).
+"""`nsl rules`: the offline rule workbench (check, test, eval, stats, prompt, import) and `deploy`.
 
 Rules are drafted offline (an LLM may help), checked, unit-tested on small PSSG fixtures and
 evaluated on the simulator's validation suite before anyone deploys them; nothing here needs a
-network or runs an LLM. Exit codes: 0 ok, 1 the rules failed a check or a test, 2 a usage error
-(missing file, bad option). See docs/RULES.md.
+network or runs an LLM but `deploy`, which hot-swaps a checked rule set into the running reasoners.
+Exit codes: 0 ok, 1 the rules failed a check or a test (or a reasoner refused them), 2 a usage
+error (missing file, bad option, no reasoner answered). See docs/RULES.md.
 """
 
 from __future__ import annotations
@@ -15,7 +16,21 @@ from typing import Annotated
 
 import typer
 
-from ..options import Connect, Listen, Mode, Vehicle, ZenohConfigFile, ZenohOverride, fail, parse_size, zenoh_options
+from ..options import (
+    Connect,
+    JsonOut,
+    Listen,
+    Mode,
+    Vehicle,
+    ZenohConfigFile,
+    ZenohOverride,
+    check_json_out,
+    fail,
+    parse_size,
+    say,
+    write_json,
+    zenoh_options,
+)
 
 __all__ = ["register"]
 
@@ -148,7 +163,7 @@ def register(app: typer.Typer) -> None:
         as_json: JsonFlag = False,
     ) -> None:
         """Parse, type-check and stratify FILE, then lint it against the PSSG vocabulary (file:line:col messages)."""
-        from nsl_rulebench.lint import check_file
+        from nsl_reasoner.lint import check_file
 
         _need_file(file, "rule file")
         report = check_file(file)
@@ -167,8 +182,8 @@ def register(app: typer.Typer) -> None:
         as_json: JsonFlag = False,
     ) -> None:
         """Run rule unit tests: small PSSG fixtures (YAML/JSON) with expected hazard/safe bounds and the rules that must fire."""
-        from nsl_rulebench.fixtures import coverage, discover, run_fixtures, shipped_fixture_dir
-        from nsl_rulebench.lint import check_file, hazard_rule_names
+        from nsl_reasoner.fixtures import coverage, discover, run_fixtures, shipped_fixture_dir
+        from nsl_reasoner.lint import check_file, hazard_rule_names
 
         paths = list(fixtures or [shipped_fixture_dir()])
         for p in paths:
@@ -216,8 +231,8 @@ def register(app: typer.Typer) -> None:
         no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar")] = False,
     ) -> None:
         """Run the baseline and the candidate over validation scenarios: Succ / MOD, changed scenarios, per-rule table."""
+        from nsl_reasoner.lint import check_file
         from nsl_rulebench.evaluate import EvalConfig, EvalError, evaluate_rules, public_document
-        from nsl_rulebench.lint import check_file
 
         if candidate is not None:
             _need_file(candidate, "candidate rule file")
@@ -445,5 +460,69 @@ def register(app: typer.Typer) -> None:
                    f"{f' ({len(res.check.warnings)} warnings)' if res.check and res.check.warnings else ''},"
                    f" rule tests {res.passed}/{res.cases} passed")
         typer.echo(f"next: nsl rules eval --candidate {out} --suite val --json report.json")
+
+    @rules.command("deploy")
+    def deploy(
+        file: Annotated[Path, typer.Argument(help="Rule file (.scl) to run on the vehicle's reasoners")],
+        vehicle: Vehicle = "uav0",
+        timeout: Annotated[float, typer.Option("--timeout", help="Seconds to wait for the reasoners' answers")] = 10.0,
+        mode: Mode = "peer",
+        connect: Connect = None,
+        listen: Listen = None,
+        zenoh_config: ZenohConfigFile = None,
+        cfg: ZenohOverride = None,
+        json_out: JsonOut = None,
+    ) -> None:
+        """Hot-swap FILE into the running reasoners of --vehicle: each takes it only if it compiles, passes lint and the
+        shipped fixtures, else refuses with the reason and keeps its rules. Exit 1 when any refused, 2 when none answered."""
+        from nsl_reasoner.hotswap import RulesRefused, vet_rules
+        from nsl_rulebench.deploy import send_rules
+        from nsl_schemas import Keys
+
+        _need_file(file, "rule file")
+        check_json_out(json_out)
+        out = say(json_out)
+        if timeout <= 0:
+            raise fail(f"--timeout must be > 0, got {timeout}")
+        try:
+            key = Keys(vehicle).rules
+        except ValueError as e:
+            raise fail(str(e)) from None
+        try:
+            text = file.read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:
+            raise fail(f"{file} is not UTF-8 text: {e}") from None
+        doc: dict = {"file": str(file), "key": key, "checked": False, "replies": [], "errors": []}
+        try:
+            vetted = vet_rules(file.name, text)
+        except RulesRefused as e:
+            doc.update(refused={"kind": e.kind, "reason": str(e)}, identity=e.identity)
+            out(f"not sent: {file.name} would be refused ({e.kind}): {e}")
+            write_json(doc, json_out)
+            raise typer.Exit(1) from None
+        doc.update(checked=True, identity=vetted.identity, warnings=list(vetted.warnings), fixture_cases=vetted.cases)
+        out(f"{vetted.identity}: compiles, lint clean ({len(vetted.warnings)} warning(s)),"
+            f" {vetted.cases}/{vetted.cases} fixture cases pass; sending to {key}")
+        zopts = zenoh_options(mode, connect, listen, zenoh_config, cfg)
+        try:
+            res = send_rules(zopts, vehicle, file.name, text, timeout_s=timeout)
+        except ConnectionError as e:
+            raise fail(str(e)) from None
+        doc["replies"] = [{"vehicle": r.vehicle, "accepted": r.accepted, "rules": r.rules, "offered": r.offered,
+                           "kind": r.kind, "reason": r.reason} for r in res.replies]
+        doc["errors"] = res.errors
+        for r in res.replies:
+            if r.accepted:
+                out(f"  reasoner of {r.vehicle}: took {r.rules} ({r.reason})")
+            else:
+                out(f"  reasoner of {r.vehicle}: REFUSED ({r.kind}): {r.reason}; still running {r.rules}")
+        for e in res.errors:
+            out(f"  {e}")
+        write_json(doc, json_out)
+        if not res.replies:
+            raise fail(f"no reasoner answered on {key} within {timeout:g} s (is the reasoner running, and are"
+                       " --connect / --zenoh-config right?)")
+        if not res.accepted:
+            raise typer.Exit(1)
 
     app.add_typer(rules, name="rules")

@@ -280,7 +280,8 @@ class Ranker:
             relief=relief,
         )
         candidates = self._candidates(evals, chosen, weights)
-        envelope = {"vehicle": assessment.vehicle, "frame_id": assessment.frame_id, "stamp_ns": assessment.stamp_ns}
+        envelope = {"vehicle": assessment.vehicle, "frame_id": assessment.frame_id, "stamp_ns": assessment.stamp_ns,
+                    "rules": assessment.rules}  # the rule set the proposal rests on
         valid_until = assessment.stamp_ns + int(self.config.proposal.validity_s * 1e9)
         if chosen is None:
             return Proposal(**envelope, status="no_safe_site", mission=mcfg.name, valid_until_ns=valid_until,

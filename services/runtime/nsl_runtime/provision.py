@@ -78,7 +78,7 @@ def access_control(vehicle: str) -> dict:
     Default deny. Every identity of the pair may subscribe and query anything under `nsl/**` but is
     sent only `nsl/{v}/**`; vehicle stage S may publish, serve queries and reply only under
     `nsl/{v}/S/**` (the gateway also `nsl/{v}/vehicle/**`, the ranker also serves the mission
-    query) and declare only its own liveliness token; the ground alone may put or query the
+    query, the reasoner the rules query) and declare only its own liveliness token; the ground alone may put or query the
     command keys (`nsl/{v}/mission/**`, `nsl/{v}/rules/**`), which are denied to every vehicle
     identity. A certificate with any other common name, or none, gets nothing.
     """
@@ -110,6 +110,10 @@ def access_control(vehicle: str) -> dict:
             rules.append({"id": f"{v}_ranker_mission", "permission": "allow", "flows": ["ingress"],
                           "messages": ["declare_queryable", "reply"], "key_exprs": [keys.mission]})
             mine.append(f"{v}_ranker_mission")
+        if stage == "reasoner":  # the reasoner answers `nsl/{v}/rules` queries (rule hot swap, `nsl rules deploy`)
+            rules.append({"id": f"{v}_reasoner_rules", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["declare_queryable", "reply"], "key_exprs": [keys.rules]})
+            mine.append(f"{v}_reasoner_rules")
         subjects.append({"id": f"{v}_{stage}", "cert_common_names": [common_name(vehicle, stage)]})
         policies.append({"id": f"{v}_{stage}", "subjects": [f"{v}_{stage}"],
                          "rules": [f"{v}_receive", f"{v}_read", f"{v}_no_commands", *mine]})

@@ -36,11 +36,16 @@ from nsl_engine.parser import parse
 
 from .vocabulary import INPUTS
 
-__all__ = ["Diagnostic", "CheckReport", "check_source", "check_file", "OUTPUT_RELATIONS", "hazard_rule_names"]
+__all__ = ["Diagnostic", "CheckReport", "check_source", "check_file", "OUTPUT_RELATIONS", "hazard_rule_names",
+           "LINT_ERRORS"]
 
 OUTPUT_RELATIONS = ("hazard", "safe", "landable")
 HAZARD_PREFIX = "r_hazard"
 _COMPARISONS = frozenset({"<", "<=", ">", ">=", "==", "!="})
+# The error codes of the lint itself (the module docstring); every other error is the engine's
+# (syntax, type, stratification: the file does not compile).
+LINT_ERRORS = frozenset({"unreadable", "unknown-predicate", "undeclared-input", "input-signature", "never-fires",
+                         "hazard-unreachable", "missing-output"})
 
 
 @dataclass(frozen=True)

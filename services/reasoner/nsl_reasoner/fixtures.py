@@ -375,7 +375,8 @@ def run_fixtures(paths: list[Path], rules: str | Path | None = None, *, program=
     """
     from nsl_engine.api import compile_program
     from nsl_engine.errors import ReasonerError
-    from nsl_reasoner.bridge import Reasoner, load_rules
+
+    from .bridge import Reasoner, load_rules
 
     if program is None:
         text, ident = load_rules(rules)
