@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+import sys
 
 import typer
 
@@ -60,7 +61,18 @@ register_nouns(app, _command_modules())
 
 
 def main() -> None:
-    app()
+    try:
+        app()
+    except Exception as exc:
+        # A router or peer that is not up yet: one line and EX_TEMPFAIL, which `nsl stack up` waits
+        # on quietly, rather than a traceback that it would count as a crash.
+        zconfig = sys.modules.get("nsl_runtime.zconfig")
+        if zconfig is None or not isinstance(exc, zconfig.Unreachable):
+            raise
+        from nsl_runtime.supervisor import UNAVAILABLE
+
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(UNAVAILABLE) from None
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """The supervisor against real failing processes: configuration errors are not retried, crash loops
-are given up on with CRITICAL health, and a port offset keeps two deployments apart."""
+are given up on with CRITICAL health, a missing device is waited for, and a port offset keeps two
+deployments apart."""
 
 from __future__ import annotations
 
@@ -115,12 +116,22 @@ def test_port_offset_keeps_two_deployments_apart():
     assert "tcp/127.0.0.1:7554" in eb  # the ranker's 7454 moved by 100
 
 
-def test_missing_device_is_a_config_error_of_the_real_stage():
+def test_missing_device_of_the_real_stage_is_waited_for_not_a_crash_loop():
+    """A serial port that is not there (yet) exits UNAVAILABLE: one message, quiet retries with
+    back-off, never given up on (more tries than max_restarts), the run not stopped."""
     events: list[str] = []
     sup = Supervisor([ChildSpec("gateway", _nsl("stage", "run", "gateway", "--mavlink", "/dev/nonexistent-nsl-serial,57600",
                                                 "--insecure-no-signing", "--listen", f"tcp/127.0.0.1:{free_port()}"))],
-                     on_event=events.append, max_backoff_s=0.05)
-    assert sup.run(poll_s=0.05) == CONFIG_ERROR
-    assert sup.children[0].restarts == 0
-    line = next(e for e in events if "configuration error" in e)
-    assert "/dev/nonexistent-nsl-serial" in line and "cannot open" in line
+                     on_event=events.append, max_backoff_s=0.05, max_restarts=1, grace_s=2)
+    t = threading.Thread(target=sup.run, kwargs={"poll_s": 0.05}, daemon=True)
+    t.start()
+    deadline = time.monotonic() + 120  # hang guard: each try is a fresh interpreter
+    while sup.children[0].restarts < 3 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    sup.stop.set()
+    t.join(10)
+    assert sup.children[0].restarts >= 3 and not sup.failed
+    waiting = [e for e in events if e.startswith("gateway: unavailable")]
+    assert len(waiting) == 1, events
+    assert "/dev/nonexistent-nsl-serial" in waiting[0] and "cannot open" in waiting[0]
+    assert not any("configuration error" in e or "CRITICAL" in e for e in events)

@@ -1,11 +1,11 @@
 """The shipped edge + ground deployment on one machine, attacked over loopback (docs/SECURITY.md).
 
-Real processes from the shipped profiles: the ground profile's router (`nsl stack router` with the
-provisioned router.json5: mutual TLS, access control) and the edge profile's gateway (its serial
-autopilot swapped for a UDP one played here by a pymavlink endpoint holding the provisioned
-signing key). Clients without credentials, with a foreign certificate, or with a certificate of
-the wrong identity then try to read nsl/** and to get a proposal or a mission through. Each
-refusal has a positive control: the rightful identity does get through.
+Real processes from the shipped profiles: the edge profile's router (`nsl stack router` with the
+provisioned router.json5: mutual TLS, access control) and its gateway (its autopilot port pointed
+at a pymavlink endpoint here holding the provisioned signing key). Clients without credentials,
+with a foreign certificate, or with a certificate of the wrong identity then try to read nsl/**
+and to get a proposal or a mission through. Each refusal has a positive control: the rightful
+identity does get through.
 """
 
 from __future__ import annotations
@@ -130,10 +130,10 @@ def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]
     offset = port - 7447
     key = read_signing_key(secrets / "vehicle" / "mavlink.key")
     autopilot = Peer(key)
-    router = _spec("ground", "router", offset)
+    router = _spec("edge", "router", offset)
     gateway = _spec("edge", "gateway", offset)
     i = gateway.index("--mavlink")
-    gateway[i + 1] = f"udpout:127.0.0.1:{autopilot.port}"  # the edge profile's serial port, as UDP
+    gateway[i + 1] = f"udpout:127.0.0.1:{autopilot.port}"  # the autopilot played here
     gateway += ["--require", "ranker", "--log-level", "warning"]
     procs: list[subprocess.Popen] = []
     try:

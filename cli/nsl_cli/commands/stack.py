@@ -18,10 +18,11 @@ def up(
     profile: Annotated[str, typer.Option("--profile", "-p", help="all, edge, ground, or a profile YAML file")] = "all",
     only: Annotated[list[str] | None, typer.Option("--only", help="start only these stages (repeatable)")] = None,
     port_offset: Annotated[int | None, typer.Option(help="add this to every port of the profile (a second deployment on this host)")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="NAME=VALUE: a variable of the profile (its vars:), e.g. camera=0, vehicle_addr=10.0.0.5; also NSL_NAME in the environment (repeatable)")] = None,
     log_level: LogLevel = "info",
 ) -> None:
     """Start a profile's stages as separate processes; restart crashed ones; Ctrl-C stops all."""
-    from nsl_runtime.profiles import ProfileError, load_profile
+    from nsl_runtime.profiles import ProfileError, load_profile, parse_sets
     from nsl_runtime.stage import stop_on_signals
     from nsl_runtime.supervisor import Supervisor
 
@@ -32,7 +33,7 @@ def up(
     if unknown:
         raise fail(f"--only {unknown[0]}: no such stage; known: {', '.join(pipeline().start_order)}")
     try:
-        prof = load_profile(profile)
+        prof = load_profile(profile, sets=parse_sets(set_))
         if port_offset is not None:
             prof.port_offset = port_offset
         specs = prof.children(only=set(only) if only else None)
@@ -40,15 +41,7 @@ def up(
         raise fail(str(exc)) from None
     if not specs:
         raise fail(f"profile {prof.name} has none of the stages {only}")
-    typer.echo(f"profile {prof.name} ({prof.path}): vehicle {prof.vehicle}, zenoh {prof.mode}"
-               + (f" via router {prof.endpoint(prof.router)}" if prof.mode == "client" else "")
-               + (f", ports +{prof.port_offset}" if prof.port_offset else ""))
-    typer.echo(f"  security: {prof.security()}")
-    for s in prof.stages:
-        if only and s.name not in only:
-            continue
-        where = prof.endpoint(s.listen) or (f"client of {prof.endpoint(prof.router)}" if prof.mode == "client" else "peer")
-        typer.echo(f"  {s.name:<10} {where}")
+    typer.echo("\n".join(describe(prof, only)))
     sup = Supervisor(specs, on_event=lambda text: typer.echo(f"[up] {text}"))
     with stop_on_signals() as stop:
         stop_thread_bridge(stop, sup)
@@ -130,6 +123,29 @@ def show(
     except (DataflowError, ValueError) as exc:
         raise fail(str(exc)) from None
     typer.echo("\n".join(lines))
+
+
+def describe(prof, only: list[str] | None = None) -> list[str]:
+    """What `nsl stack up` prints first: the profile, its variables, how its links are protected,
+    and where each stage runs (the router's line: every endpoint it listens on)."""
+    lines = [f"profile {prof.name} ({prof.path}): vehicle {prof.vehicle}, zenoh {prof.mode}"
+             + (f" via router {prof.endpoint(prof.router)}" if prof.mode == "client" else "")
+             + (f", ports +{prof.port_offset}" if prof.port_offset else "")]
+    for v in prof.variables:
+        how = "default" if v.origin == "default" else f"from {v.origin}"
+        lines.append(f"  var {v.name} = {v.value}  ({how}; --set {v.name}=... or {v.env})")
+    lines.append(f"  security: {prof.security()}")
+    for s in prof.stages:
+        if only and s.name not in only:
+            continue
+        if s.name == "router":
+            where = "listens on " + ", ".join(prof.router_endpoints())
+        elif s.listen:
+            where = f"listens on {prof.endpoint(s.listen)}"
+        else:
+            where = f"client of {prof.endpoint(prof.router)}" if prof.mode == "client" else "peer"
+        lines.append(f"  {s.name:<10} {where}")
+    return lines
 
 
 def stop_thread_bridge(stop, sup) -> None:

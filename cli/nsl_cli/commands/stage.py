@@ -193,12 +193,17 @@ def gateway(
     except ValueError as exc:
         raise fail(str(exc)) from None
     zopts = zenoh_options(mode, connect, listen, zenoh_config, cfg)
+    # A serial device or TCP autopilot that is not there (yet) exits UNAVAILABLE: the supervisor waits for it.
+    device = parse_mavlink_url(mavlink)[1] is not None or mavlink.strip().startswith("tcp:")
     try:
         link = open_link(conf)
-    except (ValueError, OSError) as exc:
+    except ValueError as exc:
         raise fail(f"--mavlink {mavlink}: cannot open: {exc}") from None
+    except OSError as exc:
+        raise fail(f"--mavlink {mavlink}: cannot open: {exc}", _unavailable() if device else 2) from None
     except Exception as exc:  # pyserial's SerialException and friends are not all OSErrors
-        raise fail(f"--mavlink {mavlink}: cannot open: {type(exc).__name__}: {exc}") from None
+        raise fail(f"--mavlink {mavlink}: cannot open: {type(exc).__name__}: {exc}",
+                   _unavailable() if device else 2) from None
     with stop_on_signals() as stop:
         try:
             summary = run_gateway(conf, zopts, stop, link=link)
@@ -231,7 +236,15 @@ def _validate_source(source: str) -> None:
     try:
         open_source(source)
     except SourceError as exc:
-        raise fail(str(exc)) from None
+        # A camera index or device that is not there (yet) exits UNAVAILABLE: the supervisor waits for it.
+        device = source.isdigit() or source.startswith("/dev/")
+        raise fail(str(exc), _unavailable() if device else 2) from None
+
+
+def _unavailable() -> int:
+    from nsl_runtime.supervisor import UNAVAILABLE
+
+    return UNAVAILABLE
 
 
 def register(app: typer.Typer) -> None:

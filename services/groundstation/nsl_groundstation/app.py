@@ -26,6 +26,7 @@ from pathlib import Path
 
 import zenoh
 from nsl_runtime import ZenohOptions, zenoh_config
+from nsl_runtime.zconfig import Unreachable, open_session
 from nsl_schemas import SchemaError, decode
 from nsl_schemas.keys import ALL_VEHICLES, Keys, vehicle_of
 from nsl_schemas.messages import (
@@ -321,8 +322,9 @@ def main(
     """Runs the ground station until `stop`, `cfg.duration_s` or `cfg.max_frames`; returns its counts.
 
     Prints where the data goes at the start and a summary (with how to open the recording) at the end
-    to `console` (stdout by default). Raises ValueError for a bad Zenoh config, ConnectionError when
-    the Zenoh session cannot be opened, OSError for a `--save` path that cannot be written.
+    to `console` (stdout by default). Raises ValueError for a bad Zenoh config, Unreachable when no
+    connect endpoint answers, ConnectionError when the Zenoh session cannot be opened otherwise,
+    OSError for a `--save` path that cannot be written.
     """
     stop = stop or threading.Event()
     # Piped (e.g. under `make demo`) rich would assume 80 columns and squeeze the health table.
@@ -373,7 +375,9 @@ def main(
     try:
         with contextlib.ExitStack() as stack:
             try:
-                session = stack.enter_context(zenoh.open(conf))
+                session = stack.enter_context(open_session(conf))
+            except Unreachable:
+                raise  # the vehicle's router is not up yet: `nsl` exits UNAVAILABLE, `nsl stack up` waits
             except Exception as exc:  # zenoh raises its own ZError (bad endpoint, port in use, ...)
                 raise ConnectionError(f"could not open the Zenoh session (mode {zopts.mode}, connect {zopts.connect}, "
                                       f"listen {zopts.listen}): {exc}") from None

@@ -5,10 +5,18 @@ arguments. In peer mode without a router every stage connects to every other sta
 endpoint (a full mesh on loopback); in client mode every stage connects to the router. Which
 names a profile may use, the order they start in and the command that starts each come from the
 pipeline definition (`nsl_schemas.dataflow`).
+
+What differs between machines is a profile variable (`vars:`): a name with a default, written
+`${name}` in any endpoint or argument. `--set name=VALUE` (`nsl stack up`) sets one, else the
+environment variable `NSL_NAME` (upper case), else the default applies; so the shipped files run
+unedited, and two machines differ by one address.
 """
 
 from __future__ import annotations
 
+import os
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,10 +25,14 @@ from nsl_schemas.dataflow import Dataflow, pipeline
 
 from .supervisor import ChildSpec
 
-__all__ = ["Profile", "ProfileError", "load_profile", "PROFILE_DIR"]
+__all__ = ["Profile", "ProfileError", "Variable", "load_profile", "parse_sets", "PROFILE_DIR", "VAR_ENV_PREFIX"]
 
 # Shipped in the package, so an installed runtime never looks for the repository's deploy/ folder.
 PROFILE_DIR = Path(__file__).resolve().parent / "profile_files"
+# `NSL_` + the variable's name in upper case sets it from the environment (`vehicle_addr`: NSL_VEHICLE_ADDR).
+VAR_ENV_PREFIX = "NSL_"
+_NAME = re.compile(r"[a-z][a-z0-9_]*\Z")
+_REF = re.compile(r"\$\{([^}]*)\}")
 
 
 class ProfileError(ValueError):
@@ -34,6 +46,20 @@ class StageEntry:
     args: list[str] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class Variable:
+    """A profile variable: its value and where the value came from (default, NSL_NAME, --set)."""
+
+    name: str
+    value: str
+    default: str
+    origin: str
+
+    @property
+    def env(self) -> str:
+        return VAR_ENV_PREFIX + self.name.upper()
+
+
 @dataclass
 class Profile:
     name: str
@@ -41,7 +67,8 @@ class Profile:
     mode: str
     stages: list[StageEntry]
     router: str | None = None
-    router_listen: str | None = None
+    # What a `router` stage listens on (every endpoint, duplicates dropped); [] means `router`.
+    router_listen: list[str] = field(default_factory=list)
     path: Path | None = None
     # The pipeline definition behind the stage names and commands (None: the shipped one).
     dataflow: Dataflow | None = None
@@ -49,6 +76,10 @@ class Profile:
     secrets: str | None = None
     # Added to every port of the profile's endpoints, so two deployments on one host stay apart.
     port_offset: int = 0
+    # The profile's variables with the values substituted above, in file order.
+    variables: list[Variable] = field(default_factory=list)
+    # Groups of stages that run in one process (`nsl stage host A,B`, nsl_runtime.stagehost).
+    hosts: list[list[str]] = field(default_factory=list)
 
     def secrets_dir(self) -> Path | None:
         if self.secrets is None:
@@ -87,6 +118,11 @@ class Profile:
             raise ProfileError(f"profile {self.name}: port_offset {self.port_offset} moves {ep} out of range")
         return f"{head}:{new}"
 
+    def router_endpoints(self) -> list[str]:
+        """What this profile's `router` stage listens on (port offset applied, duplicates dropped)."""
+        eps = [self.endpoint(e) for e in (self.router_listen or ([self.router] if self.router else []))]
+        return list(dict.fromkeys(e for e in eps if e))
+
     def security(self) -> str:
         """One line for `nsl stack up`: how this profile's links are protected."""
         if self.secrets_dir() is not None:
@@ -99,15 +135,23 @@ class Profile:
         flow = self.dataflow or pipeline()
         listens = {s.name: self.endpoint(s.listen) for s in self.stages if s.listen}
         router = self.endpoint(self.router)
+        hosted = self._hosted(extra, listens)
         specs = []
         for s in sorted(self.stages, key=lambda e: flow.start_order.index(e.name)):
             if only is not None and s.name not in only:
                 continue
+            group = hosted.get(s.name)
+            if group is not None and s.name != group[0]:
+                continue  # started with its group
+            ready: tuple[int, ...] = ()
             if s.name == "router":
-                listen = self.endpoint(self.router_listen) or router
+                listen = self.router_endpoints()
                 if not listen:
                     raise ProfileError(f"profile {self.name}: a router stage needs 'router_listen' or 'router'")
-                argv = flow.argv("router", "--listen", listen, *self._credential("router"))
+                argv = flow.argv("router", *[w for ep in listen for w in ("--listen", ep)],
+                                 *self._credential("router"), *s.args, *extra.get(s.name, []))
+                # The stages after it connect to it: start them once it listens, not into a refusal.
+                ready = tuple(sorted({p for ep in listen if (p := _port(ep)) is not None}))
             else:
                 net: list[str] = []
                 if self.mode == "client":
@@ -116,7 +160,7 @@ class Profile:
                     net += ["--mode", "client", "--connect", router]
                 else:
                     net += ["--mode", "peer"]
-                    if s.listen:
+                    if listens.get(s.name):
                         net += ["--listen", listens[s.name]]
                     for other, ep in listens.items():
                         if other != s.name:
@@ -126,13 +170,99 @@ class Profile:
                 if s.name == "gateway":
                     args += self._signing(args)
                 argv = flow.argv(s.name, "--vehicle", self.vehicle, *net, *args)
-            specs.append(ChildSpec(name=s.name, argv=argv))
+                if group is not None:  # one process: `stage host A,B,...` instead of `stage run A`
+                    launcher = flow.argv(s.name)[:-len(flow.entry(s.name).run)]
+                    argv = [*launcher, "stage", "host", ",".join(group[1:]), "--vehicle", self.vehicle, *net]
+            specs.append(ChildSpec(name="+".join(group[1:]) if group else s.name, argv=argv, ready_ports=ready))
         return specs
 
+    def _hosted(self, extra: dict[str, list[str]], listens: dict[str, str | None]) -> dict[str, list[str]]:
+        """stage -> [the member that starts the group, *the group]; keeps one listen endpoint per
+        group in `listens` (one session), under the member that starts it."""
+        out: dict[str, list[str]] = {}
+        flow = self.dataflow or pipeline()
+        for group in self.hosts:
+            if self.secrets is not None:
+                raise ProfileError(f"profile {self.name}: hosts are not supported with secrets (one credential per stage)")
+            for n in group:
+                entry = next(e for e in self.stages if e.name == n)
+                if entry.args or extra.get(n):
+                    raise ProfileError(f"profile {self.name}: stage {n} runs in a host and cannot take arguments")
+            first = min(group, key=flow.start_order.index)
+            ep = next((listens[n] for n in sorted(group, key=flow.start_order.index) if listens.get(n)), None)
+            for n in group:
+                listens.pop(n, None)
+            if ep is not None:  # the group's session listens on the endpoint of the member that starts it
+                listens[first] = ep
+            for n in group:
+                out[n] = [first, *group]
+        return out
 
-def load_profile(name_or_path: str, dataflow: Dataflow | None = None) -> Profile:
+
+def _port(endpoint: str) -> int | None:
+    tail = endpoint.split("#", 1)[0].split("?", 1)[0].rsplit(":", 1)[-1]
+    return int(tail) if tail.isdigit() else None
+
+
+def parse_sets(items: list[str] | None) -> dict[str, str]:
+    """`["camera=0", "mavlink=/dev/ttyACM0,57600"]` -> {name: value}; ProfileError for an item without `=`."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise ProfileError(f"--set {item!r}: expected NAME=VALUE (e.g. --set vehicle_addr=10.0.0.5)")
+        out[name.strip()] = value
+    return out
+
+
+def _variables(path: Path, declared: object, sets: Mapping[str, str], environ: Mapping[str, str]) -> list[Variable]:
+    if declared is None:
+        declared = {}
+    if not isinstance(declared, dict):
+        raise ProfileError(f"{path}: vars must be a mapping of name: default")
+    out = []
+    for name, default in declared.items():
+        if not isinstance(name, str) or not _NAME.match(name):
+            raise ProfileError(f"{path}: vars: {name!r} is not a variable name (lower case, digits, _)")
+        if not isinstance(default, (str, int, float)) or isinstance(default, bool):
+            raise ProfileError(f"{path}: vars.{name} must be a string or a number, got {default!r}")
+        default = str(default)
+        env = VAR_ENV_PREFIX + name.upper()
+        if name in sets:
+            value, origin = sets[name], "--set"
+        elif environ.get(env):
+            value, origin = environ[env], env
+        else:
+            value, origin = default, "default"
+        out.append(Variable(name, value, default, origin))
+    unknown = sorted(set(sets) - set(declared))
+    if unknown:
+        known = ", ".join(declared) or "none"
+        raise ProfileError(f"--set {unknown[0]}: profile {path.stem} has no such variable; its variables: {known}")
+    return out
+
+
+def _substitute(value: object, where: str, path: Path, values: Mapping[str, str]) -> object:
+    """`${name}` in a string (or in each string of a list) -> the variable's value."""
+    if isinstance(value, list):
+        return [_substitute(v, f"{where}[{i}]", path, values) for i, v in enumerate(value)]
+    if not isinstance(value, str):
+        return value
+
+    def one(m: re.Match) -> str:
+        if m.group(1) not in values:
+            known = ", ".join(values) or "none"
+            raise ProfileError(f"{path}: {where} uses ${{{m.group(1)}}}, which is not in vars (declared: {known})")
+        return values[m.group(1)]
+
+    return _REF.sub(one, value)
+
+
+def load_profile(name_or_path: str, dataflow: Dataflow | None = None, sets: Mapping[str, str] | None = None,
+                 environ: Mapping[str, str] | None = None) -> Profile:
     """A profile by name (`all`, `edge`, `ground`) or by path to a YAML file; its stage names are
-    checked against `dataflow` (default: the shipped pipeline definition)."""
+    checked against `dataflow` (default: the shipped pipeline definition). `sets` are `--set`
+    values of its variables; `environ` (default `os.environ`) supplies `NSL_NAME` ones."""
     flow = dataflow or pipeline()
     path = Path(name_or_path)
     if not path.suffix:
@@ -146,6 +276,12 @@ def load_profile(name_or_path: str, dataflow: Dataflow | None = None) -> Profile
         raise ProfileError(f"{path}: not valid YAML: {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("stages"), dict):
         raise ProfileError(f"{path}: expected a mapping with a 'stages' mapping")
+    variables = _variables(path, data.get("vars"), sets or {}, os.environ if environ is None else environ)
+    values = {v.name: v.value for v in variables}
+
+    def sub(value: object, where: str) -> object:
+        return _substitute(value, where, path, values)
+
     stages = []
     for name, entry in data["stages"].items():
         if name not in flow.start_order:
@@ -154,7 +290,8 @@ def load_profile(name_or_path: str, dataflow: Dataflow | None = None) -> Profile
         args = entry.get("args", [])
         if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
             raise ProfileError(f"{path}: stages.{name}.args must be a list of strings")
-        stages.append(StageEntry(name=name, listen=entry.get("listen"), args=list(args)))
+        stages.append(StageEntry(name=name, listen=sub(entry.get("listen"), f"stages.{name}.listen"),
+                                 args=sub(list(args), f"stages.{name}.args")))
     mode = data.get("mode", "peer")
     if mode not in ("peer", "client"):
         raise ProfileError(f"{path}: mode must be 'peer' or 'client', got {mode!r}")
@@ -164,6 +301,25 @@ def load_profile(name_or_path: str, dataflow: Dataflow | None = None) -> Profile
     offset = data.get("port_offset", 0)
     if not isinstance(offset, int) or isinstance(offset, bool):
         raise ProfileError(f"{path}: port_offset must be an integer, got {offset!r}")
-    return Profile(name=data.get("name", path.stem), vehicle=data.get("vehicle", "uav0"), mode=mode, stages=stages,
-                   router=data.get("router"), router_listen=data.get("router_listen"), path=path, dataflow=dataflow,
-                   secrets=secrets, port_offset=offset)
+    router_listen = data.get("router_listen") or []
+    if isinstance(router_listen, str):
+        router_listen = [router_listen]
+    if not isinstance(router_listen, list) or not all(isinstance(e, str) for e in router_listen):
+        raise ProfileError(f"{path}: router_listen must be an endpoint or a list of endpoints")
+    router = data.get("router")
+    if router is not None and not isinstance(router, str):
+        raise ProfileError(f"{path}: router must be an endpoint, got {router!r}")
+    hosts = data.get("hosts") or []
+    names = [e.name for e in stages]
+    if not isinstance(hosts, list) or not all(isinstance(g, list) and g and all(isinstance(n, str) for n in g) for g in hosts):
+        raise ProfileError(f"{path}: hosts must be a list of stage-name lists, e.g. [[pssg, reasoner, ranker]]")
+    for i, group in enumerate(hosts):
+        for n in group:
+            if n not in names:
+                raise ProfileError(f"{path}: hosts[{i}]: {n!r} is not a stage of this profile; stages: {', '.join(names)}")
+            if sum(n in g for g in hosts) > 1 or group.count(n) > 1:
+                raise ProfileError(f"{path}: hosts[{i}]: stage {n!r} is in more than one place")
+    return Profile(name=data.get("name", path.stem), vehicle=sub(data.get("vehicle", "uav0"), "vehicle"), mode=mode,
+                   stages=stages, router=sub(router, "router"), router_listen=sub(router_listen, "router_listen"),
+                   path=path, dataflow=dataflow, secrets=sub(secrets, "secrets"), port_offset=offset,
+                   variables=variables, hosts=[list(g) for g in hosts])

@@ -5,8 +5,10 @@ signing key. See docs/SECURITY.md for what each piece stops.
 Layout written under `out` (directories 0700, files 0600)::
 
     ca/       ca.pem, ca.key            the CA: only needed to issue more; keep it offline
-    vehicle/  ca.pem, {stage}.pem/.key, {stage}.json5 for camera .. gateway, mavlink.key
-    ground/   ca.pem, router.pem/.key, router.json5, ground.pem/.key, ground.json5
+    vehicle/  ca.pem, {stage}.pem/.key, {stage}.json5 for camera .. gateway, mavlink.key,
+              router.pem/.key, router.json5 (the shipped `edge` profile runs the router on board)
+    ground/   ca.pem, ground.pem/.key, ground.json5, and the router's files again, for a router
+              on the laptop instead (deploy/README.md)
 
 Each identity's certificate carries its role in the common name (`nsl-{v}-{stage}`, `nsl-ground`,
 `nsl-router`); the router's access-control list grants rights by that name, so a key expression is
@@ -209,8 +211,9 @@ def provision(out: Path, vehicle: str = "uav0", router_hosts: Sequence[str] = ("
     signing key under `out` (layout in the module docstring).
 
     `router_hosts`: the addresses (IP or DNS names) the router is reached at and listens on; they
-    go into the router certificate, which clients verify against the address they connect to, and
-    the first is the listen / connect address written into the configs. `port`: the router's TCP
+    go into the router certificate (with 127.0.0.1 and localhost), which clients verify against the
+    address they connect to, and the first is the connect address written into the configs and,
+    with 127.0.0.1, what the router's config listens on. `port`: the router's TCP
     port. Refuses a non-empty `out` unless `force`. Raises ProvisionError or ValueError with one line.
     """
     vehicle = Keys(vehicle).vehicle  # validates the id
@@ -225,6 +228,7 @@ def provision(out: Path, vehicle: str = "uav0", router_hosts: Sequence[str] = ("
     if out.exists() and any(out.iterdir()) and not force:
         raise ProvisionError(f"{out} is not empty; pass --force to replace its credentials")
     endpoint = f"tls/{_bracket(hosts[0])}:{port}"
+    listen = list(dict.fromkeys([f"tls/127.0.0.1:{port}", endpoint]))  # the on-board stages, the radio link
     old = os.umask(0o077)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -235,7 +239,9 @@ def provision(out: Path, vehicle: str = "uav0", router_hosts: Sequence[str] = ("
                      "-keyout", "ca.key", "-out", "ca.pem", "-sha256", "-days", str(days + 365),
                      "-subj", f"/CN=nsl-ca-{vehicle}", "-addext", "basicConstraints=critical,CA:TRUE",
                      "-addext", "keyUsage=critical,keyCertSign,cRLSign", cwd=work)
-            _issue(work, ROUTER, common_name(vehicle, ROUTER), _san([*hosts, "localhost"]), days)
+            # Loopback too: the stages beside an on-board router reach it at 127.0.0.1 and verify its name.
+            _issue(work, ROUTER, common_name(vehicle, ROUTER), _san(list(dict.fromkeys([*hosts, "127.0.0.1", "localhost"]))),
+                   days)
             for ident in (*VEHICLE_IDENTITIES, GROUND):
                 cn = common_name(vehicle, ident)
                 _issue(work, ident, cn, f"DNS:{cn}", days)
@@ -248,14 +254,14 @@ def provision(out: Path, vehicle: str = "uav0", router_hosts: Sequence[str] = ("
             _write(dirs["ca"] / "ca.pem", ca)
             _write(dirs["ca"] / "ca.key", (work / "ca.key").read_bytes())
             result.files["ca"] = [("ca.pem", "CA certificate"), ("ca.key", "CA private key: keep offline")]
-            for sub, idents in (("vehicle", VEHICLE_IDENTITIES), ("ground", (ROUTER, GROUND))):
+            for sub, idents in (("vehicle", (*VEHICLE_IDENTITIES, ROUTER)), ("ground", (ROUTER, GROUND))):
                 d = dirs[sub]
                 _write(d / "ca.pem", ca)
                 items = [("ca.pem", "CA certificate (verifies every peer)")]
                 for ident in idents:
                     _write(d / f"{ident}.pem", (work / f"{ident}.pem").read_bytes())
                     _write(d / f"{ident}.key", (work / f"{ident}.key").read_bytes())
-                    conf = router_config(vehicle, [endpoint]) if ident == ROUTER else client_config(ident, [endpoint])
+                    conf = router_config(vehicle, listen) if ident == ROUTER else client_config(ident, [endpoint])
                     _write(d / f"{ident}.json5", json.dumps(conf, indent=2) + "\n")
                     items += [(f"{ident}.pem", f"certificate CN={common_name(vehicle, ident)}"),
                               (f"{ident}.key", "its private key"),

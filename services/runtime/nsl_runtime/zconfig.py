@@ -3,7 +3,8 @@
 Also the two checks every session passes before it opens (docs/DESIGN.md#security): a plain
 (unencrypted, unauthenticated) endpoint is allowed on loopback only, unless the caller opts out
 loudly; and `open_session` turns a configuration error (busy port, missing certificate) into a
-one-line ValueError while a transient one (the router is not up yet) stays a ZError.
+one-line ValueError and an unreachable router (not up yet, link down) into a one-line Unreachable,
+which `nsl` exits with as UNAVAILABLE (75) so the supervisor waits for it instead of crash-looping.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Literal
 import zenoh
 
 __all__ = ["ZenohOptions", "zenoh_config", "open_session", "security_summary", "endpoints", "is_loopback_host",
-           "PLAIN_REMOTE_ENV"]
+           "PLAIN_REMOTE_ENV", "Unreachable"]
 
 log = logging.getLogger("nsl.zenoh")
 
@@ -162,16 +163,25 @@ _CONFIG_ERRORS = ("address already in use", "cannot assign requested address", "
                   "private key", "no such file", "permission denied", "invalid", "access_control")
 
 
+class Unreachable(RuntimeError):
+    """None of a session's connect endpoints answered (the router is not up yet, or the link is
+    down): unlike a configuration error, trying again later can succeed."""
+
+
 def open_session(conf: zenoh.Config) -> zenoh.Session:
     """`zenoh.open`, with a configuration error (a port in use, a missing or bad certificate, a bad
     access-control list) raised as a one-line ValueError: retrying cannot fix those, so a supervisor
-    must not restart on them. Anything else (a router that is not up yet) is re-raised unchanged."""
+    must not restart on them. Endpoints that do not answer raise a one-line Unreachable. Anything
+    else is re-raised unchanged."""
     try:
         return zenoh.open(conf)
     except Exception as exc:
         text = _short(exc)
         if any(s in text.lower() for s in _CONFIG_ERRORS):
             raise ValueError(f"zenoh: {text}") from None
+        if "unable to connect" in text.lower():
+            eps = ", ".join(endpoints(conf, "connect")) or "its connect endpoints"
+            raise Unreachable(f"zenoh: cannot reach {eps} (not up yet, or the link is down)") from None
         raise
 
 

@@ -1,16 +1,34 @@
-# The drone's companion computer: camera .. gateway, as clients of a Zenoh router.
-# Point `router` at the router (on the drone itself, or on the ground laptop over the radio link).
-# Secured: TLS with this vehicle's certificates from `nsl secure provision` (the `vehicle/` part of
-# its output, under $NSL_SECRETS or ~/.config/nsl/secrets), MAVLink 2 signing with its key.
+# The drone's companion computer: the Zenoh router and camera .. gateway. The router runs here, so
+# stage-to-stage traffic stays on board (every stage is its client over loopback) and the ground
+# station (profile `ground`) is one more client, over the radio link; the pipeline keeps running
+# when that link drops.
+# Secured: TLS with the vehicle's credentials of `nsl secure provision --router-host VEHICLE_ADDR`
+# (its `vehicle/` part, under $NSL_SECRETS or ~/.config/nsl/secrets): one certificate per stage and
+# the router's, the router's access control, MAVLink 2 signing.
+#
+# Runs as shipped on any machine: a simulated camera and a UDP autopilot port (SITL, MAVProxy).
+# Each `vars` entry is set by `--set NAME=VALUE` or the environment variable NSL_NAME. Real hardware:
+#   nsl stack up --profile edge --set camera=0 --set mavlink=/dev/ttyACM0,57600
+# A missing camera or serial device is waited for (retried with back-off), not a crash loop.
 name: edge
 vehicle: uav0
 mode: client
-router: "tls/127.0.0.1:7447"
+vars:
+  vehicle_addr: 127.0.0.1           # this vehicle's address on the radio link; the ground connects to it
+  port: 7447                        # the router's port
+  camera: sim://sil/0               # a camera index (0), a video / image file or folder, or sim://SUITE/N
+  fps: 5
+  mavlink: udpout:127.0.0.1:14550   # the autopilot: /dev/ttyACM0,57600 (serial), tcp:HOST:PORT, udpout:HOST:PORT
+# What the on-board stages connect to: the router on this machine, over loopback.
+router: "tls/127.0.0.1:${port}"
+# What the router listens on: loopback for the stages, the radio address for the ground station.
+router_listen: ["tls/127.0.0.1:${port}", "tls/${vehicle_addr}:${port}"]
 secrets: vehicle
 stages:
+  router: {}
   segmenter: {}
   pssg: {}
   reasoner: {}
   ranker: {}
-  gateway: {args: ["--mavlink", "/dev/ttyACM0,57600"]}
-  camera: {args: ["--source", "0", "--fps", "5"]}
+  gateway: {args: ["--mavlink", "${mavlink}"]}
+  camera: {args: ["--source", "${camera}", "--fps", "${fps}", "--loop"]}
