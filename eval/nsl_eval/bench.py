@@ -88,6 +88,7 @@ def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: s
     pipe = Pipeline(perception="model", segmenter=seg)
     n = len(data["rgb"])
     per: dict[str, list[float]] = {s: [] for s in (*STAGES, "total")}
+    cpu = 0.0  # process CPU s over the measured frames (the Zenoh layouts report theirs per frame)
     last_scen = None
     regions: list[int] = []
     for i in range(n):
@@ -98,11 +99,12 @@ def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: s
         k = Intrinsics(fx=float(data["fx"][i]), fy=float(data["fy"][i]), cx=float(data["cx"][i]), cy=float(data["cy"][i]),
                        width=int(w), height=int(h))
         rgb = np.array(data["rgb"][i])
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = pipe.process(rgb, intrinsics=k, altitude_m=float(data["altitude"][i]), frame_id=i)
         wall = (time.perf_counter() - t) * 1e3
         if i < warmup:
             continue
+        cpu += time.process_time() - c
         for s in STAGES:
             per[s].append(res.timings_ms.get(s, 0.0))
         per["total"].append(wall)
@@ -122,6 +124,7 @@ def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: s
         "after_segmentation_share": round(after_seg / total_mean, 4),
         "regions_median": float(np.median(regions)) if regions else 0.0,
         "rss_mb": round(_peak_rss_mb(), 1), "rss_start_mb": round(base_rss, 1),
+        "cpu_ms_per_frame": round(1e3 * cpu / max(len(per["total"]), 1), 2),
     }
 
 
@@ -183,11 +186,11 @@ def region_sweep(counts: tuple[int, ...] = REGION_COUNTS, repeats: int = 3, budg
 def zenoh_pipeline(frames: int = 30, timeout_s: float = 180.0) -> dict[str, Any]:
     """The stage services over Zenoh on loopback; see `nsl_eval.bench_zenoh` (skipped when absent)."""
     try:
-        from .bench_zenoh import run_zenoh_bench
+        from .bench_zenoh import run_layouts
     except ImportError as exc:
         return {"skipped": f"Zenoh bench unavailable: {exc}"}
     try:
-        return run_zenoh_bench(frames=frames, timeout_s=timeout_s)
+        return run_layouts(frames=frames, timeout_s=timeout_s)
     except Exception as exc:  # a stage that cannot start must not lose the other measurements
         return {"skipped": f"Zenoh pipeline did not run: {type(exc).__name__}: {exc}"}
 
@@ -284,15 +287,10 @@ def table(doc: dict[str, Any]) -> str:
         out += "\n".join(f"| {r['target']} | {r['regions']} | {r['relations']} | {r['pssg_ms']:.1f} | {r['reasoner_ms']:.1f} | "
                          f"{r['ranker_ms']:.1f} |" for r in rows) + "\n"
     zn = doc.get("zenoh", {})
-    if "skipped" in zn:
-        out += f"\nZenoh pipeline: {zn['skipped']}\n"
-    elif zn:
-        out += "\n| Zenoh hop | median ms | p95 ms |\n|---|---|---|\n"
-        out += "\n".join(f"| {h} | {v['median_ms']:.1f} | {v['p95_ms']:.1f} |" for h, v in zn["hops"].items()) + "\n"
-        e = zn["e2e"]
-        out += (f"| **capture to proposal** | {e['median_ms']:.1f} | {e['p95_ms']:.1f} |\n\n"
-                f"Peak RSS per stage process (MB): " + ", ".join(f"{k} {v:.0f}" for k, v in zn["rss_mb"].items())
-                + f"; all stages together {sum(zn['rss_mb'].values()):.0f} MB.\n")
+    if zn:  # hops and their overhead, capture to proposal against the in-process E2E, RSS and CPU per process
+        from .bench_zenoh import zenoh_table
+
+        out += zenoh_table(zn, doc.get("inprocess"))
     return out
 
 

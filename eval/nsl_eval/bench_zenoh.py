@@ -1,22 +1,30 @@
-"""The Zenoh pipeline under load: capture stamp to proposal, per hop, and peak RSS per stage process.
+"""The Zenoh pipeline under load: capture stamp to proposal, per hop, and memory per stage process.
 
 Part of `nsl bench run` (`nsl_eval.bench.zenoh_pipeline`).
 
-Starts the `all` profile's camera, segmenter, pssg, reasoner and ranker as separate supervised
-processes (exactly what `nsl stack up --profile all --only ...` starts) with the camera in lockstep
-(the next frame leaves once the ranker answered the last, so nothing is dropped and each frame
-sees an idle pipeline), listens to every stage's output from this process, and reports per frame:
+Starts the `all` profile's camera, segmenter, pssg, reasoner and ranker as supervised processes
+(exactly what `nsl stack up --profile all --only ...` starts) in two layouts, one after the other:
+`separate` (a process per stage) and `hosted` (pssg, reasoner and ranker in one `nsl stage host`
+process, `HOSTED`). The camera runs in lockstep (the next frame leaves once the ranker answered the
+last, so nothing is dropped and each frame sees an idle pipeline); this process listens to every
+stage's output and reports per frame:
 
 * hop `camera->segmenter` = labels.produced - frame.stamp (capture), `segmenter->pssg`,
   `pssg->reasoner`, `reasoner->ranker` = each message's produced time minus the previous one's;
+* the hop's overhead = the hop minus the receiving stage's own compute for that frame (the time
+  its `process` call took, from the stage's health answer, `Health.frame_ms`): encode, put,
+  transport, receive, queue hand-off and decode;
 * `e2e` = arrival of the proposal here minus the capture stamp;
-* each stage process's peak resident set (`VmHWM` in /proc/PID/status) at the end.
+* each stage process's peak resident set (`VmHWM` in /proc/PID/status) and CPU time per measured
+  frame (utime + stime in /proc/PID/stat), and their sums.
 
-All on one machine, so the stages' wall clocks agree. Never asserts anything about timings.
+All on one machine, so the stages' wall clocks agree. Never asserts anything about timings. On a
+loaded machine only the CPU times and RSS mean something (`zenoh_table` says so).
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from pathlib import Path
@@ -25,9 +33,10 @@ from typing import Any
 import numpy as np
 from nsl_schemas.dataflow import pipeline
 
-__all__ = ["run_zenoh_bench"]
+__all__ = ["run_zenoh_bench", "run_layouts", "zenoh_table", "HOSTED"]
 
 PIPE = pipeline().inprocess  # the stages between the camera and the gateway
+HOSTED = ("pssg", "reasoner", "ranker")  # the `hosted` layout's one process
 
 
 def _vm_hwm_mb(pid: int) -> float | None:
@@ -40,14 +49,41 @@ def _vm_hwm_mb(pid: int) -> float | None:
     return None
 
 
+def _cpu_s(pid: int) -> float | None:
+    """utime + stime of process `pid` (all its threads) in seconds."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def _stats(xs: list[float]) -> dict[str, float]:
     a = np.asarray(xs, np.float64)
     return {"median_ms": round(float(np.median(a)), 2), "p95_ms": round(float(np.percentile(a, 95)), 2)}
 
 
+def run_layouts(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0, source: str = "sim://val/0",
+                profile: str = "all") -> dict[str, Any]:
+    """`separate` then `hosted`: {"layouts": {name: run_zenoh_bench's document}}, plus the
+    separate layout's keys at the top (hops, e2e, rss_mb: what the bench reported before hosts)."""
+    out: dict[str, Any] = {"layouts": {}}
+    for name, hosts in (("separate", []), ("hosted", [list(HOSTED)])):
+        try:
+            out["layouts"][name] = run_zenoh_bench(frames, warmup, timeout_s, source, profile, hosts=hosts)
+        except Exception as exc:  # one layout that cannot start must not lose the other
+            out["layouts"][name] = {"skipped": f"{type(exc).__name__}: {exc}"}
+    first = next((v for v in out["layouts"].values() if "skipped" not in v), None)
+    if first is None:
+        return {"skipped": "; ".join(f"{k}: {v['skipped']}" for k, v in out["layouts"].items())}
+    out.update({k: first[k] for k in ("hops", "e2e", "rss_mb", "frames", "profile")})
+    return out
+
+
 def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0, source: str = "sim://val/0",
-                    profile: str = "all", idle_s: float = 10.0) -> dict[str, Any]:
-    """Runs the stage processes and returns {"hops", "e2e", "rss_mb", "frames", ...}.
+                    profile: str = "all", idle_s: float = 10.0, hosts: list[list[str]] | None = None) -> dict[str, Any]:
+    """Runs the stage processes (`hosts`: groups sharing a process, as a profile's `hosts:`) and
+    returns {"hops", "overhead", "e2e", "rss_mb", "cpu_ms_per_frame", "frames", ...}.
 
     Raises RuntimeError when no proposal arrives within `timeout_s` (a stage did not start).
     """
@@ -58,12 +94,15 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
     from nsl_schemas import SchemaError, decode, keys_for
 
     prof = load_profile(profile)
+    if hosts is not None:
+        prof.hosts = [list(g) for g in hosts]
     total = frames + warmup
     cam_args = ["--source", source, "--lockstep", "--fps", "0", "--max-frames", str(total)]
     for s in PIPE:
         cam_args += ["--wait-for", s]
     specs = prof.children(extra={"camera": cam_args}, only={"camera", *PIPE})
-    names = {s.name for s in specs}
+    procs = [s.name for s in specs if s.name != "camera"]  # stage processes: "pssg+reasoner+ranker" for a host
+    names = {n for s in specs for n in s.name.split("+")}
     if not set(PIPE) <= names:
         raise RuntimeError(f"profile {profile} lacks stages {sorted(set(PIPE) - names)}")
     listens = [s.listen for s in prof.stages if s.listen and s.name in names]
@@ -74,6 +113,12 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
     lock = threading.Lock()
     done = threading.Event()
     last_arrival = [time.monotonic()]
+    cpu_marks: list[dict[str, float]] = []  # per process CPU s: when the warm-up ended, at the end
+    sup_ref: list[Any] = []
+
+    def mark_cpu() -> None:
+        sup = sup_ref[0]
+        cpu_marks.append({p: c for p in procs if (pid := sup.pid(p)) and (c := _cpu_s(pid)) is not None})
 
     def on_sample(sample: zenoh.Sample) -> None:
         arrived = time.time_ns()
@@ -87,12 +132,20 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
         with lock:
             seen.setdefault(msg.frame_id, {})[stage] = (msg.stamp_ns, msg.produced_ns, arrived)
             last_arrival[0] = time.monotonic()
-            if sum("ranker" in v for v in seen.values()) >= total:
-                done.set()
+            if stage == "ranker":
+                answered = sum("ranker" in v for v in seen.values())
+                if answered in (warmup, total) and len(cpu_marks) < 2:
+                    mark_cpu()
+                if answered >= total:
+                    done.set()
 
     conf = zenoh_config(ZenohOptions(mode="peer", connect=listens))
     sup = Supervisor(specs, on_event=lambda text: None)
+    sup_ref.append(sup)
+    if warmup == 0:
+        cpu_marks.append({})
     peak: dict[str, float] = {}
+    frame_ms: dict[str, dict[int, float]] = {}
     with zenoh.open(conf) as session:
         subs = [session.declare_subscriber(k, on_sample) for k in key_stage]
         th = threading.Thread(target=sup.run, daemon=True)
@@ -106,11 +159,19 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
             # once the camera has sent everything and the pipeline has gone quiet, stop waiting.
             if sent >= total and time.monotonic() - last_arrival[0] > idle_s:
                 break
-            for s in PIPE:  # VmHWM is a high-water mark, but a restarted child starts a new one
-                pid = sup.pid(s)
+            for p in procs:  # VmHWM is a high-water mark, but a restarted child starts a new one
+                pid = sup.pid(p)
                 hwm = _vm_hwm_mb(pid) if pid else None
                 if hwm is not None:
-                    peak[s] = max(peak.get(s, 0.0), hwm)
+                    peak[p] = max(peak.get(p, 0.0), hwm)
+        for s in PIPE:  # each stage's own compute per frame, for the hops' overhead
+            for reply in session.get(keys.health(s), timeout=5.0):
+                try:
+                    h = decode(reply.ok.payload.to_bytes()) if reply.ok is not None else None
+                except SchemaError:
+                    h = None
+                if h is not None and getattr(h, "stage", None) == s:
+                    frame_ms[s] = dict(h.frame_ms)
         sup.stop.set()
         th.join(timeout=15)
         for sub in subs:
@@ -121,18 +182,65 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
         raise RuntimeError(f"no frame made it through all stages within {timeout_s:.0f} s")
     ids = sorted(complete)[warmup:] or sorted(complete)
     hops: dict[str, list[float]] = {f"{a}->{b}": [] for a, b in zip(("camera", *PIPE[:-1]), PIPE, strict=True)}
+    over: dict[str, list[float]] = {h: [] for h in hops}
     e2e = []
     for f in ids:
         v = complete[f]
         prev = v["camera"][0]  # the capture stamp
         for a, b in zip(("camera", *PIPE[:-1]), PIPE, strict=True):
-            hops[f"{a}->{b}"].append((v[b][1] - prev) / 1e6)
+            hop = (v[b][1] - prev) / 1e6
+            hops[f"{a}->{b}"].append(hop)
+            if f in frame_ms.get(b, {}):
+                over[f"{a}->{b}"].append(hop - frame_ms[b][f])
             prev = v[b][1]
         e2e.append((v["ranker"][2] - v["camera"][0]) / 1e6)
+    cpu = {}
+    if len(cpu_marks) == 2:
+        cpu = {p: round(1e3 * (cpu_marks[1][p] - cpu_marks[0].get(p, 0.0)) / (total - warmup), 2)
+               for p in cpu_marks[1] if p in cpu_marks[0] or warmup == 0}
     with lock:
         lost = sorted(f for f, v in seen.items() if "camera" in v and "ranker" not in v)
-    out = {"frames": len(ids), "warmup": warmup, "frames_without_proposal": lost, "source": source, "profile": profile, "pacing": "lockstep",
-           "hops": {h: _stats(x) for h, x in hops.items()}, "e2e": _stats(e2e),
-           "rss_mb": {s: round(peak.get(s, float("nan")), 1) for s in PIPE}}
+    out = {"frames": len(ids), "warmup": warmup, "frames_without_proposal": lost, "source": source, "profile": profile,
+           "pacing": "lockstep", "hosts": [list(g) for g in prof.hosts], "processes": procs,
+           "hops": {h: _stats(x) for h, x in hops.items()},
+           "overhead": {h: _stats(x) for h, x in over.items() if x}, "e2e": _stats(e2e),
+           "rss_mb": {p: round(peak.get(p, float("nan")), 1) for p in procs},
+           "cpu_ms_per_frame": cpu}
+    out["rss_mb_total"] = round(sum(peak.get(p, 0.0) for p in procs), 1)
+    out["cpu_ms_per_frame_total"] = round(sum(cpu.values()), 2) if cpu else None
     out["e2e"]["fps_lockstep"] = round(1000.0 / out["e2e"]["median_ms"], 2)
+    return out
+
+
+def zenoh_table(zn: dict[str, Any], inprocess: dict[str, Any] | None = None) -> str:
+    """Markdown rows of `run_layouts`' document: per layout the hops with their overhead, capture to
+    proposal against the in-process E2E (`inprocess`: bench.inprocess's document), peak RSS and CPU
+    time per frame per process and in total."""
+    if "skipped" in zn:
+        return f"\nZenoh pipeline: {zn['skipped']}\n"
+    layouts = zn.get("layouts") or {"separate": zn}
+    ip_e2e = (inprocess or {}).get("e2e", {}).get("median_ms")
+    ip_cpu = (inprocess or {}).get("cpu_ms_per_frame")
+    out = ""
+    for name, d in layouts.items():
+        if "skipped" in d:
+            out += f"\nZenoh pipeline, {name}: {d['skipped']}\n"
+            continue
+        procs = d.get("processes", list(d["rss_mb"]))
+        out += (f"\n**Zenoh pipeline, {name}** ({len(procs)} stage processes: {', '.join(procs)}; {d['frames']} frames, lockstep)\n\n"
+                "| hop | median ms | p95 ms | overhead median ms | overhead p95 ms |\n|---|---|---|---|---|\n")
+        for h, v in d["hops"].items():
+            o = d.get("overhead", {}).get(h)
+            out += (f"| {h} | {v['median_ms']:.1f} | {v['p95_ms']:.1f} | "
+                    + (f"{o['median_ms']:.2f} | {o['p95_ms']:.2f} |" if o else "- | - |") + "\n")
+        e = d["e2e"]
+        ratio = f" ({e['median_ms'] / ip_e2e:.3f} x the in-process E2E {ip_e2e:.1f} ms)" if ip_e2e else ""
+        out += f"| **capture to proposal** | {e['median_ms']:.1f} | {e['p95_ms']:.1f} | | |\n\nCapture to proposal median{ratio}.\n"
+        out += ("Peak RSS per stage process (MB): " + ", ".join(f"{k} {v:.0f}" for k, v in d["rss_mb"].items())
+                + f"; all together {d.get('rss_mb_total', sum(d['rss_mb'].values())):.0f} MB.\n")
+        cpu = d.get("cpu_ms_per_frame") or {}
+        if cpu:
+            vs = f" ({d['cpu_ms_per_frame_total'] / ip_cpu:.3f} x the in-process {ip_cpu:.1f} ms)" if ip_cpu else ""
+            out += ("CPU ms per frame per stage process: " + ", ".join(f"{k} {v:.1f}" for k, v in cpu.items())
+                    + f"; all together {d['cpu_ms_per_frame_total']:.1f}{vs}.\n")
     return out

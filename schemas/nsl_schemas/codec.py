@@ -109,21 +109,36 @@ _PLAIN = frozenset({int, float, str, bool, bytes, type(None)})
 
 
 def _pack_value(value: Any) -> Any:
-    if type(value) in _PLAIN:
+    # Plain lists, tuples and maps of plain values go to msgpack as they are: a graph holds
+    # thousands of them (posteriors, attribute maps) and rebuilding each cost most of `encode`.
+    tp = type(value)
+    if tp in _PLAIN:
         return value
-    if isinstance(value, np.ndarray):
-        arr = np.ascontiguousarray(value)
-        if arr.dtype.str not in _ALLOWED_DTYPES and arr.dtype.newbyteorder("<").str not in _ALLOWED_DTYPES:
-            raise TypeError(f"array dtype {arr.dtype} cannot be sent")
-        arr = arr.astype(arr.dtype.newbyteorder("<"), copy=False)
-        return {"dtype": arr.dtype.str, "shape": list(arr.shape), "data": arr.tobytes()}
-    names = _FIELD_NAMES.get(type(value))
+    if tp is np.ndarray:
+        return _pack_array(value)
+    if tp is list or tp is tuple:
+        for v in value:
+            if type(v) not in _PLAIN:
+                return [_pack_value(v) for v in value]
+        return value
+    if tp is dict:
+        for v in value.values():
+            if type(v) not in _PLAIN:
+                return {k: _pack_value(v) for k, v in value.items()}
+        return value
+    names = _FIELD_NAMES.get(tp)
     if names is None and dataclasses.is_dataclass(value) and not isinstance(value, type):
-        names = _FIELD_NAMES[type(value)] = tuple(f.name for f in dataclasses.fields(value))
+        names = _FIELD_NAMES[tp] = tuple(f.name for f in dataclasses.fields(value))
     if names is not None:
-        return {n: _pack_value(getattr(value, n)) for n in names}
+        out = {}
+        for n in names:
+            v = getattr(value, n)
+            out[n] = v if type(v) in _PLAIN else _pack_value(v)
+        return out
+    if isinstance(value, np.ndarray):
+        return _pack_array(value)
     if isinstance(value, (list, tuple)):
-        return [v if type(v) in _PLAIN else _pack_value(v) for v in value]
+        return [_pack_value(v) for v in value]
     if isinstance(value, dict):
         return {k: _pack_value(v) for k, v in value.items()}
     if isinstance(value, np.generic):
@@ -131,15 +146,75 @@ def _pack_value(value: Any) -> Any:
     return value
 
 
+def _pack_array(value: np.ndarray) -> dict[str, Any]:
+    arr = np.ascontiguousarray(value)
+    if arr.dtype.str not in _ALLOWED_DTYPES and arr.dtype.newbyteorder("<").str not in _ALLOWED_DTYPES:
+        raise TypeError(f"array dtype {arr.dtype} cannot be sent")
+    arr = arr.astype(arr.dtype.newbyteorder("<"), copy=False)
+    # msgpack reads the array's buffer directly (one copy, into the message), not a tobytes() copy
+    # first; a memoryview cannot be cast with a zero in its shape, nor is there anything to copy.
+    data = memoryview(arr).cast("B") if arr.ndim and arr.size else arr.tobytes()
+    return {"dtype": arr.dtype.str, "shape": list(arr.shape), "data": data}
+
+
+# A message another message embeds (the graph inside an Assessment) keeps the bytes it was
+# decoded from or encoded to under this attribute, and an embedding message splices them in
+# instead of encoding it a second time. So messages are values: never mutate one once it has been
+# encoded or decoded (build a new one, as every stage does).
+_WIRE = "_nsl_wire"
+_EMBEDDED: dict[int, frozenset[type]] = {}
+
+
+def _embedded() -> frozenset[type]:
+    """The registered message types some registered message has as a field."""
+    got = _EMBEDDED.get(len(REGISTRY))
+    if got is None:
+        types_ = set()
+        for cls in REGISTRY.values():
+            for tp in _hints(cls).values():
+                inner = _bound_of(tp)[0]
+                for t in (inner, *get_args(inner)):
+                    if isinstance(t, type) and getattr(t, "SCHEMA", None) in REGISTRY:
+                        types_.add(t)
+        got = _EMBEDDED[len(REGISTRY)] = frozenset(types_)
+    return got
+
+
 def encode(message: Any) -> bytes:
     """Typed message -> msgpack bytes (envelope first)."""
     cls = type(message)
     if getattr(cls, "SCHEMA", None) not in REGISTRY:
         raise TypeError(f"{cls.__name__} is not a registered message type")
-    body = _pack_value(message)
-    wire = {"schema": cls.SCHEMA, "v": cls.VERSION}
-    wire.update(body)
-    return msgpack.packb(wire, use_bin_type=True)
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = tuple(f.name for f in dataclasses.fields(message))
+    embedded = _embedded()
+    wire: dict[str, Any] = {"schema": cls.SCHEMA, "v": cls.VERSION}
+    spliced: dict[str, bytes] = {}
+    for n in names:
+        v = getattr(message, n)
+        if type(v) in _PLAIN:
+            wire[n] = v
+            continue
+        if type(v) in embedded:
+            cached = vars(v).get(_WIRE)
+            if cached is None:
+                cached = encode(v)
+            wire[n] = spliced[n] = cached  # the embedded message's own map, "schema" and "v" included
+            continue
+        wire[n] = _pack_value(v)
+    if spliced:
+        packer = msgpack.Packer(use_bin_type=True)
+        parts = [packer.pack_map_header(len(wire))]
+        for k, v in wire.items():
+            parts.append(packer.pack(k))
+            parts.append(spliced[k] if k in spliced else packer.pack(v))
+        out = b"".join(parts)
+    else:
+        out = msgpack.packb(wire, use_bin_type=True)
+    if cls in embedded:
+        vars(message)[_WIRE] = out
+    return out
 
 
 # -- decoding -------------------------------------------------------------------------------------
@@ -241,6 +316,34 @@ def _sized(name: str, accept: type, max_len: int) -> Callable[[Any], Any]:
     return dec
 
 
+def _bulk_kind(tp: Any) -> type | None:
+    """`float` or `int` when items of type `tp` may be checked in bulk (default bounds), else None."""
+    inner, bound = _bound_of(tp)
+    if inner is float and bound.finite is not False and bound.max_abs is None:
+        return float
+    if inner is int:
+        return int
+    return None
+
+
+def _bulk_ok(values: Any, kind: type) -> bool:
+    """True when every item of `values` (a list, or a dict's values) already is a valid `kind`.
+
+    False means "check them one by one", never "invalid": the per-item decoders decide and word
+    the error. One C-level pass instead of a Python call per item: a graph holds thousands of
+    floats. A sum of finite floats is finite unless it overflows (then the slow path accepts).
+    """
+    types_ = set(map(type, values))
+    if not types_:
+        return True
+    if not types_ <= {kind}:
+        return False
+    if kind is float:
+        return math.isfinite(sum(values))
+    lo, hi = _INT64
+    return lo <= min(values) and max(values) <= hi
+
+
 def _bound_of(tp: Any) -> tuple[Any, Bound]:
     """(type without Annotated, its Bound or the default one)."""
     if get_origin(tp) is Annotated:
@@ -275,11 +378,26 @@ def _build_bounded(tp: Any, bound: Bound) -> Callable[[Any], Any]:
 
             return optional
 
+        # The first option that takes a value of each plain type: tried first, the full loop on failure.
+        plain = [o for o in options if o is not type(None)]
+        first: dict[type, Callable[[Any], Any]] = {}
+        for t, takers in ((bool, (bool,)), (int, (int, float)), (float, (float,)), (str, (str,)), (bytes, (bytes,))):
+            for o, dec in zip(plain, non_none, strict=True):
+                if _bound_of(o)[0] in takers:
+                    first[t] = dec
+                    break
+
         def union(value: Any) -> Any:
             if value is None:
                 if nullable:
                     return None
                 raise _Fail(name, "nil")
+            quick = first.get(type(value))
+            if quick is not None:
+                try:
+                    return quick(value)
+                except _Fail:
+                    pass
             specific = None
             for option in non_none:
                 try:
@@ -334,12 +452,16 @@ def _sequence_decoder(tp: Any, origin: Any, max_len: int) -> Callable[[Any], Any
     if origin is tuple and args and args[-1] is not Ellipsis:
         items = [_decoder(a) for a in args]
         n = len(items)
+        kinds = {_bulk_kind(a) for a in args}
+        bulk = kinds.pop() if len(kinds) == 1 else None
 
         def fixed(value: Any) -> Any:
             if not isinstance(value, list):
                 raise _Fail(name, _describe(value))
             if len(value) != n:
                 raise _Fail(f"{n} items", f"{len(value)} items")
+            if bulk is not None and _bulk_ok(value, bulk):
+                return tuple(value)
             out = []
             for i, (dec, v) in enumerate(zip(items, value, strict=True)):
                 try:
@@ -351,12 +473,15 @@ def _sequence_decoder(tp: Any, origin: Any, max_len: int) -> Callable[[Any], Any
         return fixed
     item = _decoder(args[0] if args else Any)
     as_tuple = origin is tuple
+    bulk = _bulk_kind(args[0]) if args else None
 
     def sequence(value: Any) -> Any:
         if not isinstance(value, list):
             raise _Fail(name, _describe(value))
         if len(value) > max_len:
             raise _Fail(f"at most {max_len} items", f"{len(value)} items")
+        if bulk is not None and _bulk_ok(value, bulk):
+            return tuple(value) if as_tuple else value
         try:
             out = [item(v) for v in value]
         except _Fail as exc:  # find which item failed only on the error path
@@ -375,12 +500,18 @@ def _dict_decoder(tp: Any, max_len: int) -> Callable[[Any], Any]:
     kt, vt = get_args(tp) or (Any, Any)
     key_dec, val_dec = _decoder(kt), _decoder(vt)
     name = _type_name(tp)
+    key_inner, key_bound = _bound_of(kt)
+    key_max = key_bound.max_len or DEFAULT_MAX_LEN
+    bulk = _bulk_kind(vt) if key_inner is str else None
 
     def mapping(value: Any) -> Any:
         if not isinstance(value, dict):
             raise _Fail(name, _describe(value))
         if len(value) > max_len:
             raise _Fail(f"at most {max_len} entries", f"{len(value)} entries")
+        if (bulk is not None and set(map(type, value)) <= {str} and _bulk_ok(value.values(), bulk)
+                and max(map(len, value), default=0) <= key_max):
+            return value
         out = {}
         for k, v in value.items():
             try:
@@ -394,6 +525,9 @@ def _dict_decoder(tp: Any, max_len: int) -> Callable[[Any], Any]:
         return out
 
     return mapping
+
+
+_MISSING = object()
 
 
 def _struct_decoder(cls: type) -> Callable[[Any], Any]:
@@ -411,12 +545,13 @@ def _struct_decoder(cls: type) -> Callable[[Any], Any]:
             raise _Fail(f"map for {name}", _describe(value))
         kwargs = {}
         for fname, dec, optional, tname in fields:
-            if fname not in value:
+            v = value.get(fname, _MISSING)
+            if v is _MISSING:
                 if optional:
                     continue  # a field added in a later minor version
                 raise _Fail(f"{tname} (field is missing)", None, f".{fname}")
             try:
-                kwargs[fname] = dec(value[fname])
+                kwargs[fname] = dec(v)
             except _Fail as exc:
                 raise _located(exc, f".{fname}") from None
         try:
@@ -502,10 +637,13 @@ def decode(data: bytes) -> Any:
     if version != cls.VERSION:
         raise SchemaError(schema, "v", f"major version {cls.VERSION}", f"version {_short(version)}")
     try:
-        return _decoder(cls)(wire)
+        msg = _decoder(cls)(wire)
     except _Fail as exc:
         path = "".join(reversed(exc.segments)).lstrip(".") or "<root>"
         raise SchemaError(schema, path, exc.expected, exc.got) from None
     except Exception as exc:  # a decoder bug: still only SchemaError, marked so the fuzz test counts it
         raise SchemaError(schema, "<root>", "a message the decoder can check",
                           f"{type(exc).__name__}: {str(exc)[:120]}", internal=True) from None
+    if cls in _embedded():
+        vars(msg)[_WIRE] = bytes(data)
+    return msg

@@ -134,6 +134,61 @@ def ranker(
            zenoh_options(mode, connect, listen, zenoh_config, cfg), log_level)
 
 
+_HOSTABLE = ("segmenter", "pssg", "reasoner", "ranker")
+
+
+@stage_app.command("host")
+def host(
+    stages: Annotated[str, typer.Argument(help=f"comma-separated stages for this process, from {', '.join(_HOSTABLE)} (each with its defaults)")],
+    vehicle: Vehicle = "uav0", mode: Mode = "peer", connect: Connect = None, listen: Listen = None,
+    zenoh_config: ZenohConfigFile = None, cfg: ZenohOverride = None, log_level: LogLevel = "info",
+) -> None:
+    """Several stages in one process over one Zenoh session: in-process delivery between them, the same keys for everyone else."""
+    names = [n.strip() for n in stages.split(",") if n.strip()]
+    unknown = [n for n in names if n not in _HOSTABLE]
+    if not names or unknown:
+        raise fail(f"stage host: {unknown[0] if unknown else stages!r} is not a stage it can host; choose from {', '.join(_HOSTABLE)}")
+    if len(set(names)) != len(names):
+        raise fail(f"stage host: a stage is named twice in {stages!r}")
+
+    def factory(name: str):
+        if name == "segmenter":
+            from nsl_segmenter.service import segmenter_stage
+
+            return segmenter_stage(vehicle)
+        if name == "pssg":
+            from nsl_pssg.service import pssg_stage
+
+            return pssg_stage(vehicle)
+        if name == "reasoner":
+            from nsl_reasoner.service import reasoner_stage
+
+            return reasoner_stage(vehicle)
+        from nsl_ranker.service import ranker_stage
+
+        return ranker_stage(vehicle)
+
+    from nsl_runtime.stage import stop_on_signals
+    from nsl_runtime.stagehost import run_host
+
+    setup_logging(log_level)
+    built = []
+    for name in names:
+        try:
+            built.append(factory(name))
+        except (ValueError, FileNotFoundError) as exc:
+            raise fail(f"stage {name}: {exc}") from None
+        except Exception as exc:  # building a stage only reads its inputs: a restart would fail the same way
+            raise fail(f"stage {name}: cannot set up the stage: {type(exc).__name__}: {exc}") from None
+        _wire(built[-1], vehicle)
+    zopts = zenoh_options(mode, connect, listen, zenoh_config, cfg)
+    with stop_on_signals() as stop:
+        try:
+            run_host(built, vehicle, zopts, stop)
+        except ValueError as exc:  # bad zenoh config
+            raise fail(str(exc)) from None
+
+
 def _required_by_gateway() -> str:
     from nsl_schemas.dataflow import pipeline
 

@@ -5,10 +5,15 @@ on the stage's own thread, so a slow stage drops stale frames instead of stallin
 memory. A message that fails to decode, has the wrong schema or vehicle, or makes the core (or
 anything else on the message's path) raise is counted by kind, logged once per kind and then at
 most every `health.LOG_PERIOD_S`, and dropped; the stage keeps serving whatever arrives.
+
+Several stages may share one process and one session (`nsl_runtime.stagehost`): a stage's output
+then reaches a co-located consumer's queue as the message object itself (no encode / decode), and
+goes on the bus only while someone there subscribes to its key (docs/DESIGN.md#messages).
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import signal
@@ -19,26 +24,40 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
-from nsl_schemas import Keys, Message, SchemaError, decode, encode
+from nsl_schemas import Health, Keys, Message, SchemaError, decode, encode
 
 from .health import HealthCounters
 from .latest import LatestQueue
-from .zconfig import ZenohOptions, open_session, zenoh_config
+from .replica import FrameOrder
+from .zconfig import ZenohOptions
 
-__all__ = ["Stage", "StageContext", "run_stage", "handle_message", "stop_on_signals"]
+__all__ = ["Stage", "StageContext", "run_stage", "serve", "handle_message", "stop_on_signals", "RECENT_FRAMES"]
 
 log = logging.getLogger("nsl.stage")
 
 
+# Frames whose (frame_id, process ms) a stage's health answer carries (the bench's per-hop overhead).
+RECENT_FRAMES = 256
+
+
 @dataclass
 class StageContext:
-    """What a stage's hooks may touch: the open session, its keys and counters, and `publish`."""
+    """What a stage's hooks may touch: the open session, its keys and counters, and `publish`.
+
+    `local[key]`: in-process consumers of `key` (co-located stages' queues), called with the
+    message object before it goes on the bus. `recent`: (frame_id, compute ms) of the latest
+    frames, newest last: from the start of `process` to its output's `produced_ns` stamp (so a
+    hop's produced-to-produced time minus it is everything between two stages' cores).
+    """
 
     session: zenoh.Session
     keys: Keys
     counters: HealthCounters
     stop: threading.Event
     publishers: dict[str, Any] = field(default_factory=dict)
+    order: FrameOrder = field(default_factory=FrameOrder)  # drops late inputs (nsl_runtime.replica)
+    local: dict[str, list[Callable[[Message], None]]] = field(default_factory=dict)
+    recent: collections.deque[tuple[int, float]] = field(default_factory=lambda: collections.deque(maxlen=RECENT_FRAMES))
 
     def drop(self, kind: str, what: str, exc: BaseException | None = None) -> None:
         """Counts a dropped input of `kind` and logs it, rate-limited per kind (any thread).
@@ -51,10 +70,29 @@ class StageContext:
             log.error("%s: dropped input (%s)%s: %s", self.counters.stage, kind, more, what, exc_info=exc)
 
     def publish(self, key: str, message: Message) -> None:
+        """Hands `message` to the in-process consumers of `key`, then puts it on the bus.
+
+        With in-process consumers the bus copy is encoded only while a subscriber matches the key
+        (the ground station, another host): nobody else listening costs no encoding.
+        """
+        if self.stop.is_set():  # shutting down: a callback must not put on a publisher being undeclared
+            return
+        consumers = self.local.get(key)
         pub = self.publishers.get(key)
         if pub is None:
             pub = self.publishers[key] = self.session.declare_publisher(key)
+        if consumers:
+            for deliver in consumers:
+                deliver(message)
+            if not pub.matching_status.matching:
+                return
         pub.put(encode(message))
+
+    def health(self) -> Health:
+        """The counters' snapshot with the latest frames' process times."""
+        snap = self.counters.snapshot()
+        snap.frame_ms = list(self.recent)
+        return snap
 
 
 @dataclass
@@ -76,10 +114,6 @@ class Stage:
     tick: Callable[[StageContext], bool] | None = None
 
 
-def _sample_bytes(sample: zenoh.Sample) -> bytes:
-    return sample.payload.to_bytes()
-
-
 def run_stage(
     stage: Stage,
     vehicle: str,
@@ -88,47 +122,13 @@ def run_stage(
     ready: threading.Event | None = None,
 ) -> HealthCounters:
     """Runs `stage` until `stop` is set (or, for a source, until `tick` returns False)."""
-    stop = stop or threading.Event()
-    keys = Keys(vehicle)
-    counters = HealthCounters(stage.name, vehicle)
-    inbox: LatestQueue[bytes] = LatestQueue(stage.queue_len)
-    conf = zenoh_config(zopts)
+    from .stagehost import run_host
 
-    def on_sample(sample: zenoh.Sample) -> None:
-        counters.on_received()
-        if not inbox.put(_sample_bytes(sample)):
-            counters.on_dropped()
-
-    def on_health(query: zenoh.Query) -> None:
-        query.reply(keys.health(stage.name), encode(counters.snapshot()))
-
-    with contextlib.ExitStack() as stack:
-        session = stack.enter_context(open_session(conf))
-        ctx = StageContext(session=session, keys=keys, counters=counters, stop=stop)
-        stack.enter_context(session.declare_queryable(keys.health(stage.name), on_health))
-        if stage.output_key:
-            ctx.publishers[stage.output_key] = stack.enter_context(session.declare_publisher(stage.output_key))
-        if stage.setup is not None:
-            stage.setup(ctx, stack)
-        if stage.input_key:
-            stack.enter_context(session.declare_subscriber(stage.input_key, on_sample))
-        # Declared last: a stage is "alive" only once it can actually serve.
-        stack.enter_context(session.liveliness().declare_token(keys.alive(stage.name)))
-        log.info("%s serving on %s -> %s", stage.name, stage.input_key, stage.output_key)
-        if ready is not None:
-            ready.set()
-        try:
-            if stage.tick is not None:
-                while not stop.is_set() and stage.tick(ctx):
-                    pass
-            else:
-                _serve(stage, ctx, inbox)
-        finally:
-            inbox.close()
-    return counters
+    return run_host([stage], vehicle, zopts, stop, ready)[stage.name]
 
 
-def _serve(stage: Stage, ctx: StageContext, inbox: LatestQueue[bytes]) -> None:
+def serve(stage: Stage, ctx: StageContext, inbox: LatestQueue[bytes | Message]) -> None:
+    """The stage's loop: the newest input from `inbox` through `handle_message` until `ctx.stop`."""
     while not ctx.stop.is_set():
         raw = inbox.get(timeout=0.1)
         if raw is None:
@@ -139,26 +139,36 @@ def _serve(stage: Stage, ctx: StageContext, inbox: LatestQueue[bytes]) -> None:
             ctx.drop(f"unexpected:{type(exc).__name__}", f"{stage.input_key}: {type(exc).__name__}: {exc}", exc)
 
 
-def handle_message(stage: Stage, ctx: StageContext, raw: bytes) -> None:
-    """One turn of the loop: decode `raw`, check schema and vehicle, process, publish; a failure is dropped
-    and counted by kind (decode, schema, vehicle, process:<exception>). Raises only on a bug of its own."""
+def handle_message(stage: Stage, ctx: StageContext, raw: bytes | Message) -> None:
+    """One turn of the loop: decode `raw` (bytes from the bus; a co-located stage's message object
+    skips this), check schema and vehicle, process, publish; a failure is dropped and counted by
+    kind (decode, schema, vehicle, process:<exception>). Raises only on a bug of its own."""
     t0 = time.perf_counter()
-    try:
-        msg = decode(raw)
-    except SchemaError as exc:
-        ctx.drop("decode", f"{stage.input_key}: {exc}")
-        return
+    if isinstance(raw, Message):
+        msg = raw
+    else:
+        try:
+            msg = decode(raw)
+        except SchemaError as exc:
+            ctx.drop("decode", f"{stage.input_key}: {exc}")
+            return
     if not isinstance(msg, stage.accepts):
         ctx.drop("schema", f"{stage.input_key}: schema {msg.SCHEMA} is not one of {[c.SCHEMA for c in stage.accepts]}")
         return
     if msg.vehicle != ctx.keys.vehicle:
         ctx.drop("vehicle", f"{stage.input_key}: message for vehicle {msg.vehicle!r} on {ctx.keys.vehicle!r}'s key")
         return
+    if ctx.order.late(msg.frame_id, msg.stamp_ns):  # older than the last input taken: replicas upstream
+        ctx.counters.on_late()
+        return
+    started_ns = time.time_ns()  # the clock of produced_ns
     try:
         out = stage.process(msg, ctx)
     except Exception as exc:  # the core failed on this input; the stage must keep serving
         ctx.drop(f"process:{type(exc).__name__}", f"frame {msg.frame_id}: {type(exc).__name__}: {exc}", exc)
         return
+    ended_ns = out.produced_ns if out is not None else time.time_ns()
+    ctx.recent.append((msg.frame_id, (ended_ns - started_ns) / 1e6))
     if out is not None and stage.output_key:
         ctx.publish(stage.output_key, out)
     ctx.counters.on_processed((time.perf_counter() - t0) * 1e3)
