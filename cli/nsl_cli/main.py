@@ -18,6 +18,8 @@ Every command is `nsl NOUN VERB [OPTIONS]`:
   stack up|demo|router|show  stages together, the demo, a router, the dataflow
   ground view              the ground station (Rerun or terminal view)
   site assess IMAGE...     the in-process pipeline on your own images
+  site why|why-not REGION  the running ranker's account of a region
+  mission set|hold|resume|abort|show|console   the running ranker's mission
   scallop run PROGRAM      a Scallop program, like Scallop's scli
   rules check|test|eval|stats|prompt|import   the offline rule workbench
   pssg build|render        scene graphs from a label map or a simulation

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from typing import Final
 
-__all__ = ["DEFAULT_VEHICLE", "STAGES", "Keys", "keys_for", "vehicle_of"]
+__all__ = ["DEFAULT_VEHICLE", "STAGES", "Keys", "keys_for", "vehicle_of", "downlink_selectors"]
 
 DEFAULT_VEHICLE: Final[str] = "uav0"
 _VEHICLE_RE = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -25,6 +25,10 @@ class Keys:
         self.graph = f"{root}/pssg/graph"
         self.assessment = f"{root}/reasoner/assessment"
         self.proposal = f"{root}/ranker/proposal"
+        # The ground link's light stream (docs/DESIGN.md#deployment): under the publishing stage's
+        # own keys, so the router's access control needs no new identity.
+        self.thumbnail = f"{root}/camera/thumbnail"
+        self.digest = f"{root}/ranker/digest"
         self.gateway_status = f"{root}/gateway/status"
         self.telemetry = f"{root}/vehicle/telemetry"
         self.mission = f"{root}/mission"
@@ -39,6 +43,10 @@ class Keys:
     def alive(self, stage: str) -> str:
         return f"{self.root}/alive/{stage}"
 
+    def downlink(self) -> tuple[str, ...]:
+        """The keys the ground subscribes to by default (the light set; health is queried, liveliness followed)."""
+        return (self.proposal, self.digest, self.thumbnail, self.gateway_status, self.telemetry, self.mission)
+
     def __repr__(self) -> str:
         return f"Keys({self.vehicle!r})"
 
@@ -48,6 +56,14 @@ def keys_for(vehicle: str = DEFAULT_VEHICLE) -> Keys:
 
 
 ALL_VEHICLES: Final[str] = "nsl/*/**"
+
+
+def downlink_selectors(vehicle: str | None = None) -> tuple[str, ...]:
+    """`Keys.downlink` of one vehicle, or (None) the same keys of every vehicle (`nsl/*/...`)."""
+    if vehicle is not None:
+        return Keys(vehicle).downlink()
+    probe = Keys("v")
+    return tuple("nsl/*/" + key.removeprefix(probe.root + "/") for key in probe.downlink())
 
 
 def vehicle_of(key: str) -> str:

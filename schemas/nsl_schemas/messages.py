@@ -46,6 +46,9 @@ __all__ = [
     "VehicleTelemetry",
     "Mission",
     "RuleSet",
+    "MissionStatus",
+    "ProofCheck",
+    "WhyAnswer",
     "RuleSetReply",
     "Health",
     "MESSAGE_TYPES",
@@ -415,7 +418,8 @@ class Candidate:
 class Proposal(Message):
     SCHEMA: ClassVar[str] = "nsl.ranker.proposal"
 
-    status: Literal["ok", "no_safe_site"]
+    # hold / aborted: the operator's hold or abort (docs/DESIGN.md#ranking); no bearing, not forwarded
+    status: Literal["ok", "no_safe_site", "hold", "aborted"]
     mission: _ShortText
     region_id: int | None = None
     touchdown_px: tuple[float, float] | None = None  # (x, y) image px
@@ -439,6 +443,8 @@ class Proposal(Message):
 
 @register
 @dataclass(kw_only=True)
+    mission_seq: int = 0  # sequence number of the mission it was ranked under (Mission.seq)
+    target_px: tuple[float, float] | None = None  # the mission's target re-projected into this frame (image px)
 class GatewayStatus(Message):
     SCHEMA: ClassVar[str] = "nsl.gateway.status"
 
@@ -474,7 +480,9 @@ class Mission(Message):
     SCHEMA: ClassVar[str] = "nsl.mission"
 
     mode: Literal["safe", "emergency", "rescue"]
-    target_px: tuple[float, float] | None = None  # emergency centre / rescue target in the image
+    # Emergency centre / rescue target in the image of frame `frame_id` (< 0: the latest frame the
+    # ranker ranked); the ranker converts it once into `target_ground_m` and tracks that point.
+    target_px: tuple[float, float] | None = None
     # overrides of the config's weights
     weights: Annotated[dict[str, float], Bound(max_len=_NAMED_FLOATS)] = field(default_factory=dict)
 
@@ -487,6 +495,77 @@ MAX_RULE_TEXT = 256 * 1024
 @dataclass(kw_only=True)
 class RuleSet(Message):
     """A rule set for the running reasoners: the payload of a query on `nsl/{v}/rules` (`nsl rules deploy`)."""
+    seq: int = 0  # the sender's sequence number, > the running one (0: the ranker numbers it)
+    state: Literal["active", "hold", "aborted"] = "active"  # hold: rank but send no target; aborted: no targets
+    # (north, east) m in the ranker's ground frame (nsl_ranker.target: fixed on the ground, origin
+    # where its track started); set by the ranker from target_px, or given directly.
+    target_ground_m: tuple[_Metres, _Metres] | None = None
+
+
+@register
+@dataclass(kw_only=True)
+class MissionStatus(Message):
+    """What the ranker runs, on `nsl/{v}/ranker/mission`: put after every mission it received (the
+    acknowledgement, `request_*` naming that mission) and the answer to a query there."""
+
+    SCHEMA: ClassVar[str] = "nsl.ranker.mission"
+
+    mission: Mission  # the mission in force (its seq, state, target_ground_m)
+    accepted: bool = True  # the request was taken (False: refused, `reason` says why; the old one runs)
+    request_seq: int = 0  # seq of the mission this acknowledges, as sent (0 for a query's answer)
+    request_ns: int = 0  # that mission's produced_ns, so a sender finds its own acknowledgement
+    reason: str = ""
+    target_px: tuple[float, float] | None = None  # the target in the latest frame, image px
+    vehicle_ground_m: tuple[_Metres, _Metres] | None = None  # (north, east) m of the nadir, same frame
+    latest_frame: int | None = None  # frame id of the latest frame ranked
+
+
+@dataclass(kw_only=True)
+class ProofCheck:
+    """One proof of a why answer and what the ranker made of it."""
+
+    text: str  # `0.84 via r_hazard_near_person: near_to(12, 31) 0.91, person(31) 0.93`
+    prob: float
+    rules: Annotated[list[str], Bound(max_len=256)]
+    # kept: counts against the region; discharged: checked at pixel level instead; safe: a safe proof
+    status: Literal["kept", "discharged", "safe"]
+    how: str = ""  # for discharged: how it was checked, in words
+    neighbour: int | None = None  # the region a discharged proximity proof is about
+    clearance_m: float | None = None  # measured distance from the touchdown point to that neighbour
+    required_m: float | None = None  # what the disk test needs (min_clearance_m, + moving margin)
+
+
+@register
+@dataclass(kw_only=True)
+class WhyAnswer(Message):
+    """The ranker's answer on `nsl/{v}/ranker/why` for one region of the latest frame (docs/DESIGN.md#ranking)."""
+
+    SCHEMA: ClassVar[str] = "nsl.ranker.why"
+
+    question: Literal["why", "why_not"]
+    region_id: int
+    found: bool  # the region is in the latest frame
+    mission: _ShortText = ""
+    mission_seq: int = 0
+    cls: _ShortText = ""  # class name
+    verdict: _ShortText = ""  # chosen, passed, or the first failure's kind (hazardous, too_small, ...)
+    chosen_id: int | None = None
+    hazard: float | None = None  # the reasoner's P(hazard), P(safe), P(landable)
+    safe: float | None = None
+    landable: float | None = None
+    own_hazard: float | None = None  # what the gate reads after discharging
+    hazard_proofs: Annotated[list[ProofCheck], Bound(max_len=MAX_PROOFS)] = field(default_factory=list)
+    safe_proofs: Annotated[list[ProofCheck], Bound(max_len=MAX_PROOFS)] = field(default_factory=list)
+    frames_window: int = 0  # the gate: window frames, frames the region was in, passed or not
+    frames_present: int = 0
+    gate_passed: bool = False
+    failures: _Reasons = field(default_factory=list)
+    clearance_m: float | None = None
+    max_clearance_m: float | None = None
+    score: float = 0.0
+    terms: Annotated[dict[str, float], Bound(max_len=_NAMED_FLOATS)] = field(default_factory=dict)  # w_k * b_k
+    features: Annotated[dict[str, float], Bound(max_len=_NAMED_FLOATS)] = field(default_factory=dict)  # b_k
+    lines: _Reasons = field(default_factory=list)  # the answer in words, most important first
 
     SCHEMA: ClassVar[str] = "nsl.rules.set"
 
@@ -541,3 +620,5 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     RuleSetReply,
     Health,
 )
+    MissionStatus,
+    WhyAnswer,

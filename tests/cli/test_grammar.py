@@ -14,7 +14,8 @@ from typer.testing import CliRunner
 runner = CliRunner()
 
 GRAMMAR = {
-    "stage": {"run"}, "stack": {"up", "demo", "router", "show"}, "ground": {"view"}, "site": {"assess"},
+    "stage": {"run"}, "stack": {"up", "demo", "router", "show"}, "ground": {"view"}, "site": {"assess", "why", "why-not"},
+    "mission": {"set", "hold", "resume", "abort", "show", "console"},
     "scallop": {"run"}, "rules": {"check", "test", "eval", "stats", "prompt", "import"},
     "pssg": {"build", "render"}, "sim": {"render", "preview"}, "eval": {"sil", "sweep", "blame", "report"},
     "bench": {"run"}, "model": {"train", "export"},

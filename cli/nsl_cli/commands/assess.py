@@ -164,7 +164,9 @@ def assess(
 
         setup_errors += (SegmenterError,)
     try:
-        pipe = Pipeline(perception=perception, mission=Mission(mode=mission, target_px=tgt),  # type: ignore[arg-type]
+        # frame_id: the target is in the last image (the ranker fixes it on the ground there).
+        pipe = Pipeline(perception=perception, mission=Mission(mode=mission, target_px=tgt,  # type: ignore[arg-type]
+                                                               frame_id=len(frames) - 1),
                         ranker_config=config, model_path=str(model) if model else None)
     except setup_errors as exc:  # e.g. no model file, or one that is not a segmenter
         raise fail(str(exc)) from None
@@ -255,6 +257,11 @@ def _json_default(obj):
 
 
 def register(app: typer.Typer) -> None:
-    site = typer.Typer(help="Landing-site assessment of your own images (the in-process pipeline).", no_args_is_help=True)
+    site = typer.Typer(help="Landing-site assessment of your own images (the in-process pipeline), and why / why-not "
+                            "from the running ranker.", no_args_is_help=True)
     site.command("assess")(assess)
+    from ..why import why, why_not  # the running ranker's why / why-not (logic in nsl_cli.why)
+
+    site.command("why")(why)
+    site.command("why-not")(why_not)
     app.add_typer(site, name="site")

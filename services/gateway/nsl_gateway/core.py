@@ -111,6 +111,8 @@ ReasonCode = Literal[
     "waiting_upstream",  # a required stage has not been seen alive yet
     "no_proposal",  # nothing received yet
     "no_safe_site",  # the ranker says there is nowhere safe to land
+    "mission_hold",  # the operator holds the mission: the ranker ranks but proposes no target
+    "mission_aborted",  # the operator aborted the mission
     "expired",  # the newest proposal is past its TTL / validity window
     "unusable",  # the newest proposal carries no bearing to send
 ]
@@ -725,7 +727,11 @@ class GatewayCore:
                             reason=f"proposal of frame {p.frame_id} expired: {age_s:.2f} s since it was produced, "
                                    f"lifetime {life_s:.2f} s (ttl {self.config.ttl_s:g} s)",
                             mav_state=MAV_STATE_STANDBY, proposal=p, age_s=age_s, lifetime_s=life_s)
-        if p.status == "no_safe_site":
+        if p.status in ("hold", "aborted"):  # the operator's hold / abort (docs/DESIGN.md#ranking)
+            return Decision(code="mission_hold" if p.status == "hold" else "mission_aborted",
+                            reason=f"mission {p.mission} {p.status} by the operator (seq {p.mission_seq})",
+                            mav_state=MAV_STATE_STANDBY, proposal=p)
+        if p.status != "ok":
             return Decision(code="no_safe_site", reason="ranker reports no safe site",
                             mav_state=MAV_STATE_STANDBY, proposal=p)
         if p.angle_x is None or p.angle_y is None:

@@ -25,6 +25,7 @@ __all__ = [
     "nadir_px",
     "bearing",
     "ground_offset",
+    "ground_to_image",
     "Clearance",
     "region_clearance",
     "crop_clearance",
@@ -141,6 +142,19 @@ def ground_offset(
         return None
     t = altitude_m / d[2]
     return (float(t * d[0]), float(t * d[1])), float(t * np.linalg.norm(d))
+
+
+def ground_to_image(
+    forward_m: float, right_m: float, intr: Intrinsics, altitude_m: float, att: Attitude | None = None
+) -> tuple[float, float] | None:
+    """Image px (x, y) of the flat-ground point (forward, right) m from below the camera: the
+    inverse of `ground_offset`. None when the point is behind the image plane or altitude <= 0."""
+    if altitude_m <= 0:
+        return None
+    b = _level_from_body(att).T @ np.array([forward_m, right_m, altitude_m])
+    if b[2] <= 1e-6:
+        return None
+    return float(intr.cx + intr.fx * b[1] / b[2]), float(intr.cy - intr.fy * b[0] / b[2])
 
 
 def relief_mask(graph: PssgGraph, shape: tuple[int, int]) -> np.ndarray | None:

@@ -26,7 +26,7 @@ from itertools import combinations
 from nsl_schemas.messages import Proof, RegionVerdict
 from nsl_schemas.taxonomy import CLASS_NAMES, DYNAMIC
 
-__all__ = ["HazardSource", "LocalisedHazard", "localise", "dnf_probability"]
+__all__ = ["HazardSource", "LocalisedHazard", "localise", "dnf_probability", "proof_neighbour"]
 
 _CLASS_PREDS = frozenset(CLASS_NAMES)
 _DYNAMIC_PREDS = frozenset(CLASS_NAMES[c] for c in DYNAMIC)
@@ -96,7 +96,7 @@ def dnf_probability(proofs: list[Proof] | tuple[Proof, ...]) -> float:
     return min(1.0, max(0.0, total))
 
 
-def _source(proof: Proof, region_id: int, relations: frozenset[str]) -> int | None:
+def proof_neighbour(proof: Proof, region_id: int, relations: frozenset[str]) -> int | None:
     """The neighbour y a proximity proof is about: the `rel(region_id, y)` fact it used, if any."""
     for f in proof.facts:
         if f.pred in relations and not f.negated and len(f.args) == 2 and f.args[0] == region_id \
@@ -118,7 +118,7 @@ def localise(verdict: RegionVerdict, proximity_rules: frozenset[str], relations:
         if not geometric_rules.isdisjoint(pr.rules):
             discharged.append(pr)
             continue
-        y = None if proximity_rules.isdisjoint(pr.rules) else _source(pr, verdict.id, relations)
+        y = None if proximity_rules.isdisjoint(pr.rules) else proof_neighbour(pr, verdict.id, relations)
         if y is None:
             kept.append(pr)
             continue

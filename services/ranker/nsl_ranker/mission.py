@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from nsl_schemas.messages import MAX_IMAGE_SIDE, Mission
+from nsl_schemas.messages import MAX_IMAGE_SIDE, MAX_METRES, Mission
 
 from .config import FEATURES, ConfigError, RankerConfig
 
@@ -18,7 +18,7 @@ __all__ = ["MissionRejected", "check_mission"]
 
 
 class MissionRejected(ConfigError):
-    """A mission the ranker refuses; `kind` is one of vehicle, mode, target, weights."""
+    """A mission the ranker refuses; `kind` is one of vehicle, mode, target, weights, stale."""
 
     def __init__(self, kind: str, reason: str) -> None:
         self.kind = kind
@@ -47,6 +47,12 @@ def check_mission(mission: Mission, config: RankerConfig, *, vehicle: str | None
             raise MissionRejected("target", f"{mission.mode} target {mission.target_px!r} is not a finite point (image px)")
         if not (0 <= x <= w and 0 <= y <= h):
             raise MissionRejected("target", f"{mission.mode} target ({x:g}, {y:g}) px is outside the {w}x{h} px image")
+    if mission.target_ground_m is not None:
+        n, e = mission.target_ground_m
+        ok = all(isinstance(v, (int, float)) and math.isfinite(v) and abs(v) <= MAX_METRES for v in (n, e))
+        if not ok:
+            raise MissionRejected("target", f"{mission.mode} ground target {mission.target_ground_m!r} is not a finite "
+                                            f"(north, east) point within {MAX_METRES:g} m")
     for name, value in (mission.weights or {}).items():
         if name not in FEATURES:
             raise MissionRejected("weights", f"unknown weight {name!r}; known: {', '.join(FEATURES)}")

@@ -19,6 +19,7 @@ Pure: no I/O besides reading the config in `RankerConfig.load`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -45,7 +46,8 @@ from .geometry import (
     to_image,
     to_map,
 )
-from .mission import check_mission
+from .mission import MissionRejected, check_mission
+from .target import GroundTrack
 from .validation import KINDS, Failure, GateResult, Window, observe
 
 __all__ = ["Ranker", "RegionEvaluation", "Evaluation"]
@@ -114,6 +116,12 @@ class Ranker:
         self._previous_ground: tuple[float, float, int] | None = None
         self._memory: dict[int, tuple[np.ndarray, tuple[float, float], float]] = {}
         self._footprint_override: np.ndarray | None = None
+        self.track = GroundTrack()  # the ground frame the mission's target is fixed in (target.py)
+        self.last_assessment: Assessment | None = None  # the newest frame's input (why / why-not)
+        self._mission: Mission | None = None
+        self._target_epoch = 0  # the track epoch the mission's target_ground_m belongs to
+        self._pending_frame: int | None = None  # target_px waits for this frame (< 0: the next one)
+        self._target_lost = False  # the target's track was reset: no target until a new mission
         self.set_mission(mission if mission is not None else self.config.default_mission)
 
     # -- mission ---------------------------------------------------------------------------------
@@ -130,19 +138,45 @@ class Ranker:
         """Switch mission (takes effect at the next `update`; the window is kept).
 
         mission: a Mission message or a mode name. Its `target_px` is the emergency centre or the
-        rescue target in the current image (image px); its `weights` override the config's.
+        rescue target in the image of frame `mission.frame_id` (image px): a frame still in the
+        ground track, else the latest one ranked when frame_id is older or < 0, else (no frame
+        yet, or frame_id is ahead) the next frame with that id or later. It is converted once
+        into `target_ground_m` (`target.py`) and re-projected into every later frame; a
+        `target_ground_m` given directly is taken as it is. Its `weights` override the config's.
+        `seq` must exceed the running mission's (0: the next number); `state` hold ranks but
+        proposes no target, aborted proposes nothing.
         footprint: optional (H, W) bool mask of the rescue target's footprint in image px, added
-        to the disk of `target_radius_m` around `target_px`.
-        Raises ConfigError for an unknown mode or weight, and its MissionRejected for a target or
-        weights `check_mission` refuses; the mission in force is then unchanged.
+        to the disk of `target_radius_m` around the target.
+        Raises ConfigError for an unknown mode or weight, and its MissionRejected for a target,
+        weights or sequence number it refuses; the mission in force is then unchanged.
         """
         if isinstance(mission, str):
             if mission not in self.config.missions:
                 raise ConfigError(f"unknown mission {mission!r}; known: {', '.join(self.config.missions)}")
             mission = Mission(mode=mission)  # type: ignore[arg-type]
         check_mission(mission, self.config, allow_zero_weights=True)
+        running = self._mission.seq if self._mission is not None else 0
+        if mission.seq and mission.seq <= running:
+            raise MissionRejected("stale", f"mission seq {mission.seq} is not newer than the running seq {running}")
+        seq = mission.seq or running + 1
+        ground, pending = mission.target_ground_m, None
+        if ground is None and mission.target_px is not None:
+            view = self.track.view(mission.frame_id) if mission.frame_id >= 0 else None
+            latest = self.track.latest
+            if view is None and latest is not None and mission.frame_id <= latest.frame_id:
+                view = latest
+            if view is None:
+                pending = mission.frame_id
+            else:
+                ground = view.ground(*mission.target_px)
+                if ground is None:
+                    raise MissionRejected("target", f"{mission.mode} target {mission.target_px} px: its ray "
+                                                    f"does not reach the ground in frame {view.frame_id}")
         self._mcfg = self.config.mission(mission.mode).with_weights(mission.weights or {})
-        self._mission = mission
+        self._mission = dataclasses.replace(mission, seq=seq, target_ground_m=ground)
+        self._pending_frame = pending
+        self._target_epoch = self.track.epoch
+        self._target_lost = False
         if footprint is not None and (footprint.ndim != 2):
             raise ValueError(f"footprint must be an (H, W) mask, got shape {footprint.shape}")
         self._footprint_override = None if footprint is None else footprint.astype(bool)
@@ -150,8 +184,10 @@ class Ranker:
         self._previous_ground = None
 
     def reset(self) -> None:
-        """Forget the window (e.g. after a large jump in position)."""
+        """Forget the window (e.g. after a large jump in position) and the ground track with it:
+        a target fixed in the old track is then lost (the proposals say so) until one is set again."""
         self.window.clear()
+        self.track.reset()
         self._memory.clear()
         self._previous = None
         self._previous_ground = None
@@ -160,7 +196,64 @@ class Ranker:
     # -- per frame -------------------------------------------------------------------------------
 
     def update(self, assessment: Assessment) -> Proposal:
-        """Add one frame's Assessment to the window and propose a touchdown point for it."""
+        """Add one frame's Assessment to the window and propose a touchdown point for it.
+
+        Under a mission on hold the proposal has status `hold` (what would be chosen, no bearing);
+        aborted: status `aborted`, nothing chosen. Both carry the mission's seq and target.
+        """
+        target_img, notes = self._track_target(assessment)
+        proposal = self._rank(assessment, target_img, notes)
+        proposal.mission_seq, proposal.target_px = self._mission.seq, target_img
+        self.last_assessment = assessment
+        state = self._mission.state
+        if state == "active":
+            return proposal
+        line = (f"mission {self._mission.mode} (seq {self._mission.seq}) {state} by the operator: "
+                + ("ranked, but no target goes to the autopilot" if state == "hold" else "no targets until a new mission is set"))
+        if state == "hold":
+            return dataclasses.replace(proposal, status="hold", angle_x=None, angle_y=None, offset_m=None, distance_m=None,
+                                       size_rad=None, valid_until_ns=0, reasons=[line, *proposal.reasons])
+        return dataclasses.replace(proposal, status="aborted", region_id=None, touchdown_px=None, angle_x=None,
+                                   angle_y=None, offset_m=None, distance_m=None, size_rad=None, clearance_m=None,
+                                   score=0.0, valid_until_ns=0, reasons=[line], candidates=[])
+
+    def target_now(self) -> tuple[float, float] | None:
+        """The mission's target in the latest frame ranked (image px), or None (no target, pending, lost)."""
+        view = self.track.latest
+        g = self._mission.target_ground_m
+        if view is None or g is None or self._target_epoch != self.track.epoch:
+            return None
+        return view.pixel(*g)
+
+    def _track_target(self, assessment: Assessment) -> tuple[tuple[float, float] | None, list[str]]:
+        """Moves the ground track on by this frame; the target's image px in it, and notes."""
+        view = self.track.push(assessment.graph, assessment.frame_id)
+        m = self._mission
+        if self._pending_frame is not None and assessment.frame_id >= self._pending_frame:
+            ground = view.ground(*m.target_px)
+            self._pending_frame = None
+            if ground is not None:
+                self._mission = m = dataclasses.replace(m, target_ground_m=ground)
+                self._target_epoch = self.track.epoch
+        if m.target_ground_m is None and not self._target_lost:
+            if m.target_px is not None and self._pending_frame is not None:
+                return None, [f"mission target waits for frame {self._pending_frame}"]
+            return None, []
+        if self._target_epoch != self.track.epoch:
+            # The point is in a track that no longer exists: forget it, say so until a new mission comes.
+            self._mission = dataclasses.replace(m, target_px=None, target_ground_m=None)
+            self._target_lost = True
+        if self._target_lost:
+            return None, ["mission target lost: the ground track restarted (window reset); set the target again"]
+        px = view.pixel(*m.target_ground_m)
+        if px is None:
+            return None, ["mission target is behind the camera in this frame: ignored"]
+        w, h = view.intrinsics.width, view.intrinsics.height
+        # A round trip through the ground may leave an edge target a hair off the image.
+        px = tuple(min(max(v, 0.0), side) if -1e-6 <= v <= side + 1e-6 else v for v, side in zip(px, (w, h), strict=True))
+        return px, []
+
+    def _rank(self, assessment: Assessment, target_img: tuple[float, float] | None, notes: list[str]) -> Proposal:
         self.window.push(observe(assessment, self.config.hazard))
         graph = assessment.graph
         mcfg, feat = self._mcfg, self.config.features
@@ -172,9 +265,8 @@ class Ranker:
         boxes = self._boxes.tolist()
         nadir = nadir_px(intr_map, graph.attitude)
         target = None
-        notes: list[str] = []
-        if self._mission.target_px is not None:
-            tx, ty = self._mission.target_px
+        if target_img is not None:
+            tx, ty = target_img
             if 0 <= tx <= graph.intrinsics.width and 0 <= ty <= graph.intrinsics.height:
                 target = to_map(tx, ty, scale)
             else:  # checked against the frame seen when it arrived; this one may be smaller
@@ -484,18 +576,28 @@ class Ranker:
         parts = [f"{weights[k]:.2f}*{k} {e.features[k]:.2f}" for _, k in terms]
         return f"score {e.score:.2f} = " + " + ".join(parts)
 
+    def distance_m(self, point_map_px: tuple[float, float], region_id: int) -> float | None:
+        """Metres from a region-map point of the newest frame to the nearest pixel of region `region_id`
+        (None when the region is not in that frame's map)."""
+        i = next((k for k, r in enumerate(self._graph_regions) if r.id == region_id), None)
+        if i is None:
+            return None
+        x, y = point_map_px
+        x0, y0, x1, y1 = self._boxes[i].tolist()
+        ys, xs = np.nonzero(self._rmap[y0:y1, x0:x1] == i + 1)
+        if not xs.size:
+            return None
+        return float(np.sqrt(((xs + x0 - x) ** 2 + (ys + y0 - y) ** 2).min())) * self._gsd
+
     def _localised_text(self, chosen: RegionEvaluation, obs, index_of: dict[int, int]) -> str:
         """What the ranker checked itself instead of holding it against the whole region."""
-        rmap, gsd = self._rmap, self._gsd
-        x, y = chosen.touchdown_px
         parts = []
         for src in sorted(set(obs.sources), key=lambda s: s.region_id)[:4]:
             i = index_of.get(src.region_id)
             if i is None:
                 continue
-            x0, y0, x1, y1 = self._boxes[i].tolist()
-            ys, xs = np.nonzero(rmap[y0:y1, x0:x1] == i + 1)
-            d = float(np.sqrt(((xs + x0 - x) ** 2 + (ys + y0 - y) ** 2).min())) * gsd if xs.size else float("nan")
+            d = self.distance_m(chosen.touchdown_px, src.region_id)
+            d = float("nan") if d is None else d
             cls = _cls_name(self._graph_regions[i].cls)
             parts.append(f"{src.rule} ({cls} {src.region_id}) {d:.1f} m away")
         named = {s.rule for s in obs.sources}

@@ -2,8 +2,12 @@
 
 Also serves the mission: a `Mission` put on `nsl/{v}/mission` switches it at the next frame, and a
 query on that key answers the current one. A mission `check_mission` refuses (another vehicle, a
-target that is not a finite point on the latest frame, weights that are not finite and > 0) is
-counted by kind (``mission:target``, ...) and logged; the mission in force stays. When an upstream stage loses liveliness the window is
+target that is not a finite point on the latest frame, weights that are not finite and > 0, a seq
+not newer than the running one) is counted by kind (``mission:target``, ...) and logged; the
+mission in force stays. Every mission received, taken or refused, is acknowledged with a
+`MissionStatus` on `nsl/{v}/ranker/mission` (queryable there too: what runs, the target in the
+latest frame, the vehicle's place in the ground frame). `nsl/{v}/ranker/why?region=ID;question=why|why_not`
+answers a `WhyAnswer` for the latest frame (`why.py`). When an upstream stage loses liveliness the window is
 cleared and an explicit `no_safe_site` proposal says why, so nothing downstream keeps acting on
 assessments from a pipeline that is no longer whole.
 """
@@ -19,10 +23,12 @@ from nsl_runtime import Stage, StageContext
 from nsl_schemas import Assessment, Keys, Mission, Proposal, SchemaError, decode, encode
 from nsl_schemas.dataflow import pipeline
 
+from nsl_schemas.messages import MAX_TEXT, MissionStatus, WhyAnswer
 from .config import RankerConfig
 from .mission import MissionRejected, check_mission
 from .ranker import Ranker
 
+from .why import why, why_not
 __all__ = ["ranker_stage", "UPSTREAM"]
 
 log = logging.getLogger("nsl.ranker")
@@ -44,7 +50,7 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
             if missing:
                 # An assessment still in flight from a pipeline that is no longer whole.
                 return Proposal(vehicle=vehicle, frame_id=assessment.frame_id, stamp_ns=assessment.stamp_ns,
-                                status="no_safe_site", mission=ranker.mission.mode,
+                                status="no_safe_site", mission=ranker.mission.mode, mission_seq=ranker.mission.seq,
                                 reasons=[f"stage {s} is not alive: not proposing" for s in missing])
             return ranker.update(assessment)
 
@@ -57,12 +63,24 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
                 with lock:
                     check_mission(msg, ranker.config, vehicle=vehicle, image_size=image_size[0] if image_size else None)
                     ranker.set_mission(msg)
-                log.info("ranker: mission is now %s", msg.mode)
+                    ack = mission_status(msg)
+                log.info("ranker: mission is now %s %s (seq %d)", ranker.mission.mode, ranker.mission.state, ranker.mission.seq)
+                ctx.publish(keys.mission_status, ack)
             except SchemaError as exc:
                 ctx.drop("mission:decode", f"{keys.mission}: refused a mission: {exc}")
             except MissionRejected as exc:
+    def mission_status(request: Mission | None = None, accepted: bool = True, reason: str = "") -> MissionStatus:
+        """What runs now (call with `lock` held); `request`: the mission this acknowledges."""
+        view = ranker.track.latest
+        return MissionStatus(vehicle=vehicle, frame_id=view.frame_id if view else 0, mission=ranker.mission,
+                             accepted=accepted, request_seq=request.seq if request else 0,
+                             request_ns=request.produced_ns if request else 0, reason=reason[:MAX_TEXT],
+                             target_px=ranker.target_now(), vehicle_ground_m=view.position_m if view else None,
+                             latest_frame=view.frame_id if view else None)
+
                 ctx.drop(f"mission:{exc.kind}", f"{keys.mission}: refused a mission: {exc}")
             except Exception as exc:  # whatever else a mission triggers, the mission in force stays
+            msg = None
                 ctx.drop(f"mission:{type(exc).__name__}", f"{keys.mission}: refused a mission: {type(exc).__name__}: {exc}", exc)
 
         def on_mission_query(query: zenoh.Query) -> None:
@@ -76,14 +94,40 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
                 return
             if sample.kind == zenoh.SampleKind.PUT:
                 with lock:
+                    ack = mission_status(msg, accepted=False, reason=str(exc))
+                ctx.publish(keys.mission_status, ack)
+                with lock:
                     alive.add(stage)
                 return
             with lock:
                 alive.discard(stage)
                 ranker.reset()
-                name = ranker.mission.mode
+                name, seq = ranker.mission.mode, ranker.mission.seq
             log.warning("ranker: %s lost liveliness; window cleared", stage)
-            ctx.publish(keys.proposal, Proposal(vehicle=vehicle, frame_id=-1, status="no_safe_site", mission=name,
+        def on_status_query(query: zenoh.Query) -> None:
+            with lock:
+                status = mission_status()
+            query.reply(keys.mission_status, encode(status))
+
+        def on_why(query: zenoh.Query) -> None:
+            params = query.parameters
+            region, question = params.get("region"), params.get("question") or "why"
+            try:
+                rid = int(region) if region is not None else None
+            except ValueError:
+                rid = None
+            if rid is None or not -(2**63) <= rid < 2**63 or question not in ("why", "why_not"):
+                what = f"region={str(region)[:40]!r} question={str(question)[:40]!r}"
+                ctx.drop("why:query", f"{keys.why}: bad query ({what})")
+                answer = WhyAnswer(vehicle=vehicle, question="why", region_id=-1, found=False,
+                                   lines=[f"bad query {what}: want region=ID (an integer) and question=why or why_not"])
+            else:
+                with lock:
+                    answer = (why if question == "why" else why_not)(ranker, rid)
+                answer.vehicle = vehicle
+            query.reply(keys.why, encode(answer))
+
+            ctx.publish(keys.proposal, Proposal(vehicle=vehicle, frame_id=-1, status="no_safe_site", mission=name, mission_seq=seq,
                                                 reasons=[f"stage {stage} stopped (liveliness lost): no fresh assessments"]))
 
         stack.enter_context(ctx.session.declare_subscriber(keys.mission, on_mission))
@@ -92,3 +136,5 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
 
     return Stage(name="ranker", input_key=keys.assessment, output_key=keys.proposal, accepts=(Assessment,),
                  process=process, setup=setup)
+        stack.enter_context(ctx.session.declare_queryable(keys.mission_status, on_status_query))
+        stack.enter_context(ctx.session.declare_queryable(keys.why, on_why))
