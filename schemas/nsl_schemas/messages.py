@@ -213,7 +213,8 @@ class SegmenterLabels(Message):
         _require_array(self.posteriors, "posteriors", 3, ("f2", "f4"))
         _require(self.posteriors.shape[0] == NUM_CLASSES,
                  f"posteriors must have {NUM_CLASSES} channels, got {self.posteriors.shape[0]}")
-        self.posteriors = self.posteriors.astype(np.float16, copy=False)
+        with np.errstate(over="ignore"):  # a value past float16's range is refused just below
+            self.posteriors = self.posteriors.astype(np.float16, copy=False)
         _require(bool(np.isfinite(self.posteriors).all()), "posteriors must be finite in float16 (|p| <= 65504)")
         if self.relief is not None:
             _require_relief(self.relief, self.posteriors.shape[1:], "the posteriors' grid")

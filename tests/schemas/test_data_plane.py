@@ -1,0 +1,144 @@
+"""The codec's fast paths (bulk checks, spliced embedded messages, float16 posteriors) keep every
+check and word each error as the per-item decoders did (the texts below are the old decoder's)."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import msgpack
+import numpy as np
+import pytest
+from nsl_schemas import (
+    Assessment,
+    Fact,
+    Intrinsics,
+    Proof,
+    PssgGraph,
+    Region,
+    RegionVerdict,
+    SchemaError,
+    SegmenterLabels,
+    decode,
+    encode,
+)
+from nsl_schemas.messages import NUM_CLASSES, POSTERIOR_RTOL
+from nsl_schemas.vocab import ATTRIBUTES
+
+_K = Intrinsics(fx=100.0, fy=100.0, cx=3.5, cy=2.5, width=8, height=6)
+
+
+def _region(i: int) -> Region:
+    post = [0.01] * NUM_CLASSES
+    post[1] = 1.0 - 0.01 * (NUM_CLASSES - 1)
+    return Region(id=i, cls=1, posterior=post, area_m2=12.5, centroid_px=(2.5, 3.0), bbox_px=(0, 0, 4, 3),
+                  attributes={a: 0.5 for a in ATTRIBUTES}, descriptors={"solidity": 0.9, "extent": 0.8}, age=2)
+
+
+def _graph() -> PssgGraph:
+    rmap = np.zeros((6, 8), np.uint16)
+    rmap[:3, :4], rmap[3:, 4:] = 1, 2
+    return PssgGraph(frame_id=3, stamp_ns=11, regions=[_region(1), _region(2)], relations=[], region_map=rmap,
+                     intrinsics=_K, gsd_m=0.05, altitude_m=20.0)
+
+
+def _assessment(graph: PssgGraph) -> Assessment:
+    fact = Fact(pred="near_to", args=[1, 2], p=0.9)
+    v = RegionVerdict(id=1, hazard=0.2, safe=0.7, landable=0.8, hazard_proofs=[Proof(prob=0.2, rules=["r"], facts=[fact])])
+    return Assessment(frame_id=graph.frame_id, stamp_ns=graph.stamp_ns, verdicts=[v], graph=graph)
+
+
+def _with(msg, path: tuple, value) -> bytes:
+    wire = msgpack.unpackb(encode(msg), raw=False)
+    node = wire
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    return msgpack.packb(wire, use_bin_type=True)
+
+
+BAD = [
+    # (id, message, path, value, the exact error)
+    ("NaN in a float list", "graph", ("regions", 0, "posterior", 2), float("nan"),
+     "nsl.pssg.graph: field 'regions[0].posterior[2]': expected finite float, got nan"),
+    ("str in a float list", "graph", ("regions", 1, "posterior", 0), "a",
+     "nsl.pssg.graph: field 'regions[1].posterior[0]': expected finite float, got str 'a'"),
+    ("inf in a float map", "graph", ("regions", 0, "attributes", ATTRIBUTES[0]), float("inf"),
+     f"nsl.pssg.graph: field 'regions[0].attributes.{ATTRIBUTES[0]}': expected finite float, got inf"),
+    ("key past its bound", "graph", ("regions", 0, "descriptors", "k" * 5000), 1.0,
+     "nsl.pssg.graph: field 'regions[0].descriptors.<key>': expected str of at most 4096, got length 5000"),
+    ("float in an int tuple", "graph", ("regions", 0, "bbox_px", 1), 1.5,
+     "nsl.pssg.graph: field 'regions[0].bbox_px[1]': expected int, got float 1.5"),
+    ("NaN in a float tuple", "graph", ("regions", 0, "centroid_px", 1), float("nan"),
+     "nsl.pssg.graph: field 'regions[0].centroid_px[1]': expected finite float, got nan"),
+    ("NaN in a union list", "assessment", ("verdicts", 0, "hazard_proofs", 0, "facts", 0, "args", 0), float("nan"),
+     "nsl.reasoner.assessment: field 'verdicts[0].hazard_proofs[0].facts[0].args[0]': expected finite float, got nan"),
+    ("nil inside the embedded graph", "assessment", ("graph", "regions", 0, "posterior", 5), None,
+     "nsl.reasoner.assessment: field 'graph.regions[0].posterior[5]': expected finite float, got NoneType None"),
+    ("embedded graph breaks its invariant", "assessment", ("graph", "gsd_m"), -1.0,
+     "nsl.reasoner.assessment: field 'graph': expected valid PssgGraph, got gsd_m must be positive, got -1.0"),
+]
+
+
+@pytest.mark.parametrize("which,path,value,text", [c[1:] for c in BAD], ids=[c[0] for c in BAD])
+def test_bulk_checks_refuse_what_the_item_checks_refused(which, path, value, text):
+    g = _graph()
+    msg = g if which == "graph" else _assessment(g)
+    with pytest.raises(SchemaError) as err:
+        decode(_with(msg, path, value))
+    assert str(err.value) == text
+    assert not err.value.internal
+
+
+@pytest.mark.parametrize("path,value,field,want", [
+    (("regions", 1, "posterior", 0), 7, "posterior", 7.0),  # an int where a float is declared becomes a float
+    (("regions", 0, "posterior", 3), 1e308, "posterior", 1e308),  # a sum that overflows takes the item path
+    (("regions", 0, "bbox_px", 3), -(2**63), "bbox_px", -(2**63)),  # the int64 range's ends are ints
+])
+def test_values_the_bulk_path_passes_on_decode_as_before(path, value, field, want):
+    got = decode(_with(_graph(), path, value))
+    assert getattr(got.regions[path[1]], field)[path[3]] == want
+    assert type(getattr(got.regions[path[1]], field)[path[3]]) is type(want)
+
+
+def test_an_embedded_graph_is_spliced_from_its_bytes_and_decodes_the_same():
+    g = _graph()
+    a = _assessment(g)
+    fresh = encode(a)  # encodes the graph once, and keeps its bytes on it
+    received = decode(encode(g))  # a stage that got the graph off the bus
+    again = encode(dataclasses.replace(a, graph=received))  # its bytes spliced in, not re-encoded
+    assert again == fresh
+    back = decode(again)
+    assert encode(back.graph) == encode(g)
+    assert back.verdicts == _assessment(g).verdicts
+    # The spliced map still carries the graph's envelope; the Assessment's own fields win.
+    assert msgpack.unpackb(again, raw=False)["graph"]["schema"] == PssgGraph.SCHEMA
+    assert isinstance(back, Assessment)
+
+
+def _labels(post: np.ndarray) -> SegmenterLabels:
+    h, w = 6, 8
+    return SegmenterLabels(labels=np.zeros((h, w), np.uint8), confidence=np.zeros((h, w), np.uint8), posteriors=post,
+                           intrinsics=_K)
+
+
+def test_posteriors_travel_as_float16_within_their_stated_precision():
+    rng = np.random.default_rng(7)
+    p = rng.dirichlet(np.ones(NUM_CLASSES), size=(3, 4)).transpose(2, 0, 1).astype(np.float32)
+    p[0, 0, 0] = 1e-6  # float16 subnormal range: absolute error up to 2**-25
+    back = decode(encode(_labels(p))).posteriors
+    assert back.dtype == np.float16 and back.shape == p.shape
+    err = np.abs(back.astype(np.float64) - p)
+    assert np.all(err <= POSTERIOR_RTOL * np.abs(p) + 2.0**-25)
+    assert np.array_equal(back.argmax(axis=0), p.argmax(axis=0))
+    assert msgpack.unpackb(encode(_labels(p)), raw=False)["posteriors"]["dtype"] == "<f2"  # half of float32's bytes
+    assert not back.flags.writeable  # a view over the received bytes: consumers read, never write
+
+
+def test_posteriors_outside_float16_are_refused_by_name():
+    p = np.zeros((NUM_CLASSES, 3, 4), np.float32)
+    p[2, 1, 1] = 1e6
+    wire = copy.deepcopy(msgpack.unpackb(encode(_labels(np.zeros((NUM_CLASSES, 3, 4), np.float32))), raw=False))
+    wire["posteriors"] = {"dtype": "<f4", "shape": list(p.shape), "data": p.tobytes()}
+    with pytest.raises(SchemaError, match=r"field '<root>': expected valid SegmenterLabels, got posteriors must be finite in float16"):
+        decode(msgpack.packb(wire, use_bin_type=True))
