@@ -13,8 +13,8 @@ import zenoh
 from nsl_runtime import Stage, ZenohOptions, zenoh_config
 from nsl_runtime.profiles import ProfileError, load_profile
 from nsl_runtime.stagehost import HostError, run_host
-from nsl_schemas.codec import _embedded
 from nsl_schemas import CameraFrame, Health, Intrinsics, Keys, Mission, decode, encode
+from nsl_schemas.codec import _embedded
 
 KEYS = Keys("uav0")
 
