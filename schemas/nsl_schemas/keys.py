@@ -32,6 +32,9 @@ class Keys:
         self.gateway_status = f"{root}/gateway/status"
         self.telemetry = f"{root}/vehicle/telemetry"
         self.mission = f"{root}/mission"
+        # The ranker's side: what it runs (an acknowledgement per mission received, queryable) and why.
+        self.mission_status = f"{root}/ranker/mission"
+        self.why = f"{root}/ranker/why"
         # Commands from the ground live under mission/** and rules/**: the router's access control
         # lets only the ground's identity put or query there (docs/SECURITY.md).
         self.rules = f"{root}/rules"

@@ -45,10 +45,10 @@ __all__ = [
     "GatewayStatus",
     "VehicleTelemetry",
     "Mission",
-    "RuleSet",
     "MissionStatus",
     "ProofCheck",
     "WhyAnswer",
+    "RuleSet",
     "RuleSetReply",
     "Health",
     "MESSAGE_TYPES",
@@ -434,6 +434,8 @@ class Proposal(Message):
     valid_until_ns: int = 0
     reasons: _Reasons = field(default_factory=list)
     candidates: Annotated[list[Candidate], Bound(max_len=MAX_REGIONS)] = field(default_factory=list)
+    mission_seq: int = 0  # sequence number of the mission it was ranked under (Mission.seq)
+    target_px: tuple[float, float] | None = None  # the mission's target re-projected into this frame (image px)
     rules: str = ""  # the rule-set identity of the assessment it was ranked from (Assessment.rules)
 
     def __post_init__(self) -> None:
@@ -444,8 +446,6 @@ class Proposal(Message):
 
 @register
 @dataclass(kw_only=True)
-    mission_seq: int = 0  # sequence number of the mission it was ranked under (Mission.seq)
-    target_px: tuple[float, float] | None = None  # the mission's target re-projected into this frame (image px)
 class GatewayStatus(Message):
     SCHEMA: ClassVar[str] = "nsl.gateway.status"
 
@@ -486,16 +486,6 @@ class Mission(Message):
     target_px: tuple[float, float] | None = None
     # overrides of the config's weights
     weights: Annotated[dict[str, float], Bound(max_len=_NAMED_FLOATS)] = field(default_factory=dict)
-
-
-# Characters of a rule set sent to the reasoners (the shipped landing.scl is about 4.5 k).
-MAX_RULE_TEXT = 256 * 1024
-
-
-@register
-@dataclass(kw_only=True)
-class RuleSet(Message):
-    """A rule set for the running reasoners: the payload of a query on `nsl/{v}/rules` (`nsl rules deploy`)."""
     seq: int = 0  # the sender's sequence number, > the running one (0: the ranker numbers it)
     state: Literal["active", "hold", "aborted"] = "active"  # hold: rank but send no target; aborted: no targets
     # (north, east) m in the ranker's ground frame (nsl_ranker.target: fixed on the ground, origin
@@ -568,6 +558,16 @@ class WhyAnswer(Message):
     features: Annotated[dict[str, float], Bound(max_len=_NAMED_FLOATS)] = field(default_factory=dict)  # b_k
     lines: _Reasons = field(default_factory=list)  # the answer in words, most important first
 
+
+# Characters of a rule set sent to the reasoners (the shipped landing.scl is about 4.5 k).
+MAX_RULE_TEXT = 256 * 1024
+
+
+@register
+@dataclass(kw_only=True)
+class RuleSet(Message):
+    """A rule set for the running reasoners: the payload of a query on `nsl/{v}/rules` (`nsl rules deploy`)."""
+
     SCHEMA: ClassVar[str] = "nsl.rules.set"
 
     name: _ShortText  # the file name, e.g. "landing.scl" (the first half of the rule-set identity)
@@ -617,9 +617,9 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     GatewayStatus,
     VehicleTelemetry,
     Mission,
+    MissionStatus,
+    WhyAnswer,
     RuleSet,
     RuleSetReply,
     Health,
 )
-    MissionStatus,
-    WhyAnswer,

@@ -22,13 +22,13 @@ import zenoh
 from nsl_runtime import Stage, StageContext
 from nsl_schemas import Assessment, Keys, Mission, Proposal, SchemaError, decode, encode
 from nsl_schemas.dataflow import pipeline
-
 from nsl_schemas.messages import MAX_TEXT, MissionStatus, WhyAnswer
+
 from .config import RankerConfig
 from .mission import MissionRejected, check_mission
 from .ranker import Ranker
-
 from .why import why, why_not
+
 __all__ = ["ranker_stage", "UPSTREAM"]
 
 log = logging.getLogger("nsl.ranker")
@@ -54,8 +54,18 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
                                 reasons=[f"stage {s} is not alive: not proposing" for s in missing])
             return ranker.update(assessment)
 
+    def mission_status(request: Mission | None = None, accepted: bool = True, reason: str = "") -> MissionStatus:
+        """What runs now (call with `lock` held); `request`: the mission this acknowledges."""
+        view = ranker.track.latest
+        return MissionStatus(vehicle=vehicle, frame_id=view.frame_id if view else 0, mission=ranker.mission,
+                             accepted=accepted, request_seq=request.seq if request else 0,
+                             request_ns=request.produced_ns if request else 0, reason=reason[:MAX_TEXT],
+                             target_px=ranker.target_now(), vehicle_ground_m=view.position_m if view else None,
+                             latest_frame=view.frame_id if view else None)
+
     def setup(ctx: StageContext, stack: contextlib.ExitStack) -> None:
         def on_mission(sample: zenoh.Sample) -> None:
+            msg = None
             try:
                 msg = decode(sample.payload.to_bytes())
                 if not isinstance(msg, Mission):
@@ -69,18 +79,11 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
             except SchemaError as exc:
                 ctx.drop("mission:decode", f"{keys.mission}: refused a mission: {exc}")
             except MissionRejected as exc:
-    def mission_status(request: Mission | None = None, accepted: bool = True, reason: str = "") -> MissionStatus:
-        """What runs now (call with `lock` held); `request`: the mission this acknowledges."""
-        view = ranker.track.latest
-        return MissionStatus(vehicle=vehicle, frame_id=view.frame_id if view else 0, mission=ranker.mission,
-                             accepted=accepted, request_seq=request.seq if request else 0,
-                             request_ns=request.produced_ns if request else 0, reason=reason[:MAX_TEXT],
-                             target_px=ranker.target_now(), vehicle_ground_m=view.position_m if view else None,
-                             latest_frame=view.frame_id if view else None)
-
                 ctx.drop(f"mission:{exc.kind}", f"{keys.mission}: refused a mission: {exc}")
+                with lock:
+                    ack = mission_status(msg, accepted=False, reason=str(exc))
+                ctx.publish(keys.mission_status, ack)
             except Exception as exc:  # whatever else a mission triggers, the mission in force stays
-            msg = None
                 ctx.drop(f"mission:{type(exc).__name__}", f"{keys.mission}: refused a mission: {type(exc).__name__}: {exc}", exc)
 
         def on_mission_query(query: zenoh.Query) -> None:
@@ -88,22 +91,6 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
                 current = ranker.mission
             query.reply(keys.mission, encode(current))
 
-        def on_alive(sample: zenoh.Sample) -> None:
-            stage = str(sample.key_expr).rsplit("/", 1)[-1]
-            if stage not in UPSTREAM:
-                return
-            if sample.kind == zenoh.SampleKind.PUT:
-                with lock:
-                    ack = mission_status(msg, accepted=False, reason=str(exc))
-                ctx.publish(keys.mission_status, ack)
-                with lock:
-                    alive.add(stage)
-                return
-            with lock:
-                alive.discard(stage)
-                ranker.reset()
-                name, seq = ranker.mission.mode, ranker.mission.seq
-            log.warning("ranker: %s lost liveliness; window cleared", stage)
         def on_status_query(query: zenoh.Query) -> None:
             with lock:
                 status = mission_status()
@@ -127,14 +114,27 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
                 answer.vehicle = vehicle
             query.reply(keys.why, encode(answer))
 
+        def on_alive(sample: zenoh.Sample) -> None:
+            stage = str(sample.key_expr).rsplit("/", 1)[-1]
+            if stage not in UPSTREAM:
+                return
+            if sample.kind == zenoh.SampleKind.PUT:
+                with lock:
+                    alive.add(stage)
+                return
+            with lock:
+                alive.discard(stage)
+                ranker.reset()
+                name, seq = ranker.mission.mode, ranker.mission.seq
+            log.warning("ranker: %s lost liveliness; window cleared", stage)
             ctx.publish(keys.proposal, Proposal(vehicle=vehicle, frame_id=-1, status="no_safe_site", mission=name, mission_seq=seq,
                                                 reasons=[f"stage {stage} stopped (liveliness lost): no fresh assessments"]))
 
         stack.enter_context(ctx.session.declare_subscriber(keys.mission, on_mission))
         stack.enter_context(ctx.session.declare_queryable(keys.mission, on_mission_query))
+        stack.enter_context(ctx.session.declare_queryable(keys.mission_status, on_status_query))
+        stack.enter_context(ctx.session.declare_queryable(keys.why, on_why))
         stack.enter_context(ctx.session.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True))
 
     return Stage(name="ranker", input_key=keys.assessment, output_key=keys.proposal, accepts=(Assessment,),
                  process=process, setup=setup)
-        stack.enter_context(ctx.session.declare_queryable(keys.mission_status, on_status_query))
-        stack.enter_context(ctx.session.declare_queryable(keys.why, on_why))
