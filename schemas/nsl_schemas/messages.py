@@ -598,6 +598,7 @@ class Health(Message):
     processed: int
     dropped: int
     errors: int
+    late: int = 0  # inputs older than the last one taken (replicas upstream finished out of order)
     latency_ms_p50: float | None = None
     latency_ms_p95: float | None = None
     uptime_s: float = 0.0

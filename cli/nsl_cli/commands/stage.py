@@ -25,7 +25,8 @@ run_app = typer.Typer(help="Run one pipeline stage as a Zenoh service (Ctrl-C st
 stage_app.add_typer(run_app, name="run")
 
 
-def _serve(stage_factory, vehicle: str, zopts, log_level: str) -> None:
+def _serve(stage_factory, vehicle: str, zopts, log_level: str, replica: str | None = None) -> None:
+    """`replica`: run as one replica of the stage ('' = default id), sharing its input (nsl_runtime.replica)."""
     from nsl_runtime import run_stage
     from nsl_runtime.stage import stop_on_signals
 
@@ -37,6 +38,13 @@ def _serve(stage_factory, vehicle: str, zopts, log_level: str) -> None:
     except Exception as exc:  # building a stage only reads its inputs: a restart would fail the same way
         raise fail(f"cannot set up the stage: {type(exc).__name__}: {exc}") from None
     _wire(stage, vehicle)
+    if replica is not None:
+        from nsl_runtime.replica import replicate
+
+        try:
+            stage = replicate(stage, replica or None)
+        except ValueError as exc:
+            raise fail(f"--replica-id: {exc}") from None
     with stop_on_signals() as stop:
         try:
             run_stage(stage, vehicle, zopts, stop)
@@ -73,14 +81,18 @@ def camera(
 def segmenter(
     model: Annotated[str | None, typer.Option(help="ONNX model (default: the shipped INT8 SegFormer-B0)")] = None,
     threads: Annotated[int, typer.Option(min=1, help="ONNX Runtime intra-op threads")] = 1,
+    replica: Annotated[bool, typer.Option("--replica", help="one of several segmenters sharing the frames (each frame to one)")] = False,
+    replica_id: Annotated[str | None, typer.Option(help="with --replica, this replica's id (default HOST-PID)")] = None,
     vehicle: Vehicle = "uav0", mode: Mode = "peer", connect: Connect = None, listen: Listen = None,
     zenoh_config: ZenohConfigFile = None, cfg: ZenohOverride = None, log_level: LogLevel = "info",
 ) -> None:
     """Segment frames: camera/frame -> segmenter/labels."""
     from nsl_segmenter.service import segmenter_stage
 
+    if replica_id is not None and not replica:
+        raise fail("--replica-id only makes sense with --replica")
     _serve(lambda: segmenter_stage(vehicle, model, threads), vehicle,
-           zenoh_options(mode, connect, listen, zenoh_config, cfg), log_level)
+           zenoh_options(mode, connect, listen, zenoh_config, cfg), log_level, replica=(replica_id or "") if replica else None)
 
 
 @run_app.command("pssg")

@@ -17,7 +17,7 @@ _MAX_ERROR_TEXT = 1000  # characters of `last_error` (the Health message bounds 
 
 
 class HealthCounters:
-    """received / processed / dropped / errors (in all and by kind) and a window of recent latencies (ms).
+    """received / processed / dropped / late / errors (in all and by kind) and a window of recent latencies (ms).
 
     `on_error` also rate-limits logging per kind, so one bad message a millisecond costs a log line
     every `log_period_s`, not a line each.
@@ -25,7 +25,7 @@ class HealthCounters:
 
     def __init__(self, stage: str, vehicle: str, window: int = 200, log_period_s: float = LOG_PERIOD_S) -> None:
         self.stage, self.vehicle = stage, vehicle
-        self.received = self.processed = self.dropped = self.errors = 0
+        self.received = self.processed = self.dropped = self.errors = self.late = 0
         self.last_error = ""
         self.error_kinds: collections.Counter[str] = collections.Counter()
         self.log_period_s = log_period_s
@@ -41,6 +41,11 @@ class HealthCounters:
     def on_dropped(self, n: int = 1) -> None:
         with self._lock:
             self.dropped += n
+
+    def on_late(self) -> None:
+        """An input older than the last one taken (nsl_runtime.replica.FrameOrder), dropped."""
+        with self._lock:
+            self.late += 1
 
     def on_error(self, what: str, kind: str = "error") -> int | None:
         """Counts one error of `kind` (e.g. ``decode``, ``process:ValueError``).
@@ -77,6 +82,7 @@ class HealthCounters:
                 processed=self.processed,
                 dropped=self.dropped,
                 errors=self.errors,
+                late=self.late,
                 latency_ms_p50=float(np.percentile(lat, 50)) if lat.size else None,
                 latency_ms_p95=float(np.percentile(lat, 95)) if lat.size else None,
                 uptime_s=time.monotonic() - self._started,
