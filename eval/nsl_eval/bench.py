@@ -204,6 +204,7 @@ AREAS: dict[str, str] = {
     "ranker": "nsl_ranker.bench",
     "sim": "nsl_eval.bench_sim",
     "relief": "nsl_eval.bench_relief",
+    "fleet": "nsl_eval.bench_fleet",  # ground-link bytes per key, fleet latency and backlog
 }
 
 
@@ -291,6 +292,9 @@ def table(doc: dict[str, Any]) -> str:
         from .bench_zenoh import zenoh_table
 
         out += zenoh_table(zn, doc.get("inprocess"))
+    fleet = doc.get("areas", {}).get("fleet", {})
+    if fleet.get("table"):
+        out += "\n" + fleet["table"] + "\n"
     return out
 
 

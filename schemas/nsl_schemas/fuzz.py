@@ -21,6 +21,7 @@ import random
 import sys
 import time
 import traceback
+import zlib
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -330,6 +331,17 @@ def seed_messages() -> dict[str, list[bytes]]:
         m.RuleSetReply(accepted=False, rules="landing.scl@0", offered="x.scl@1", kind="lint", reason="x.scl:1:1: error"),
         m.Health(stage="ranker", received=10, processed=9, dropped=1, errors=1, latency_ms_p50=1.0, latency_ms_p95=2.0,
                  uptime_s=3.0, last_error="x", error_kinds={"decode": 1}),
+        # The header is all FrameThumbnail checks (SOI, a baseline SOF of 8 x 6 px, EOI): no pixels needed.
+        m.FrameThumbnail(frame_id=5, stamp_ns=10**18, width=8, height=6, frame_width=w, frame_height=h, altitude_m=20.0,
+                         jpeg=b"\xff\xd8\xff\xc0\x00\x11\x08\x00\x06\x00\x08\x03\x01\x22\x00\x02\x11\x01\x03\x11\x01\xff\xd9"),
+        m.AssessmentDigest(frame_id=5, stamp_ns=10**18, intrinsics=intr, gsd_m=0.1, altitude_m=20.0,
+                           region_id=np.array([1, 2, 3], np.int64), cls=np.full(3, 3, np.uint8),
+                           area_m2=np.array([10.0, 11.0, 12.0], np.float32),
+                           centroid_px=np.array([[0.0, 3.0], [4.0, 3.0], [8.0, 3.0]], np.float32),
+                           bbox_px=np.tile(np.array([0, 0, 8, 8], np.int32), (3, 1)), hazard=np.full(3, 0.1, np.float32),
+                           safe=np.full(3, 0.8, np.float32), landable=np.full(3, 0.9, np.float32),
+                           map_shape=rmap.shape, region_map_zlib=zlib.compress(rmap.tobytes()), verdicts=verdicts[:1],
+                           relations=graph.relations[:1], rules="landing.scl@0", reason_ms=1.0, build_ms=0.5),
     ]
     out: dict[str, list[bytes]] = {}
     for msg in msgs:

@@ -17,6 +17,7 @@ counts in items); every float must be finite. The limits are the module constant
 from __future__ import annotations
 
 import time
+import zlib
 from dataclasses import dataclass, field
 from typing import Annotated, ClassVar, Literal
 
@@ -51,6 +52,9 @@ __all__ = [
     "RuleSet",
     "RuleSetReply",
     "Health",
+    "FrameThumbnail",
+    "AssessmentDigest",
+    "jpeg_size",
     "MESSAGE_TYPES",
     "MAX_IMAGE_SIDE",
     "MAX_REGIONS",
@@ -609,6 +613,154 @@ class Health(Message):
     frame_ms: Annotated[list[tuple[int, float]], Bound(max_len=256)] = field(default_factory=list)
 
 
+# -- the ground link's light stream (docs/DESIGN.md#deployment) -----------------------------------
+MAX_THUMBNAIL_SIDE = 1024  # px, either side of a thumbnail
+MAX_THUMBNAIL_BYTES = 256 * 1024  # a 160 x 120 JPEG is about 5 kB
+MAX_ZLIB_BYTES = 16 * 2**20  # a compressed region map (the map itself is bounded by MAX_IMAGE_SIDE)
+_SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF})
+
+
+def jpeg_size(data: bytes) -> tuple[int, int]:
+    """(width, height) px from a JPEG's start-of-frame header; ValueError naming what is wrong.
+
+    Reads only marker headers (no pixel decoding), so hostile bytes cost at most one pass.
+    """
+    _require(data[:2] == b"\xff\xd8", "jpeg must start with the JPEG start-of-image marker FF D8")
+    i, n = 2, len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            raise ValueError(f"jpeg: no marker at byte {i} (got {data[i]:#04x})")
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
+            i += 2
+            continue
+        _require(marker not in (0xD9, 0xDA), "jpeg: no start-of-frame header before the image data")
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        _require(length >= 2 and i + 2 + length <= n, f"jpeg: segment {marker:#04x} at byte {i} runs past the end")
+        if marker in _SOF:
+            _require(length >= 7, f"jpeg: start-of-frame segment at byte {i} is too short")
+            height = int.from_bytes(data[i + 5:i + 7], "big")
+            width = int.from_bytes(data[i + 7:i + 9], "big")
+            return width, height
+        i += 2 + length
+    raise ValueError("jpeg: no start-of-frame header")
+
+
+@register
+@dataclass(kw_only=True)
+class FrameThumbnail(Message):
+    """A small JPEG of one camera frame, what the ground link carries instead of the frame.
+
+    `jpeg` decodes to `width` x `height` px RGB (checked against its header, not decoded here);
+    the frame it was made from was `frame_width` x `frame_height` px, so an overlay point in frame
+    px (x, y) lands at (x * width / frame_width, y * height / frame_height) on the thumbnail.
+    """
+
+    SCHEMA: ClassVar[str] = "nsl.camera.thumbnail"
+
+    jpeg: Annotated[bytes, Bound(max_len=MAX_THUMBNAIL_BYTES)]
+    width: int
+    height: int
+    frame_width: int
+    frame_height: int
+    altitude_m: _Metres | None = None
+
+    def __post_init__(self) -> None:
+        _require(0 < self.width <= MAX_THUMBNAIL_SIDE and 0 < self.height <= MAX_THUMBNAIL_SIDE,
+                 f"thumbnail size must be 1..{MAX_THUMBNAIL_SIDE} px a side, got {self.width}x{self.height}")
+        _require(0 < self.frame_width <= MAX_IMAGE_SIDE and 0 < self.frame_height <= MAX_IMAGE_SIDE,
+                 f"frame size must be 1..{MAX_IMAGE_SIDE} px a side, got {self.frame_width}x{self.frame_height}")
+        _require(isinstance(self.jpeg, bytes), "jpeg must be bytes")
+        size = jpeg_size(self.jpeg)
+        _require(size == (self.width, self.height),
+                 f"jpeg header says {size[0]}x{size[1]} px, the message {self.width}x{self.height}")
+
+
+_Column = Annotated[np.ndarray, Bound(max_shape=(MAX_REGIONS,))]
+
+
+@register
+@dataclass(kw_only=True)
+class AssessmentDigest(Message):
+    """One frame's assessment as the ground link carries it by default (`nsl_runtime.downlink`).
+
+    Row i of the (N,) columns is region i, whose pixels hold i + 1 in the region map. The map
+    travels zlib-compressed (`map_shape` (h, w) uint16, the PSSG's work grid: scale =
+    w / intrinsics.width); `region_map` is it inflated (checked on construction, so a hostile map
+    fails `decode`). Proofs travel only in `verdicts`, for the regions the frame's proposal names;
+    `relations` only among those. Not sent: posteriors, attributes, relief, the other relations.
+    """
+
+    SCHEMA: ClassVar[str] = "nsl.ranker.digest"
+
+    intrinsics: Intrinsics
+    gsd_m: _Metres
+    altitude_m: _Metres | None = None
+    region_id: _Column  # (N,) int64 tracking ids
+    cls: _Column  # (N,) uint8 class ids
+    area_m2: _Column  # (N,) float32
+    centroid_px: Annotated[np.ndarray, Bound(max_shape=(MAX_REGIONS, 2))]  # (N, 2) float32 (x, y) image px
+    bbox_px: Annotated[np.ndarray, Bound(max_shape=(MAX_REGIONS, 4))]  # (N, 4) int32 (x0, y0, x1, y1) image px
+    hazard: _Column  # (N,) float32 P(hazard)
+    safe: _Column  # (N,) float32 P(safe)
+    landable: _Column  # (N,) float32 P(landable)
+    map_shape: tuple[int, int]
+    region_map_zlib: Annotated[bytes, Bound(max_len=MAX_ZLIB_BYTES)]
+    verdicts: Annotated[list[RegionVerdict], Bound(max_len=MAX_REGIONS)] = field(default_factory=list)
+    relations: RelationTable = field(default_factory=RelationTable.empty)
+    provenance: _ShortText = "topkproofs"
+    k: int = 3
+    rules: str = ""
+    reason_ms: float = 0.0
+    build_ms: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = None
+        for name, dtypes, ndim in (("region_id", ("i8",), 1), ("cls", ("u1",), 1), ("area_m2", ("f4",), 1),
+                                   ("centroid_px", ("f4",), 2), ("bbox_px", ("i4",), 2), ("hazard", ("f4",), 1),
+                                   ("safe", ("f4",), 1), ("landable", ("f4",), 1)):
+            arr = getattr(self, name)
+            _require_array(arr, name, ndim, dtypes)
+            n = arr.shape[0] if n is None else n
+            _require(arr.shape[0] == n, f"{name} has {arr.shape[0]} rows, region_id {n}")
+        _require(self.centroid_px.shape[1:] == (2,), f"centroid_px must be (N, 2), got {self.centroid_px.shape}")
+        _require(self.bbox_px.shape[1:] == (4,), f"bbox_px must be (N, 4), got {self.bbox_px.shape}")
+        _require(not self.cls.size or int(self.cls.max()) < NUM_CLASSES, f"cls must be class ids below {NUM_CLASSES}")
+        for name in ("hazard", "safe", "landable"):
+            p = getattr(self, name)
+            _require(bool(np.all((p >= 0) & (p <= 1))), f"{name} must hold probabilities in [0, 1] (no NaN)")
+        _require(bool(np.all(np.isfinite(self.area_m2))) and bool(np.all(np.isfinite(self.centroid_px))),
+                 "area_m2 and centroid_px must be finite")
+        _require(self.gsd_m > 0, f"gsd_m must be positive, got {self.gsd_m}")
+        h, w = self.map_shape
+        _require(0 <= h <= MAX_IMAGE_SIDE and 0 <= w <= MAX_IMAGE_SIDE,
+                 f"map_shape must be 0..{MAX_IMAGE_SIDE} a side, got {self.map_shape}")
+        want = h * w * 2
+        inflate = zlib.decompressobj()
+        try:  # at most the declared map's size is ever inflated: a zlib bomb stops there
+            raw = inflate.decompress(self.region_map_zlib, want)
+        except zlib.error as exc:
+            raise ValueError(f"region_map_zlib is not zlib data: {exc}") from None
+        if len(raw) != want or not inflate.eof:
+            got = (f"more than {want}" if inflate.unconsumed_tail or (len(raw) == want and not inflate.eof)
+                   else f"{len(raw)}" + ("" if inflate.eof else ", truncated"))
+            raise ValueError(f"region_map_zlib must inflate to exactly {want} bytes ({h}x{w} uint16), got {got}")
+        region_map = np.frombuffer(raw, dtype="<u2").reshape(h, w)
+        top = int(region_map.max()) if region_map.size else 0
+        _require(top <= n, f"region_map refers to region {top} of {n}")
+        self._region_map = region_map  # not a field: never sent, rebuilt by every receiver
+        if not isinstance(self.relations, RelationTable):
+            self.relations = RelationTable.from_relations(self.relations)
+
+    @property
+    def region_map(self) -> np.ndarray:
+        """(h, w) uint16, read-only: 0 = no region, else row index + 1."""
+        return self._region_map
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     CameraFrame,
     SegmenterLabels,
@@ -623,4 +775,6 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     RuleSet,
     RuleSetReply,
     Health,
+    FrameThumbnail,
+    AssessmentDigest,
 )

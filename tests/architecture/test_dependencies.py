@@ -46,7 +46,7 @@ GRAPH: dict[str, set[str]] = {
     "nsl-sim": {"nsl-schemas"},
     "nsl-pipeline": {"nsl-schemas", "nsl-segmenter", "nsl-pssg", "nsl-reasoner", "nsl-ranker"},
     "nsl-eval": {"nsl-schemas", "nsl-engine", "nsl-runtime", "nsl-camera", "nsl-segmenter", "nsl-pssg",
-                 "nsl-reasoner", "nsl-ranker", "nsl-pipeline", "nsl-sim"},
+                 "nsl-reasoner", "nsl-ranker", "nsl-pipeline", "nsl-sim", "nsl-groundstation"},  # the fleet bench's ground
     "nsl-tools": {"nsl-engine", "nsl-schemas", "nsl-runtime", "nsl-pssg", "nsl-reasoner", "nsl-eval"},
     "nsl-cli": {"nsl-schemas"},
 }

@@ -111,7 +111,7 @@ class Vehicle:
 
 def test_records_every_schema_counts_malformed_and_reads_back(endpoint, tmp_path):
     out = tmp_path / "ground.rrd"
-    cfg = GroundConfig(outputs=Outputs(save=out), max_frames=4, health_period_s=0.1, strict=True)
+    cfg = GroundConfig(outputs=Outputs(save=out), max_frames=4, health_period_s=0.1, strict=True, raw=True)
     console = Console(file=io.StringIO(), width=200)
     ground = Ground(cfg, endpoint, console)
     vehicle = Vehicle(endpoint)
@@ -167,7 +167,7 @@ def test_records_every_schema_counts_malformed_and_reads_back(endpoint, tmp_path
 
 def test_headless_prints_the_proposal_reasons_and_stage_health(endpoint):
     console = Console(file=io.StringIO(), width=250)
-    cfg = GroundConfig(vehicle="uav0", headless=True, max_frames=1, health_period_s=0.1, table_period_s=3600)
+    cfg = GroundConfig(vehicle="uav0", headless=True, max_frames=1, health_period_s=0.1, table_period_s=3600, raw=True)
     ground = Ground(cfg, endpoint, console)
     vehicle = Vehicle(endpoint)
     try:

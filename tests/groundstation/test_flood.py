@@ -18,7 +18,7 @@ K = Keys("uav0")
 
 def test_twenty_thousand_distinct_keys_keep_the_state_bounded(endpoint):
     cfg = GroundConfig(vehicle="all", headless=True, max_frames=1, drain_s=60, health_period_s=3600,
-                       max_vehicles=4, max_extra_keys=8)
+                       max_vehicles=4, max_extra_keys=8, raw=True)
     ready, out = threading.Event(), {}
     console = Console(file=open("/dev/null", "w"), width=160)  # noqa: SIM115 - closed with the process
     t = threading.Thread(target=lambda: out.setdefault("stats", main(cfg, ZenohOptions(listen=[endpoint]), console=console,

@@ -111,6 +111,34 @@ def proposal(draw) -> m.Proposal:
     return m.Proposal(**draw(envelope()), status="ok" if ok else "no_safe_site", **fields)
 
 
+@st.composite
+def frame_thumbnail(draw) -> m.FrameThumbnail:
+    w, h = draw(st.integers(1, m.MAX_THUMBNAIL_SIDE)), draw(st.integers(1, m.MAX_THUMBNAIL_SIDE))
+    # SOI, an APP0 segment, a baseline SOF with the size, EOI: the header is what the message checks.
+    jpeg = (b"\xff\xd8\xff\xe0\x00\x04ab\xff\xc0\x00\x11\x08" + h.to_bytes(2, "big") + w.to_bytes(2, "big")
+            + b"\x03\x01\x22\x00\x02\x11\x01\x03\x11\x01" + draw(st.binary(max_size=16)) + b"\xff\xd9")
+    return m.FrameThumbnail(**draw(envelope()), jpeg=jpeg, width=w, height=h, frame_width=draw(st.integers(1, 8192)),
+                            frame_height=draw(st.integers(1, 8192)), altitude_m=draw(st.none() | metres))
+
+
+@st.composite
+def assessment_digest(draw) -> m.AssessmentDigest:
+    import zlib
+
+    n, h, w = draw(st.integers(0, 4)), draw(st.integers(0, 6)), draw(st.integers(0, 6))
+    prob = hnp.arrays(np.float32, n, elements=st.floats(0, 1, width=32))
+    rmap = draw(hnp.arrays(np.uint16, (h, w), elements=st.integers(0, n)))
+    return m.AssessmentDigest(
+        **draw(envelope()), intrinsics=draw(intrinsics()), gsd_m=draw(st.floats(1e-3, 10)),
+        region_id=draw(hnp.arrays(np.int64, n)), cls=draw(hnp.arrays(np.uint8, n, elements=st.integers(0, NUM_CLASSES - 1))),
+        area_m2=draw(hnp.arrays(np.float32, n, elements=st.floats(0, 1e6, width=32))),
+        centroid_px=draw(hnp.arrays(np.float32, (n, 2), elements=st.floats(-1e4, 1e4, width=32))),
+        bbox_px=draw(hnp.arrays(np.int32, (n, 4))), hazard=draw(prob), safe=draw(prob), landable=draw(prob),
+        map_shape=(h, w), region_map_zlib=zlib.compress(rmap.tobytes(), draw(st.integers(0, 9))),
+        verdicts=draw(st.lists(generic(m.RegionVerdict), max_size=2)), rules=draw(text),
+    )
+
+
 _ENVELOPE = {f.name for f in dataclasses.fields(m.Message)}
 
 
@@ -169,6 +197,8 @@ SPECIAL = {
     m.PssgGraph: pssg_graph(),
     m.Assessment: assessment(),
     m.Proposal: proposal(),
+    m.FrameThumbnail: frame_thumbnail(),
+    m.AssessmentDigest: assessment_digest(),
 }
 
 

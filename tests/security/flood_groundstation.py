@@ -22,7 +22,7 @@ import io
 from nsl_groundstation.app import GroundConfig, main
 from nsl_runtime import ZenohOptions
 from rich.console import Console
-main(GroundConfig(vehicle="all", headless=True, duration_s=3600, health_period_s=3600),
+main(GroundConfig(vehicle="all", headless=True, duration_s=3600, health_period_s=3600, raw=True),
      ZenohOptions(listen=["{endpoint}"]), console=Console(file=io.StringIO()))
 """
 

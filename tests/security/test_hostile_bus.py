@@ -87,7 +87,7 @@ def test_services_survive_hostile_messages_on_the_bus():
     ready["ground"] = threading.Event()
     console = Console(file=io.StringIO(), width=160)
     threads["ground"] = threading.Thread(target=lambda: ground.setdefault("stats", ground_main(
-        GroundConfig(headless=True, health_period_s=3600), ZenohOptions(connect=[endpoint]), stop, console=console,
+        GroundConfig(headless=True, health_period_s=3600, raw=True), ZenohOptions(connect=[endpoint]), stop, console=console,
         ready=ready["ground"])), daemon=True)
     for t in threads.values():
         t.start()

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 from nsl_runtime import Stage, StageContext, ZenohOptions, run_stage
+from nsl_runtime.downlink import THUMBNAIL_HZ, thumbnail
 from nsl_schemas import CameraFrame, Proposal, SchemaError, VehicleTelemetry, decode
 
 from .sources import SourceFrame, open_source, paced
@@ -37,6 +38,9 @@ class CameraConfig:
     wait_for: list[str] = field(default_factory=list)  # stages whose liveliness to await first
     wait_timeout_s: float = 60.0
     lockstep_timeout_s: float = 30.0  # 0 = wait for every answer (offline evaluation)
+    # At most this many JPEG thumbnails a second on nsl/{v}/camera/thumbnail, the ground link's
+    # light stream (nsl_runtime.downlink); 0 = none.
+    thumbnail_hz: float = THUMBNAIL_HZ
 
 
 def _alive(session: zenoh.Session, key: str) -> set[str]:
@@ -44,7 +48,8 @@ def _alive(session: zenoh.Session, key: str) -> set[str]:
 
 
 def camera_stage(cfg: CameraConfig) -> Stage:
-    state: dict = {"frames": None, "sent": 0, "telemetry": None}
+    # "thumbs": a token bucket (at most 2) for thumbnails, refilled at thumbnail_hz
+    state: dict = {"frames": None, "sent": 0, "telemetry": None, "thumbs": 1.0, "thumbs_at": time.monotonic()}
     answered = threading.Event()
     answered.set()
 
@@ -109,8 +114,19 @@ def camera_stage(cfg: CameraConfig) -> Stage:
         answered.clear()
         ctx.counters.on_received()
         t0 = time.perf_counter()
-        ctx.publish(ctx.keys.frame, _to_message(frame, ctx.keys.vehicle, state["sent"], state["telemetry"]))
+        msg = _to_message(frame, ctx.keys.vehicle, state["sent"], state["telemetry"])
+        ctx.publish(ctx.keys.frame, msg)
         ctx.counters.on_processed((time.perf_counter() - t0) * 1e3)
+        if cfg.thumbnail_hz > 0:
+            now = time.monotonic()
+            state["thumbs"] = min(2.0, state["thumbs"] + (now - state["thumbs_at"]) * cfg.thumbnail_hz)
+            state["thumbs_at"] = now
+            if state["thumbs"] >= 1.0:
+                state["thumbs"] -= 1.0
+                try:
+                    ctx.publish(ctx.keys.thumbnail, thumbnail(msg))
+                except Exception as exc:  # the ground's thumbnail must never stop the frames
+                    ctx.drop(f"thumbnail:{type(exc).__name__}", f"frame {msg.frame_id}: no thumbnail: {exc}", exc)
         state["sent"] += 1
         return True
 

@@ -26,12 +26,15 @@ from pathlib import Path
 
 import zenoh
 from nsl_runtime import ZenohOptions, zenoh_config
+from nsl_runtime.downlink import assessment_of
 from nsl_runtime.zconfig import Unreachable, open_session
 from nsl_schemas import SchemaError, decode
-from nsl_schemas.keys import ALL_VEHICLES, Keys, vehicle_of
+from nsl_schemas.keys import ALL_VEHICLES, Keys, downlink_selectors, vehicle_of
 from nsl_schemas.messages import (
     Assessment,
+    AssessmentDigest,
     CameraFrame,
+    FrameThumbnail,
     GatewayStatus,
     Health,
     Message,
@@ -46,6 +49,7 @@ from rich.console import Console
 from . import translate as tr
 from .blueprint import blueprint
 from .bounds import BoundedCounter, DistinctRecent, KeyAdmission
+from .fleet import FleetOverview
 from .headless import HeadlessView
 from .inbox import Inbox, Item
 from .recorder import Outputs, Recorder, RenderError
@@ -79,6 +83,9 @@ class GroundConfig:
     recording_id: str | None = None
     max_vehicles: int = 16  # with vehicle="all": later vehicles are counted as refused, not shown
     max_extra_keys: int = 16  # per vehicle, keys beyond its own (health of other stage names, ...)
+    # Subscribe to every key (frames, labels, graphs, full assessments: MB/s per vehicle) instead of
+    # the light downlink set (keys.downlink_selectors: proposals, digests, thumbnails, status).
+    raw: bool = False
 
     def __post_init__(self) -> None:
         if self.vehicle != ALL:
@@ -104,6 +111,7 @@ class GroundStats:
     frames: int = 0  # distinct (vehicle, frame) with a camera frame
     vehicles: list[str] = field(default_factory=list)
     saved: Path | None = None
+    fleet: FleetOverview | None = None  # per-vehicle overview, latency and backlog
     elapsed_s: float = 0.0
     ended_by: str = ""
 
@@ -128,7 +136,8 @@ class GroundStats:
         return lines
 
 
-_FRAME_ATTRS = ("frame", "labels", "graph", "assessment")
+# Keys whose ring holds a few messages (frame_depth): images, and the downlink's per-frame digest and thumbnail.
+_FRAME_ATTRS = ("frame", "labels", "graph", "assessment", "digest", "thumbnail")
 
 
 def expected_type(key: str) -> type[Message] | None:
@@ -140,6 +149,7 @@ def expected_type(key: str) -> type[Message] | None:
     table: dict[str, type[Message]] = {
         k.frame: CameraFrame, k.labels: SegmenterLabels, k.graph: PssgGraph, k.assessment: Assessment,
         k.proposal: Proposal, k.gateway_status: GatewayStatus, k.telemetry: VehicleTelemetry, k.mission: Mission,
+        k.digest: AssessmentDigest, k.thumbnail: FrameThumbnail,
     }
     if key in table:
         return table[key]
@@ -170,6 +180,7 @@ class _Worker:
         self._gateway: dict[str, GatewayStatus] = {}
         self._blueprint_vehicles: list[str] = [] if cfg.vehicle == ALL else [cfg.vehicle]
         self.frames_done_at: float | None = None
+        self.fleet = FleetOverview()
 
     # -- bookkeeping ------------------------------------------------------------------------------
 
@@ -255,7 +266,9 @@ class _Worker:
 
     def _show(self, msg: Message) -> None:
         key = (msg.vehicle, msg.frame_id)
-        if isinstance(msg, CameraFrame) and key not in self._frames:
+        if isinstance(msg, AssessmentDigest):  # the light stream's assessment: shown as one
+            msg = assessment_of(msg)
+        if isinstance(msg, (CameraFrame, FrameThumbnail)) and key not in self._frames:
             self._frames.add(key)
             if self.cfg.max_frames is not None and len(self._frames) >= self.cfg.max_frames and self.frames_done_at is None:
                 self.frames_done_at = time.monotonic()
@@ -263,6 +276,9 @@ class _Worker:
             self._assessments[key] = msg
             while len(self._assessments) > self.cfg.translate.assessments_kept * 4:
                 self._assessments.popitem(last=False)
+        if isinstance(msg, FrameThumbnail):  # counted as the frame it stands for; not drawn yet
+            self.fleet.on_message(msg)
+            return
         if self.recorder is not None:
             try:
                 self._log(self.translator.translate(msg))
@@ -280,6 +296,7 @@ class _Worker:
             if self.view is not None:
                 self.view.on_gateway(msg, self._gateway.get(msg.vehicle))
             self._gateway[msg.vehicle] = msg
+        self.fleet.on_message(msg)  # after showing it: a proposal's latency ends here
 
     def _alive(self, item: Item) -> None:
         parts = item.key.split("/")
@@ -287,10 +304,18 @@ class _Worker:
             self.count_ignored(item.key)
             return
         vehicle, stage, alive = parts[1], parts[3], item.kind == "alive"
+        self.fleet.on_alive(vehicle, stage, alive)
         if self.view is not None:
             self.view.on_alive(vehicle, stage, alive)
         if self.recorder is not None:
             self._log(self.translator.event(vehicle, tr.liveliness(vehicle, stage, alive), time.time_ns()))
+
+    def show_fleet(self, terminal: bool) -> None:
+        """The fleet overview to Rerun (`fleet.FLEET_ENTITY`) and, with `terminal` and several vehicles, the terminal view."""
+        if self.recorder is not None and self.fleet.rows:
+            self.recorder.log(tr.Logged(frame_id=None, stamp_ns=time.time_ns(), entries=self.fleet.entries()))
+        if terminal and self.view is not None and len(self.fleet.rows) > 1:
+            self.view.console.print(self.fleet.table())
 
     def finish(self, elapsed_s: float, ended_by: str) -> GroundStats:
         s = self.stats
@@ -300,15 +325,16 @@ class _Worker:
         s.inbox_peak_keys = self.inbox.peak_keys
         s.render_errors = self.recorder.errors if self.recorder is not None else 0
         s.elapsed_s, s.ended_by = elapsed_s, ended_by
+        s.fleet = self.fleet
         return s
 
 
-def _selectors(vehicle: str) -> tuple[str, str, str]:
-    """(subscription, health query, liveliness) key expressions."""
+def _selectors(vehicle: str, raw: bool = True) -> tuple[tuple[str, ...], str, str]:
+    """(subscriptions, health query, liveliness) key expressions; `raw`: every key, else the downlink set."""
     if vehicle == ALL:
-        return ALL_VEHICLES, "nsl/*/*/health", "nsl/*/alive/*"
+        return (ALL_VEHICLES,) if raw else downlink_selectors(), "nsl/*/*/health", "nsl/*/alive/*"
     k = Keys(vehicle)
-    return f"{k.root}/**", f"{k.root}/*/health", k.alive_all
+    return (f"{k.root}/**",) if raw else k.downlink(), f"{k.root}/*/health", k.alive_all
 
 
 def main(
@@ -330,7 +356,7 @@ def main(
     # Piped (e.g. under `make demo`) rich would assume 80 columns and squeeze the health table.
     console = console or Console(highlight=False, soft_wrap=True, width=None if sys.stdout.isatty() else 160)
     conf = zenoh_config(zopts)
-    sub_key, health_key, alive_key = _selectors(cfg.vehicle)
+    sub_keys, health_key, alive_key = _selectors(cfg.vehicle, cfg.raw)
     inbox = Inbox(lambda key: cfg.frame_depth if _is_frame_key(key) else cfg.event_depth)
     admission = KeyAdmission(None if cfg.vehicle == ALL else cfg.vehicle, max_vehicles=cfg.max_vehicles,
                              max_extra_keys=cfg.max_extra_keys)
@@ -381,13 +407,16 @@ def main(
             except Exception as exc:  # zenoh raises its own ZError (bad endpoint, port in use, ...)
                 raise ConnectionError(f"could not open the Zenoh session (mode {zopts.mode}, connect {zopts.connect}, "
                                       f"listen {zopts.listen}): {exc}") from None
-            stack.enter_context(session.declare_subscriber(sub_key, on_sample))
+            for sub_key in sub_keys:
+                stack.enter_context(session.declare_subscriber(sub_key, on_sample))
             stack.enter_context(session.liveliness().declare_subscriber(alive_key, on_alive, history=True))
             what = "every vehicle" if cfg.vehicle == ALL else f"vehicle {cfg.vehicle}"
-            console.print(f"ground station: watching {what} on {sub_key}")
+            console.print(f"ground station: watching {what} on {', '.join(sub_keys)}"
+                          + ("" if cfg.raw else " (the light downlink set; --raw for every stream)"))
             if ready is not None:
                 ready.set()
-            next_poll = time.monotonic()
+            next_poll = next_fleet = time.monotonic()
+            next_fleet_table = next_poll + cfg.table_period_s
             while True:
                 now = time.monotonic()
                 if stop.is_set():
@@ -405,6 +434,12 @@ def main(
                 item = inbox.get(timeout=0.05)
                 if item is not None:
                     worker.handle(item)
+                worker.fleet.sample_backlog(len(inbox))
+                if now >= next_fleet:  # the overview every second; in the terminal every table period
+                    worker.show_fleet(terminal=now >= next_fleet_table)
+                    next_fleet = now + 1.0
+                    if now >= next_fleet_table:
+                        next_fleet_table = now + cfg.table_period_s
             # What already arrived, or is still arriving (a large frame sent before the last proposal
             # can land after it), is shown before leaving, so a recording ends complete: drain until
             # the inbox has stayed empty for a moment, 2 s at most.
@@ -423,6 +458,7 @@ def main(
     stats.refused.update(admission.refused)
     if view is not None:
         view.print_table()
+        worker.show_fleet(terminal=True)
     for line in stats.summary():
         console.print(line)
     return stats

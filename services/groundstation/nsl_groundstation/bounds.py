@@ -64,7 +64,8 @@ class KeyAdmission:
     @staticmethod
     def _own_keys(vehicle: str) -> frozenset[str]:
         k = Keys(vehicle)
-        own = {k.frame, k.labels, k.graph, k.assessment, k.proposal, k.gateway_status, k.telemetry, k.mission}
+        own = {k.frame, k.labels, k.graph, k.assessment, k.proposal, k.gateway_status, k.telemetry, k.mission,
+               k.digest, k.thumbnail}
         own |= {k.health(s) for s in STAGES} | {k.alive(s) for s in STAGES}
         return frozenset(own)
 

@@ -20,6 +20,7 @@ import threading
 
 import zenoh
 from nsl_runtime import Stage, StageContext
+from nsl_runtime.downlink import digest
 from nsl_schemas import Assessment, Keys, Mission, Proposal, SchemaError, decode, encode
 from nsl_schemas.dataflow import pipeline
 from nsl_schemas.messages import MAX_TEXT, MissionStatus, WhyAnswer
@@ -35,14 +36,26 @@ log = logging.getLogger("nsl.ranker")
 UPSTREAM = pipeline().requires("ranker")  # the pipeline definition's liveliness requirement
 
 
-def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str | None = None) -> Stage:
+def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str | None = None, *,
+                 downlink: bool = True) -> Stage:
+    """`downlink`: also publish each frame's `AssessmentDigest` on `nsl/{v}/ranker/digest` (the ground
+    link's light stream, `nsl_runtime.downlink`), just before its proposal so the ground has the proofs first."""
     keys = Keys(vehicle)
     ranker = Ranker(config, mission)
     lock = threading.Lock()  # mission and liveliness change from Zenoh's threads while a frame is ranked
     alive: set[str] = set()
     image_size: list[tuple[int, int]] = []  # (width, height) px of the latest frame, once one was ranked
 
-    def process(assessment: Assessment, _ctx: StageContext) -> Proposal:
+    def process(assessment: Assessment, ctx: StageContext) -> Proposal:
+        proposal = _rank(assessment)
+        if downlink:
+            try:
+                ctx.publish(keys.digest, digest(assessment, proposal))
+            except Exception as exc:  # the ground's digest must never cost the autopilot its proposal
+                ctx.drop(f"downlink:{type(exc).__name__}", f"frame {assessment.frame_id}: no digest: {exc}", exc)
+        return proposal
+
+    def _rank(assessment: Assessment) -> Proposal:
         with lock:
             intr = assessment.graph.intrinsics
             image_size[:] = [(intr.width, intr.height)]
