@@ -22,7 +22,7 @@ from .render import Light, cast, direct_light, expose, occlusion, shade_hits, sh
 from .world import agent_obj, draw_agents, draw_world_static, rescue_instance
 
 __all__ = ["SUITES", "FAMILIES", "Frame", "Scenario", "render_scenario", "render_training_sample", "family_of",
-           "SAFE_RADIUS_M", "MAX_SLOPE_DEG", "FRAME_DT_S"]
+           "SAFE_RADIUS_M", "MAX_SLOPE_DEG", "FRAME_DT_S", "SceneView", "open_scene"]
 
 SUITES: dict[str, int | None] = {"train": None, "val": 200, "sil": 72}
 SAFE_RADIUS_M = 2.0
@@ -120,6 +120,12 @@ class _Path:
     def true_pose(self, p: Pose) -> Pose:
         x, y = self.to_true_xy(p.x, p.y)
         return Pose(x, y, p.z, p.roll, p.pitch, float((p.yaw + self.heading) % (2 * np.pi)))
+
+    def internal_pose(self, p: Pose) -> Pose:
+        """The inverse of `true_pose`: a true ENU pose in the internal render frame."""
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        return Pose(float(p.x * c - p.y * s), float(p.x * s + p.y * c), p.z, p.roll, p.pitch,
+                    float((p.yaw - self.heading) % (2 * np.pi)))
 
 
 def _camera_path(rng: np.random.Generator, k: Intrinsics, frames: int) -> _Path:
@@ -227,8 +233,10 @@ class _Scene:
 
     def frame(self, i: int):
         """Render frame i: (Frame, final-frame extras: maps, hit, labels, instances)."""
-        t = i * FRAME_DT_S
-        pose = self.path.poses[i]
+        return self.frame_at(self.path.poses[i], i * FRAME_DT_S, i)
+
+    def frame_at(self, pose: Pose, t: float, noise_key: int):
+        """Render from `pose` (internal render frame) at time t s: (Frame, extras); `noise_key` picks the sensor noise."""
         maps = self.static.copy()
         agents = draw_agents(maps, self.world, t, self.table, 0)
         off = 1 + len(self.world.regions) + len(self.world.objects)
@@ -237,7 +245,7 @@ class _Scene:
         direct = direct_light(maps, shadow, self.light)
         hit = cast(maps, self.k, pose)
         labels, inst, img = shade_hits(maps, direct, self.ao, self.table, hit, self.light)
-        nr = rngmod.stream(*self.noise_seed, "noise", i)
+        nr = rngmod.stream(*self.noise_seed, "noise", noise_key)
         cam = dict(self.cam)
         mean = float(np.mean(img)) + 1e-4
         cam["exposure"] = cam["exposure"] * 0.2 / mean  # auto exposure towards mid-grey, with the run's bias
@@ -338,6 +346,10 @@ def render_scenario(suite: str, index: int, run: int = 0, frames: int = 5, size:
     IndexError for an index outside the suite.
     `sil` and `val` scenarios are regenerated deterministically until the final frame shows a safe zone.
     """
+    return _open(suite, index, run, frames, size)[1]
+
+
+def _open(suite: str, index: int, run: int, frames: int, size: tuple[int, int]) -> tuple[_Scene, Scenario]:
     _check(suite, index, run)
     check_render_size(frames, size)
     H, W = int(size[0]), int(size[1])
@@ -357,7 +369,37 @@ def render_scenario(suite: str, index: int, run: int = 0, frames: int = 5, size:
         "n_agents": len(sc.world.agents),
         "camera": dict(sc.cam),
     }
-    return Scenario(suite, index, run, sc.family, out, safe, boundary, (float(uv[0]), float(uv[1])), rescue, meta)
+    return sc, Scenario(suite, index, run, sc.family, out, safe, boundary, (float(uv[0]), float(uv[1])), rescue, meta)
+
+
+class SceneView:
+    """A scenario's world rendered from any camera pose (a closed loop: the camera follows a flown vehicle).
+
+    `scenario` is what `render_scenario` gives for the same arguments (the approach and its final
+    frame's ground truth); `frame(pose, t)` renders the same world, lighting and sensor model from
+    `pose` (world ENU metres, body attitude rad: nsl_sim.camera) at `t` seconds of the scenario's
+    clock (0 = its first frame; the moving agents walk on). The map covers the approach's view plus
+    a margin: a camera looking far beyond it sees the map's edge.
+    """
+
+    def __init__(self, scene: _Scene, scenario: Scenario) -> None:
+        self._scene = scene
+        self.scenario = scenario
+        self._rendered = 0
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return self._scene.k
+
+    def frame(self, pose: Pose, t: float) -> Frame:
+        """One frame from `pose` at time `t` s; each call draws fresh sensor noise (deterministic in the call count)."""
+        self._rendered += 1
+        return self._scene.frame_at(self._scene.path.internal_pose(pose), float(t), 10_000 + self._rendered)[0]
+
+
+def open_scene(suite: str, index: int, run: int = 0, frames: int = 5, size: tuple[int, int] = (480, 640)) -> SceneView:
+    """`render_scenario`'s world kept open for rendering from other poses (`SceneView`); same errors."""
+    return SceneView(*_open(suite, index, run, frames, size))
 
 
 def render_training_sample(index: int, size: tuple[int, int] = (256, 256)) -> tuple[np.ndarray, np.ndarray]:

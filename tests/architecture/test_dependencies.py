@@ -46,7 +46,8 @@ GRAPH: dict[str, set[str]] = {
     "nsl-sim": {"nsl-schemas"},
     "nsl-pipeline": {"nsl-schemas", "nsl-segmenter", "nsl-pssg", "nsl-reasoner", "nsl-ranker"},
     "nsl-eval": {"nsl-schemas", "nsl-engine", "nsl-runtime", "nsl-camera", "nsl-segmenter", "nsl-pssg",
-                 "nsl-reasoner", "nsl-ranker", "nsl-pipeline", "nsl-sim", "nsl-groundstation"},  # the fleet bench's ground
+                 "nsl-reasoner", "nsl-ranker", "nsl-pipeline", "nsl-sim", "nsl-groundstation",  # the fleet bench's ground
+                 "nsl-gateway"},  # the SITL closed loop drives the real gateway (nsl_eval.sitl)
     "nsl-tools": {"nsl-engine", "nsl-schemas", "nsl-runtime", "nsl-pssg", "nsl-reasoner", "nsl-eval"},
     "nsl-cli": {"nsl-schemas"},
 }

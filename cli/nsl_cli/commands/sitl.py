@@ -1,0 +1,135 @@
+"""`nsl sitl`: closed-loop flights with ArduCopter SITL (nsl_eval.sitl, docs/AUTOPILOTS.md)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ..options import JsonOut, check_json_out, fail, parse_scenarios, parse_size, say, write_json
+
+__all__ = ["register"]
+
+Binary = Annotated[str | None, typer.Option("--sitl-binary", help="ArduCopter SITL binary (default: $NSL_SITL_BINARY, "
+                                                                     "else /work/sitl/ardupilot/build/sitl/bin/arducopter)")]
+Run = Annotated[int, typer.Option("--run", help="Scenario run (lighting, noise and moving agents variant)")]
+Perception = Annotated[str, typer.Option("--perception", help="model: the INT8 segmenter; gt: the simulator's labels")]
+Size = Annotated[str, typer.Option("--size", help="Rendered camera frame size HxW in px")]
+Validity = Annotated[float, typer.Option("--validity", help="Proposal validity and gateway TTL, s (1.0 as shipped; "
+                                                              "raise it when the pipeline's period is longer)")]
+Lag = Annotated[float, typer.Option("--lag", help="PLND_LAG, s")]
+Speedup = Annotated[float, typer.Option("--speedup", help="SITL speedup (1 = real time)")]
+Rate = Annotated[float, typer.Option("--rate", help="Gateway LANDING_TARGET rate, Hz")]
+Settle = Annotated[float, typer.Option("--settle", help="Hover over the approach point this long before LAND, s")]
+Timeout = Annotated[float, typer.Option("--timeout", help="Longest descent from LAND to touchdown, s")]
+NoOpenLoop = Annotated[bool, typer.Option("--no-open-loop", help="Skip the open-loop SIL verdict of the same scenario")]
+
+
+def _configs(scenario: str, run: int, binary: str | None, perception: str, size: str, validity: float, lag: float,
+             speedup: float, rate: float, settle: float, timeout: float, no_open_loop: bool, *, single: bool):
+    from nsl_eval.sitl import FlightConfig, SitlError, find_binary
+
+    sel = parse_scenarios(scenario, single=single)
+    if sel.indices is None:
+        from nsl_sim import SUITES
+
+        indices: tuple[int, ...] = tuple(range(int(SUITES[sel.suite] or 0)))
+    else:
+        indices = sel.indices
+    hw = parse_size(size)
+    if run < 0:
+        raise fail(f"--run must be >= 0, got {run}")
+    try:
+        path = find_binary(binary)
+    except SitlError as exc:
+        raise fail(str(exc)) from None
+    configs = [FlightConfig(suite=sel.suite, index=i, run=run, binary=str(path), perception=perception, size=hw,
+                            validity_s=validity, lag_s=lag, speedup=speedup, target_rate_hz=rate, settle_s=settle,
+                            timeout_s=timeout, open_loop=not no_open_loop) for i in indices]
+    for c in configs[:1]:
+        try:
+            c.validate()
+        except ValueError as exc:
+            raise fail(str(exc)) from None
+    return configs
+
+
+def _writable(path: Path | None, option: str) -> None:
+    if path is None:
+        return
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise fail(f"{option} {path}: folder {parent} does not exist")
+
+
+def register(app: typer.Typer) -> None:
+    group = typer.Typer(help="Closed loop with ArduCopter SITL: the pipeline and the gateway land a simulated copter.",
+                        no_args_is_help=True)
+    app.add_typer(group, name="sitl")
+
+    @group.command("fly")
+    def fly_cmd(scenario: Annotated[str, typer.Option("--scenario", help="SUITE:INDEX, e.g. sil:7")] = "sil:7",
+                run: Run = 0, sitl_binary: Binary = None, perception: Perception = "model", size: Size = "480x640",
+                validity: Validity = 1.0, lag: Lag = 0.03, speedup: Speedup = 1.0, rate: Rate = 10.0,
+                settle: Settle = 3.0, timeout: Timeout = 300.0, no_open_loop: NoOpenLoop = False,
+                keep: Annotated[Path | None, typer.Option("--keep", help="Keep SITL's folder (dataflash log, "
+                                                                         "console) here")] = None,
+                plot: Annotated[Path | None, typer.Option("--plot", help="Write the track plot (PNG) here")] = None,
+                json_out: JsonOut = None) -> None:
+        """One flight: take off, fly the scenario's approach, LAND on the pipeline's proposal; touchdown, safe, error."""
+        check_json_out(json_out)
+        _writable(plot, "--plot")
+        (cfg,) = _configs(scenario, run, sitl_binary, perception, size, validity, lag, speedup, rate, settle, timeout,
+                          no_open_loop, single=True)
+        import dataclasses
+
+        from nsl_eval.sitl import SitlError, fly
+        from nsl_eval.sitl.report import summarize, table
+
+        cfg = dataclasses.replace(cfg, plot=str(plot.resolve()) if plot else None,
+                                  keep_dir=str(keep.resolve()) if keep else None)
+        try:
+            doc = fly(cfg)
+        except SitlError as exc:
+            raise fail(f"flight failed: {exc}", code=1) from None
+        say(json_out)(table(summarize([doc])))
+        write_json(doc, json_out)
+
+    @group.command("suite")
+    def suite_cmd(scenario: Annotated[str, typer.Option("--scenario", help="SUITE[:SEL], e.g. sil:0-17 (2 per "
+                                                                           "family)")] = "sil:0-17",
+                  run: Run = 0, sitl_binary: Binary = None, perception: Perception = "model", size: Size = "480x640",
+                  validity: Validity = 1.0, lag: Lag = 0.03, speedup: Speedup = 1.0, rate: Rate = 10.0,
+                  settle: Settle = 3.0, timeout: Timeout = 300.0, no_open_loop: NoOpenLoop = False,
+                  plots: Annotated[Path | None, typer.Option("--plots", help="Write each flight's track plot into "
+                                                                             "this folder")] = None,
+                  json_out: JsonOut = None) -> None:
+        """Flights one after another: the closed-loop table (safe touchdowns, error to proposal, time to land)."""
+        check_json_out(json_out)
+        if plots is not None and not plots.is_dir():
+            raise fail(f"--plots {plots}: not a folder")
+        configs = _configs(scenario, run, sitl_binary, perception, size, validity, lag, speedup, rate, settle, timeout,
+                           no_open_loop, single=False)
+        import dataclasses
+
+        from nsl_eval.sitl import fly_suite
+        from nsl_eval.sitl.report import table
+
+        if plots is not None:
+            configs = [dataclasses.replace(c, plot=str((plots / f"{c.suite}_{c.index:03d}_r{c.run}.png").resolve()))
+                       for c in configs]
+        out = say(json_out)
+
+        def progress(r: dict) -> None:
+            if "error" in r:
+                out(f"{r['suite']}:{r['scenario']} failed: {r['error']}")
+            else:
+                out(f"{r['suite']}:{r['scenario']} {r['family']}: safe {r['safe']}, error {r['error_to_proposal_m']} m, "
+                    f"land {r['time_to_land_s']} s")
+
+        doc = fly_suite(configs, progress=progress)
+        out(table(doc))
+        write_json(doc, json_out)
+        if doc["summary"]["flown"] == 0:
+            raise typer.Exit(1)

@@ -1,0 +1,40 @@
+"""One short closed-loop flight with ArduCopter SITL, when a binary is found (CI has none: skipped).
+
+The binary: $NSL_SITL_BINARY, else the default path of `nsl_eval.sitl.process` (ArduPilot's
+build output at /work/sitl/ardupilot). Checks issue 23's "done when" on one scenario: the copter
+lands on the proposed point and in the safe zone, and ArduPilot's dataflash log shows the
+gateway's repeats reaching its estimator at the gateway's rate, not at the proposal rate.
+"""
+
+from __future__ import annotations
+
+import pytest
+from nsl_eval.sitl import FlightConfig, SitlError, find_binary, fly
+
+
+def _binary() -> str:
+    try:
+        return str(find_binary())
+    except SitlError as exc:
+        pytest.skip(f"no ArduCopter SITL binary: {exc}")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_short_closed_loop_flight_lands_on_the_proposal(tmp_path) -> None:
+    binary = _binary()
+    # ground-truth perception and small frames keep the pipeline well inside the proposal validity
+    # on a loaded machine; the gateway, ArduPilot and the flight are the real ones
+    cfg = FlightConfig(index=7, binary=binary, perception="gt", size=(240, 320), settle_s=2.0, min_proposals=3,
+                       validity_s=2.0, plot=str(tmp_path / "track.png"), keep_dir=str(tmp_path / "sitl"))
+    r = fly(cfg)
+    assert r["gateway"]["error"] is None and r["pipeline"]["error"] is None
+    assert r["gateway"]["autopilot"] == "ardupilot" and r["gateway"]["targets_sent"] > 50
+    assert r["safe"], r["touchdown_world_m"]
+    assert r["error_to_proposal_m"] is not None and r["error_to_proposal_m"] < 1.0
+    log = r["log"]
+    # every 10 Hz repeat is a new measurement: spacing ~100 ms, many more than the proposals
+    assert log["interval_ms"]["median"] == pytest.approx(100, abs=25), log
+    assert log["measurements"] > 2 * r["pipeline"]["ok"], (log, r["pipeline"])
+    assert log["acquired_fraction_in_land"] > 0.8, log
+    assert (tmp_path / "track.png").stat().st_size > 10_000

@@ -1,0 +1,140 @@
+"""The closed loop's pieces that need no SITL binary: frames, the camera following a pose, the
+safe-zone check of a ground point, the parameter file, the log check, the table."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from nsl_eval.sitl.geometry import WorldFrame, ground_xy, locate, touchdown_safe
+from nsl_eval.sitl.params import PRECLAND, sitl_params, write_param_file
+from nsl_eval.sitl.report import precland_log, summarize, table
+from nsl_sim import Pose
+from nsl_sim.scenario import open_scene
+
+from .dflog import write_log
+
+SIZE = (120, 160)
+
+
+@pytest.fixture(scope="module")
+def view():
+    return open_scene("sil", 7, 0, frames=3, size=SIZE)
+
+
+def test_world_and_ned_round_trip_and_axes() -> None:
+    w = WorldFrame(3.0, -2.0, 0.5)
+    assert w.ned_from_world(3.0, -2.0, 0.0) == (0.0, 0.0, -0.0)
+    assert w.ned_from_world(4.0, -2.0, 10.0) == (0.0, 1.0, -10.0)  # 1 m east is NED east
+    assert w.ned_from_world(3.0, 0.0, 0.0)[0] == 2.0  # 2 m north
+    for p in [(1.5, -7.25, 22.0), (-30.0, 12.0, 0.3)]:
+        assert np.allclose(w.world_from_ned(*w.ned_from_world(*p)), p)
+    pose = w.camera_pose((2.0, 1.0, -20.0), 0.01, -0.02, -0.3)
+    assert (pose.x, pose.y, pose.z) == (4.0, 0.0, 20.0)
+    assert math.isclose(pose.yaw, 2 * math.pi - 0.3)
+    lat, lon, alt, hdg = (float(v) for v in w.home_arg().split(","))
+    assert -90 < lat < 90 and -180 < lon < 180 and math.isclose(hdg, math.degrees(0.5), abs_tol=0.05)
+
+
+def test_scene_view_renders_the_approach_frame_again(view) -> None:
+    f = view.scenario.frames[-1]
+    again = view.frame(Pose(*f.position, f.roll, f.pitch, f.yaw), 1.0)
+    assert (again.labels == f.labels).mean() > 0.99  # same world and pose; only the sensor noise differs
+    assert again.position == pytest.approx(f.position)
+    moved = view.frame(Pose(f.position[0] + 6.0, f.position[1], f.position[2], f.roll, f.pitch, f.yaw), 1.0)
+    assert (moved.labels != f.labels).mean() > 0.02  # a pose 6 m east sees another part of the world
+
+
+def test_camera_pose_from_telemetry_sees_what_the_world_pose_sees(view) -> None:
+    f = view.scenario.frames[-1]
+    w = WorldFrame(float(f.position[0]) - 4.0, float(f.position[1]) + 3.0, 0.0)
+    ned = w.ned_from_world(*f.position)
+    assert ned[:2] == pytest.approx((-3.0, 4.0))
+    g = view.frame(w.camera_pose(ned, f.roll, f.pitch, f.yaw), 1.0)
+    assert (g.labels == f.labels).mean() > 0.99
+
+
+def test_ground_point_of_a_pixel_is_found_again(view) -> None:
+    f = view.scenario.frames[-1]
+    for px in [(80.0, 60.0), (20.0, 100.0), (150.0, 5.0)]:
+        xy = ground_xy(f, px)
+        (u, v), miss = locate(f, xy)
+        assert abs(u - px[0]) <= 1 and abs(v - px[1]) <= 1 and miss < 0.5
+    centre = ground_xy(f, (f.intrinsics.cx, f.intrinsics.cy))
+    # a near-nadir camera sees the image centre close below it
+    assert math.dist(centre, f.position[:2]) < 0.2 * f.altitude_m
+
+
+def test_touchdown_safe_uses_the_final_frames_safe_zone(view) -> None:
+    sc = view.scenario
+    f = sc.frames[-1]
+    safe = np.asarray(sc.safe_mask, bool)
+    vs, us = np.nonzero(safe)
+    assert len(us) > 0
+    i = len(us) // 2
+    yes = touchdown_safe(sc, ground_xy(f, (float(us[i]), float(vs[i]))))
+    assert yes["safe"] and yes["pixel"] is not None
+    vn, un = np.nonzero(~safe[2:-2, 2:-2])
+    no = touchdown_safe(sc, ground_xy(f, (float(un[0] + 2), float(vn[0] + 2))))
+    assert not no["safe"] and no["pixel"] is not None
+    far = touchdown_safe(sc, (f.position[0] + 500.0, f.position[1]))
+    assert far == {"safe": False, "pixel": None, "miss_m": far["miss_m"]} and far["miss_m"] > 100
+
+
+def test_param_file_has_the_documented_precision_landing_settings(tmp_path: Path) -> None:
+    p = sitl_params(lag_s=0.04, extra={"LAND_SPEED": 40})
+    for k in ("PLND_ENABLED", "PLND_TYPE", "PLND_EST_TYPE", "RNGFND1_TYPE", "RNGFND1_ORIENT"):
+        assert p[k] == PRECLAND[k]
+    assert (p["PLND_ENABLED"], p["PLND_TYPE"], p["PLND_EST_TYPE"], p["RNGFND1_TYPE"], p["RNGFND1_ORIENT"]) == (1, 1, 1, 100, 25)
+    assert p["PLND_LAG"] == 0.04 and p["LAND_SPEED"] == 40
+    path = write_param_file(tmp_path / "x.parm", p)
+    back = {k: float(v) for k, v in (ln.split() for ln in path.read_text().splitlines())}
+    assert back == pytest.approx(p)
+    with pytest.raises(ValueError, match="PLND_LAG"):
+        sitl_params(lag_s=0.5)
+    with pytest.raises(ValueError, match="not an ArduPilot parameter name"):
+        sitl_params(extra={"bad name": 1})
+
+
+def _pl_rows(t0: float, t1: float, step_ms: int) -> list[tuple[float, int, int]]:
+    rows = []
+    t = t0
+    while t < t1:
+        rows.append((t, 1, int(t * 1000) // step_ms * step_ms))
+        t += 0.04  # PL is logged at 25 Hz
+    return rows
+
+
+def test_log_check_tells_the_gateway_rate_from_the_proposal_rate(tmp_path: Path) -> None:
+    every_repeat = precland_log(write_log(tmp_path / "a.BIN", _pl_rows(10, 30, 100), [(5, 4), (20, 9)]))
+    assert every_repeat["interval_ms"]["median"] == pytest.approx(100, abs=1)
+    assert every_repeat["measurement_rate_hz"] == pytest.approx(10, abs=0.2)
+    assert every_repeat["land_at_s"] == 20 and every_repeat["acquired_fraction_in_land"] == 1.0
+    assert every_repeat["measurements_in_land"] == pytest.approx(100, abs=2)
+    # repeats with one time_usec: only the proposal rate (here 5 Hz) reaches the estimator
+    deduped = precland_log(write_log(tmp_path / "b.BIN", _pl_rows(10, 30, 200), [(20, 9)]))
+    assert deduped["interval_ms"]["median"] == pytest.approx(200, abs=1)
+    assert deduped["measurements"] == pytest.approx(every_repeat["measurements"] / 2, abs=2)
+
+
+def _flight(i: int, safe: bool, err: float | None, land: float, open_safe: bool) -> dict:
+    return {"suite": "sil", "scenario": i, "run": 0, "family": "f", "safe": safe, "open_loop_safe": open_safe,
+            "error_to_proposal_m": err, "time_to_land_s": land, "gateway": {"targets_sent": 300},
+            "log": {"measurements": 290, "interval_ms": {"median": 100.0}}}
+
+
+def test_summary_and_table() -> None:
+    flights = [_flight(0, True, 0.1, 30.0, True), _flight(1, False, 0.3, 40.0, True), _flight(2, True, 0.2, 35.0, False),
+               {"suite": "sil", "scenario": 3, "run": 0, "error": "timed out waiting for arming"}]
+    doc = summarize(flights)
+    s = doc["summary"]
+    assert (s["flights"], s["flown"], s["safe"], s["open_loop_safe"]) == (4, 3, 2, 2)
+    assert s["violations"] == [1]
+    assert s["error_to_proposal_m"]["median"] == pytest.approx(0.2)
+    assert s["error_to_proposal_m"]["p95"] == pytest.approx(0.29)
+    assert s["time_to_land_s"]["median"] == pytest.approx(35.0)
+    assert s["failed"] == [{"scenario": 3, "error": "timed out waiting for arming"}]
+    text = table(doc)
+    assert "failed: timed out waiting for arming" in text and "safe 2/3 flown" in text and "[1]" in text
