@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -51,11 +54,16 @@ def up(
 @stack_app.command("demo")
 def demo(
     source: Annotated[str, typer.Option(help="camera source; default a simulated SIL scenario")] = "sim://sil/12",
-    frames: Annotated[int, typer.Option(min=1, help="frames to run")] = 10,
+    frames: Annotated[int, typer.Option(min=1, help="frames to run")] = 24,
     save: Annotated[Path, typer.Option(help="Rerun recording the ground station writes")] = Path("out/demo.rrd"),
     log_level: Annotated[str, typer.Option(help="log level of the stages")] = "warning",
+    script: Annotated[bool, typer.Option(help="while it runs, act as the operator: switch missions, ask why-not, hot-swap rules")] = True,
+    port_offset: Annotated[int, typer.Option(help="add this to every port of the profile (beside another deployment)")] = 0,
 ) -> None:
-    """Start every stage (profile `all`), feed FRAMES frames, record the ground station's view."""
+    """Start every stage (profile `all`), feed FRAMES frames, record the ground station's view; on the
+    way, as an operator would: switch to an emergency mission, ask why not the runner-up, deploy a
+    changed rule set (taken) and a broken one (refused, the old set keeps running), pick a rescue
+    target, switch back to safe. Each step prints the command it stands for and the answer."""
     from nsl_runtime.profiles import ProfileError, load_profile
     from nsl_runtime.stage import stop_on_signals
     from nsl_runtime.supervisor import Supervisor
@@ -67,6 +75,7 @@ def demo(
         raise fail(f"cannot create {save.parent}: {exc}") from None
     try:
         prof = load_profile("all")
+        prof.port_offset = port_offset
     except ProfileError as exc:
         raise fail(str(exc)) from None
     if source.startswith("sim://") and "frames=" not in source:
@@ -84,18 +93,224 @@ def demo(
     }
     for s in stages:
         extra[s] = ["--log-level", log_level]
-    specs = prof.children(extra=extra)
+    try:
+        specs = prof.children(extra=extra)
+    except ProfileError as exc:
+        raise fail(str(exc)) from None
     for spec in specs:
         if spec.name == "ground":
             spec.ends_run = True
     typer.echo(f"demo: {len(specs)} processes on loopback (profile all), {frames} frames from {source}")
     sup = Supervisor(specs, on_event=lambda text: typer.echo(f"[demo] {text}", err=True))
+    operator = None
+    if script:
+        endpoints = [prof.endpoint(s.listen) for s in prof.stages if s.listen]
+        steps = demo_steps(frames, save.parent / "demo-rules", prof.vehicle, endpoints)
+        operator = DemoOperator(prof.vehicle, endpoints, steps, sup.stop)
+        operator.start()
     with stop_on_signals() as stop:
         stop_thread_bridge(stop, sup)
         code = sup.run()
+    if operator is not None:
+        operator.finish()
+        for line in operator.summary():
+            typer.echo(line)
     if save.exists():
         typer.echo(f"recording: {save}  (open it with: rerun {save})")
     raise typer.Exit(code)
+
+
+@dataclass
+class DemoStep:
+    """One operator action of the demo: run once a proposal for frame `at_frame` (or later) is seen.
+
+    `act(session, latest_proposal)` does what `command` does and returns the lines to print."""
+
+    at_frame: int
+    command: str
+    act: Callable[[Any, Any], list[str]]
+
+
+def demo_steps(frames: int, rules_dir: Path, vehicle: str, endpoints: list[str]) -> list[DemoStep]:
+    """The demo's operator script, spread over `frames` (rule variants are written to `rules_dir`);
+    `endpoints`: where the rule deployments connect (the stages' listen endpoints).
+
+    A step whose command is not in this installation says so instead of running."""
+    def at(i: int) -> int:
+        return max(1, round(frames * (i + 1) / 8))
+
+    steps = [
+        DemoStep(at(0), "nsl mission set emergency", lambda s, p: _mission(s, vehicle, "emergency")),
+        DemoStep(at(1), "nsl site why-not RUNNER_UP", lambda s, p: _why_not(s, vehicle, p)),
+    ]
+    try:
+        variant, broken = _rule_variants(rules_dir)
+    except (ImportError, OSError, ValueError) as exc:
+        steps.append(DemoStep(at(2), "nsl rules deploy", lambda s, p, e=exc: [f"skipped: no rule set to deploy ({e})"]))
+    else:
+        steps += [
+            DemoStep(at(2), f"nsl rules deploy {variant}", lambda s, p: _deploy(endpoints, vehicle, variant, vet=True)),
+            DemoStep(at(3), f"(sent without the local check) nsl rules deploy {broken}",
+                     lambda s, p: _deploy(endpoints, vehicle, broken, vet=False)),
+        ]
+    steps += [
+        DemoStep(at(4), "nsl mission set rescue --target-px X,Y", lambda s, p: _mission(s, vehicle, "rescue", p)),
+        DemoStep(at(5), "nsl mission set safe", lambda s, p: _mission(s, vehicle, "safe")),
+    ]
+    return steps
+
+
+def _rule_variants(rules_dir: Path) -> tuple[Path, Path]:
+    """Two variants of the shipped rule set: a stricter minimum area (passes the fixture suite) and
+    one with none at all (fails it: small regions become landable), for the demo's hot swaps."""
+    from nsl_reasoner.bridge import load_rules
+
+    text, _ = load_rules()
+    line = "rel min_area_m2(13)"
+    if line not in text:
+        raise ValueError(f"the shipped rule set has no `{line}` to vary")
+    rules_dir.mkdir(parents=True, exist_ok=True)
+    variant, broken = rules_dir / "landing-min-area-20.scl", rules_dir / "landing-min-area-0.scl"
+    variant.write_text(text.replace(line, "rel min_area_m2(20)"), encoding="utf-8")
+    broken.write_text(text.replace(line, "rel min_area_m2(0)"), encoding="utf-8")
+    return variant, broken
+
+
+def _mission(session, vehicle: str, mode: str, proposal=None) -> list[str]:
+    try:
+        from nsl_runtime.ranker_client import RankerClientError, set_mission
+
+        from .mission import describe_status
+    except ImportError as exc:
+        return [f"skipped: mission control is not in this installation ({exc})"]
+    px, said = None, []
+    if mode == "rescue" and proposal is not None and proposal.touchdown_px is not None:
+        px = (float(proposal.touchdown_px[0]), float(proposal.touchdown_px[1]))
+        said = [f"(X,Y = {px[0]:.0f},{px[1]:.0f}: the touchdown point of frame {proposal.frame_id}, picked as the target)"]
+    try:
+        return said + describe_status(set_mission(session, vehicle, mode, target_px=px, timeout_s=5.0))
+    except RankerClientError as exc:
+        return [f"error: {exc}"]
+
+
+def _why_not(session, vehicle: str, proposal) -> list[str]:
+    try:
+        from nsl_runtime.ranker_client import RankerClientError, ask_why
+    except ImportError as exc:
+        return [f"skipped: why / why-not is not in this installation ({exc})"]
+    others = [c.region_id for c in proposal.candidates if c.region_id != proposal.region_id]
+    if not others:
+        return [f"frame {proposal.frame_id}: no runner-up candidate to ask about"]
+    try:
+        answer = ask_why(session, vehicle, others[0], "why_not", timeout_s=5.0)
+    except RankerClientError as exc:
+        return [f"error: {exc}"]
+    return [f"(RUNNER_UP = region {others[0]}, frame {proposal.frame_id})", *answer.lines]
+
+
+def _deploy(endpoints: list[str], vehicle: str, path: Path, vet: bool) -> list[str]:
+    try:
+        from nsl_reasoner.hotswap import RulesRefused, vet_rules
+        from nsl_rulebench.deploy import send_rules
+        from nsl_runtime import ZenohOptions
+    except ImportError as exc:
+        return [f"skipped: rule hot swap is not in this installation ({exc})"]
+    text = path.read_text(encoding="utf-8")
+    lines = []
+    if vet:  # what `nsl rules deploy` checks before anything is sent
+        try:
+            v = vet_rules(path.name, text)
+        except RulesRefused as exc:
+            return [f"not sent: {path.name} would be refused ({exc.kind}): {exc}"]
+        lines.append(f"{v.identity}: compiles, lint clean, {v.cases}/{v.cases} fixture cases pass")
+    try:
+        res = send_rules(ZenohOptions(mode="peer", connect=endpoints), vehicle, path.name, text, timeout_s=10.0)
+    except ConnectionError as exc:
+        return [f"error: {exc}"]
+    for r in res.replies:
+        lines.append(f"reasoner of {r.vehicle}: took {r.rules} ({r.reason})" if r.accepted else
+                     f"reasoner of {r.vehicle}: REFUSED ({r.kind}): {r.reason}; still running {r.rules}")
+    return lines + res.errors + ([] if res.replies or res.errors else ["no reasoner answered"])
+
+
+class DemoOperator(threading.Thread):
+    """Plays the demo's operator over its own Zenoh peer session: runs each step once its frame
+    has been ranked, and notes every proposal's mission and rule set for the closing summary."""
+
+    def __init__(self, vehicle: str, endpoints: list[str], steps: list[DemoStep], run_stop: threading.Event) -> None:
+        super().__init__(name="demo-operator", daemon=True)
+        self.vehicle, self.endpoints, self.steps, self.run_stop = vehicle, endpoints, steps, run_stop
+        self.latest = None
+        self.seen: dict[int, tuple[str, str, str]] = {}  # frame -> (mission, status, rules)
+        self.done: list[DemoStep] = []
+        self.failure = ""
+        self._cond = threading.Condition()
+        self._quit = threading.Event()
+
+    def run(self) -> None:
+        from nsl_runtime import ZenohOptions, zenoh_config
+        from nsl_runtime.supervisor import tcp_listening
+        from nsl_runtime.zconfig import open_session
+        from nsl_schemas import Keys, SchemaError, decode
+
+        ports = [int(e.rsplit(":", 1)[1]) for e in self.endpoints]
+        while not all(tcp_listening(p) for p in ports):  # connect once every stage listens
+            if self._quit.wait(0.1) or self.run_stop.is_set():
+                return
+
+        def on_proposal(sample) -> None:
+            try:
+                p = decode(sample.payload.to_bytes())
+            except SchemaError:
+                return
+            with self._cond:
+                self.latest = p
+                self.seen[p.frame_id] = (p.mission, p.status, getattr(p, "rules", ""))
+                self._cond.notify_all()
+
+        try:
+            with open_session(zenoh_config(ZenohOptions(mode="peer", connect=self.endpoints))) as session:
+                sub = session.declare_subscriber(Keys(self.vehicle).proposal, on_proposal)
+                for step in self.steps:
+                    with self._cond:
+                        while not self._quit.is_set() and (self.latest is None or self.latest.frame_id < step.at_frame):
+                            self._cond.wait(0.2)
+                        if self._quit.is_set():
+                            break
+                        latest = self.latest
+                    lines = step.act(session, latest)
+                    typer.echo(f"[demo] frame {latest.frame_id}: $ {step.command}")
+                    for line in lines:
+                        typer.echo(f"[demo]   {line}")
+                    self.done.append(step)
+                self._quit.wait()  # keep noting proposals until the run ends
+                sub.undeclare()
+        except Exception as exc:  # the demo's run goes on without its operator; the summary says why
+            self.failure = f"{type(exc).__name__}: {exc}"
+
+    def finish(self) -> None:
+        self._quit.set()
+        with self._cond:
+            self._cond.notify_all()
+        self.join(10)
+
+    def summary(self) -> list[str]:
+        """Which mission and rule set each run of frames was ranked under, and the steps not reached."""
+        lines = ["demo: missions and rule sets by frame (from the proposals):"]
+        runs: list[list] = []
+        for fid in sorted(self.seen):
+            mission, _, rules = self.seen[fid]
+            if runs and runs[-1][2:] == [mission, rules]:
+                runs[-1][1] = fid
+            else:
+                runs.append([fid, fid, mission, rules])
+        lines += [f"  frames {a}-{b}: mission {m}, rules {r or '?'}" for a, b, m, r in runs]
+        missed = [s.command for s in self.steps if s not in self.done]
+        if missed:
+            lines.append(f"demo: not reached before the run ended: {'; '.join(missed)}")
+        if self.failure:
+            lines.append(f"demo: the operator script stopped: {self.failure}")
+        return lines
 
 
 @stack_app.command("show")
