@@ -169,8 +169,10 @@ def test_cli_site_why_and_the_ground_console(ranker_with_frames):
     res = subprocess.run([sys.executable, "-m", "nsl_cli.main", "site", "why", "999999", "--connect", endpoint],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "is not in frame 2" in res.stdout
-    console = MissionConsole(s, "uav0")
+    console = MissionConsole(s, "uav0", latest=lambda: p)
     assert any("[discharged]" in line for line in console.handle(f"why {chosen}"))
+    assert console.handle("why-not runner-up")[0].startswith(f"why not region {runner_up} over region {chosen}")
+    assert MissionConsole(s, "uav0").handle("why chosen")[0] == "error: no chosen region in the latest proposal"
     out = console.handle("set rescue 150,110")
     assert out[0].startswith("ranker of uav0: rescue active (seq 2), target N ")
     assert console.handle("hold")[0].startswith("ranker of uav0: rescue hold (seq 3)")

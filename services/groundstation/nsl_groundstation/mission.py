@@ -4,6 +4,7 @@
     set emergency ground 3,-2   emergency centre at N 3 m, E -2 m in the ranker's ground frame
     set safe | hold | resume | abort | show
     why 12 | why-not 12         the ranker's account of region 12 in its latest frame
+    why chosen | why-not runner-up   the same for the latest proposal's choice / second candidate
 
 Every change goes through `nsl_runtime.ranker_client` and waits for the ranker's acknowledgement,
 so what the console prints is what the ranker now runs (docs/DESIGN.md#ranking). A bad line, a
@@ -19,11 +20,12 @@ from collections.abc import Callable, Iterable, Iterator
 
 import zenoh
 from nsl_runtime.ranker_client import RankerClientError, ask_why, change_state, mission_status, set_mission
+from nsl_schemas.messages import Proposal
 
 __all__ = ["MissionConsole", "HELP", "start_console"]
 
 HELP = ("commands: set safe|emergency|rescue [X,Y | ground N,E] [frame F], hold, resume, abort, show, "
-        "why REGION, why-not REGION, help, quit")
+        "why REGION|chosen|runner-up, why-not REGION|chosen|runner-up, help, quit")
 _STATES = {"hold": "hold", "resume": "active", "abort": "aborted"}
 
 
@@ -47,8 +49,23 @@ def _status_lines(st) -> list[str]:
 class MissionConsole:
     """Turns console lines into ranker requests on `session` for `vehicle`; `handle` returns the answer lines."""
 
-    def __init__(self, session: zenoh.Session, vehicle: str, timeout_s: float = 3.0) -> None:
+    def __init__(self, session: zenoh.Session, vehicle: str, timeout_s: float = 3.0,
+                 latest: Callable[[], Proposal | None] | None = None) -> None:
+        """`latest`: the newest proposal seen, for `chosen` / `runner-up` in place of a region id."""
         self.session, self.vehicle, self.timeout_s = session, vehicle, timeout_s
+        self.latest = latest or (lambda: None)
+
+    def _region(self, word: str) -> int:
+        if word not in ("chosen", "runner-up"):
+            return int(word)
+        p = self.latest()
+        ids = [c.region_id for c in p.candidates if c.passed_gate] if p is not None else []
+        if p is not None and p.region_id is not None:
+            ids = [p.region_id] + [i for i in ids if i != p.region_id]
+        want = 0 if word == "chosen" else 1
+        if len(ids) <= want:
+            raise RankerClientError("reply", f"no {word} region in the latest proposal")
+        return ids[want]
 
     def handle(self, line: str) -> list[str]:
         """One command line -> lines to show (never raises for a bad line or a silent ranker)."""
@@ -66,7 +83,8 @@ class MissionConsole:
             if verb == "show" and not args:
                 return _status_lines(mission_status(self.session, self.vehicle, self.timeout_s))
             if verb in ("why", "why-not") and len(args) == 1:
-                answer = ask_why(self.session, self.vehicle, int(args[0]), verb.replace("-", "_"), self.timeout_s)
+                answer = ask_why(self.session, self.vehicle, self._region(args[0]), verb.replace("-", "_"),
+                                 self.timeout_s)
                 return list(answer.lines)
         except RankerClientError as exc:
             return [f"error: {exc}"]
@@ -96,10 +114,12 @@ class MissionConsole:
 
 @contextlib.contextmanager
 def start_console(session: zenoh.Session, vehicle: str, lines: Iterable[str], write: Callable[[str], None],
-                  stop: threading.Event | None = None, timeout_s: float = 3.0) -> Iterator[threading.Thread]:
+                  stop: threading.Event | None = None, timeout_s: float = 3.0,
+                  latest: Callable[[], Proposal | None] | None = None) -> Iterator[threading.Thread]:
     """Reads `lines` (e.g. sys.stdin) on a daemon thread until `quit`, their end or `stop`; each
-    answer goes to `write`. Use as a context manager next to the ground station's session."""
-    console = MissionConsole(session, vehicle, timeout_s)
+    answer goes to `write`. Use as a context manager next to the ground station's session;
+    `latest` (the newest proposal) lets `why chosen` / `why-not runner-up` name regions."""
+    console = MissionConsole(session, vehicle, timeout_s, latest)
     stop = stop or threading.Event()
 
     def loop() -> None:
@@ -113,3 +133,4 @@ def start_console(session: zenoh.Session, vehicle: str, lines: Iterable[str], wr
     thread = threading.Thread(target=loop, name="nsl-mission-console", daemon=True)
     thread.start()
     yield thread
+
