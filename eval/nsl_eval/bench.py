@@ -205,6 +205,7 @@ AREAS: dict[str, str] = {
     "sim": "nsl_eval.bench_sim",
     "relief": "nsl_eval.bench_relief",
     "fleet": "nsl_eval.bench_fleet",  # ground-link bytes per key, fleet latency and backlog
+    "scale": "nsl_eval.bench_scale",  # distributed vs in-process FPS, segmenter replicas pinned to cores
 }
 
 
@@ -292,9 +293,10 @@ def table(doc: dict[str, Any]) -> str:
         from .bench_zenoh import zenoh_table
 
         out += zenoh_table(zn, doc.get("inprocess"))
-    fleet = doc.get("areas", {}).get("fleet", {})
-    if fleet.get("table"):
-        out += "\n" + fleet["table"] + "\n"
+    for area in ("fleet", "scale"):  # areas whose document carries its own table
+        got = doc.get("areas", {}).get(area, {})
+        if got.get("table"):
+            out += "\n" + got["table"] + "\n"
     return out
 
 
