@@ -135,3 +135,21 @@ def test_missing_device_of_the_real_stage_is_waited_for_not_a_crash_loop():
     assert len(waiting) == 1, events
     assert "/dev/nonexistent-nsl-serial" in waiting[0] and "cannot open" in waiting[0]
     assert not any("configuration error" in e or "CRITICAL" in e for e in events)
+
+
+def test_router_on_an_address_not_up_yet_waits_rather_than_stopping_the_vehicle(tmp_path):
+    """The edge router listens on the radio address too; at boot that interface may not be up yet:
+    exit 75 (wait and retry), one line, not a configuration error that stops every stage."""
+    import subprocess
+
+    from nsl_runtime.provision import provision
+    from nsl_runtime.supervisor import UNAVAILABLE
+
+    provision(tmp_path / "s", router_hosts=["192.0.2.1"])  # TEST-NET-1: never an address of this machine
+    port = free_port()
+    res = subprocess.run(_nsl("stack", "router", "--listen", f"tls/127.0.0.1:{port}", "--listen", f"tls/192.0.2.1:{port}",
+                              "--zenoh-config", str(tmp_path / "s" / "vehicle" / "router.json5")),
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == UNAVAILABLE, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "192.0.2.1" in lines[0] and "not up yet" in lines[0], lines

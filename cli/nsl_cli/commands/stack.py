@@ -390,6 +390,12 @@ def router(
         conf = build(opts)
         session = open_session(conf)
     except ValueError as exc:
+        if "cannot assign requested address" in str(exc).lower():
+            # The address is not on this machine, or not yet (a radio link still coming up at boot):
+            # exit UNAVAILABLE so that `nsl stack up` waits for it instead of stopping the vehicle.
+            from nsl_runtime.supervisor import UNAVAILABLE
+
+            raise fail(f"{exc} (not an address of this machine, or its interface is not up yet)", UNAVAILABLE) from None
         raise fail(str(exc)) from None
     with stop_on_signals() as stop, session:
         typer.echo(f"zenoh router {session.zid()} listening on {', '.join(endpoints(conf, 'listen'))} "
