@@ -217,3 +217,69 @@ def test_pssg_downstream_of_replicas_drops_late_frames_and_keeps_its_tracks():
     # The tracker saw one ordered stream: the same two regions keep their track ids throughout.
     tracks = [sorted(r.id for r in g.regions) for g in graphs]
     assert all(t == tracks[0] for t in tracks) and len(tracks[0]) == 2
+
+
+@pytest.mark.slow
+def test_a_killed_replica_process_is_absorbed_by_the_other(tmp_path):
+    """`nsl stage run segmenter --replica` twice as real processes; SIGKILL one: its link drops, its
+    token goes, and the survivor takes every frame after that."""
+    import signal
+    import subprocess
+    import sys
+
+    eps = [f"tcp/127.0.0.1:{free_port()}" for _ in range(3)]
+
+    def start(i: int) -> subprocess.Popen:
+        others = [w for e in eps if e != eps[i] for w in ("--connect", e)]
+        argv = [sys.executable, "-m", "nsl_cli.main", "stage", "run", "segmenter", "--replica", "--replica-id", f"p{i}",
+                "--listen", eps[i], *others, "--log-level", "warning"]
+        return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=open(tmp_path / f"p{i}.log", "wb"))
+
+    got: dict[int, int] = {}
+    cond = threading.Condition()
+
+    def on_labels(sample: zenoh.Sample) -> None:
+        msg = decode(sample.payload.to_bytes())
+        with cond:
+            got[msg.frame_id] = got.get(msg.frame_id, 0) + 1
+            cond.notify_all()
+
+    procs = [start(0), start(1)]
+    try:
+        with zenoh.open(zenoh_config(ZenohOptions(listen=[eps[2]], connect=eps[:2]))) as s, \
+                s.declare_subscriber(KEYS.labels, on_labels):
+            assert _wait(lambda: _replicas(s, "segmenter") == {"p0", "p1"}, 60), "replicas did not come up"
+            pub = s.declare_publisher(KEYS.frame)
+            assert _wait(lambda: pub.matching_status.matching)
+
+            def send(i: int) -> bool:
+                pub.put(encode(CameraFrame(frame_id=i, stamp_ns=time.time_ns(), image=_image(i), intrinsics=K,
+                                           altitude_m=30.0)))
+                with cond:
+                    return cond.wait_for(lambda: i in got, timeout=20)
+
+            assert all(send(i) for i in range(4)), f"a frame was taken by no replica: {got}"
+            assert _wait(lambda: sorted(h.processed for h in _healths(s, "segmenter")) == [2, 2])
+            procs[1].send_signal(signal.SIGKILL)
+            procs[1].wait(20)
+            assert _wait(lambda: _replicas(s, "segmenter") == {"p0"}), "the killed replica's token stayed"
+            # The survivor may still be learning of the loss for the first frame; every later one is its.
+            answered = [send(i) for i in range(4, 10)]
+            assert all(answered[1:]), f"frames after the loss went unanswered: {answered}"
+            assert all(got[i] == 1 for i in got), f"a frame segmented twice: {got}"
+            assert [h.processed for h in _healths(s, "segmenter")] == [len(got) - 2]  # p1 had taken 2
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                p.wait(20)
+
+
+def test_replica_options_refuse_misuse_with_one_line():
+    from nsl_cli.main import app
+    from typer.testing import CliRunner
+
+    res = CliRunner().invoke(app, ["stage", "run", "segmenter", "--replica-id", "r0"])
+    assert res.exit_code == 2 and "--replica-id only makes sense with --replica" in res.output
+    res = CliRunner().invoke(app, ["stage", "run", "segmenter", "--replica", "--replica-id", "a/b"])
+    assert res.exit_code == 2 and "replica id 'a/b' must match" in res.output and "Traceback" not in res.output
