@@ -38,6 +38,8 @@ class Keys:
         # Commands from the ground live under mission/** and rules/**: the router's access control
         # lets only the ground's identity put or query there (docs/SECURITY.md).
         self.rules = f"{root}/rules"
+        # The reasoner's side of a rule swap: the RuleSet in force, put on every swap and queryable.
+        self.rules_in_force = f"{root}/reasoner/rules"
         self.alive_all = f"{root}/alive/*"
 
     def health(self, stage: str) -> str:

@@ -119,6 +119,13 @@ def _raw_query(s: zenoh.Session, payload: bytes) -> RuleSetReply:
     raise AssertionError("no reply to a rules query")
 
 
+def _in_force(s: zenoh.Session) -> RuleSet:
+    for reply in s.get(KEYS.rules_in_force, timeout=5):
+        if reply.ok is not None:
+            return decode(reply.ok.payload.to_bytes())
+    raise AssertionError("no reply on the rule set in force")
+
+
 def _health(s: zenoh.Session) -> Health:
     for reply in s.get(KEYS.health("reasoner"), timeout=5):
         if reply.ok is not None:
@@ -166,6 +173,7 @@ def test_a_running_reasoner_takes_a_good_set_and_refuses_bad_ones(stage):
 
         first = next_assessment()
         assert first.rules == SHIPPED_ID and first.verdicts[0].safe > 0.9
+        assert _in_force(s).text == TEXT
 
         # a good set: taken, the very next frame carries it and its verdicts
         res = send_rules(ground, "uav0", "area14.scl", AREA14)
@@ -174,6 +182,8 @@ def test_a_running_reasoner_takes_a_good_set_and_refuses_bad_ones(stage):
         assert res.replies[0].rules == new_id and f"replaces {SHIPPED_ID}" in res.replies[0].reason
         swapped = next_assessment()
         assert swapped.rules == new_id and swapped.verdicts[0].safe == 0.0
+        in_force = _in_force(s)  # what a recorder asks for: the text behind the identity
+        assert (in_force.name, in_force.text) == ("area14.scl", AREA14)
 
         # bad sets, sent past the CLI's own check: refused with the reason, the set in force stays
         for _case, name, text, kind, why in REFUSED[:4]:  # compile, lint, lint, fixtures

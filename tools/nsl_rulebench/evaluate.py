@@ -32,6 +32,7 @@ __all__ = ["EvalConfig", "EvalError", "evaluate_rules", "ROLES", "CLEARANCE_M"]
 
 ROLES = ("baseline", "candidate")
 CLEARANCE_M = 2.0  # the ground-truth safe zone's disk radius (docs/DESIGN.md#safe-zone)
+MOVED_PX = 1.0  # touchdown points closer than this are the same decision (rounding of the reported px)
 
 
 class EvalError(ValueError):
@@ -398,6 +399,21 @@ def evaluate_rules(cfg: EvalConfig, *, progress: bool | Callable[[int, int], Non
                         "runs": [{"run": r.run, **{role: {**_outcome_json(r.outcomes[role]), **r.details[role].proposal}
                                                    for role in ROLES}} for r in diff]})
     doc["changed"] = changed
+    # Same (land, safe) outcome but another decision: the candidate lands on another region or
+    # elsewhere on the same one (more than MOVED_PX away). Decision flips the summary cannot show.
+    moved = []
+    for r in results:
+        if len(roles) < 2:
+            break
+        b, c = r.details["baseline"].proposal, r.details["candidate"].proposal
+        ob, oc = r.outcomes["baseline"], r.outcomes["candidate"]
+        if (ob.land, ob.safe) != (oc.land, oc.safe) or b["touchdown_px"] is None or c["touchdown_px"] is None:
+            continue
+        dist = ((b["touchdown_px"][0] - c["touchdown_px"][0]) ** 2 + (b["touchdown_px"][1] - c["touchdown_px"][1]) ** 2) ** 0.5
+        if b["region_id"] != c["region_id"] or dist > MOVED_PX:
+            moved.append({"index": r.index, "run": r.run, "family": r.family, "moved_px": round(dist, 1),
+                          **{role: {**_outcome_json(r.outcomes[role]), **r.details[role].proposal} for role in ROLES}})
+    doc["moved"] = moved
     doc["errors"] = errors  # runs left out of every number above
     doc["meta"] = {"wall_s": round(wall, 1), "workers": min(cfg.workers, len(tasks)),
                    "cpus": len(os.sched_getaffinity(0))}

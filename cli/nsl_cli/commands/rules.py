@@ -137,6 +137,15 @@ def _print_eval(doc: dict) -> None:
                     parts.append(f"{role}: {'safe' if o['safe'] else 'UNSAFE'} at ({x:.0f}, {y:.0f}) region"
                                  f" {o['region_id']}, MOD {o['mod_px']}")
             typer.echo(f"     run {r['run']}: " + " | ".join(parts))
+    moved = doc.get("moved", [])
+    if len(roles) > 1:
+        typer.echo(f"same outcome, another touchdown: {len(moved)} run(s)")
+    for m in moved:
+        b, c = m["baseline"], m["candidate"]
+        typer.echo(f"  #{m['index']} {m['family']} run {m['run']}: region {b['region_id']} at"
+                   f" ({b['touchdown_px'][0]:.0f}, {b['touchdown_px'][1]:.0f}) -> region {c['region_id']} at"
+                   f" ({c['touchdown_px'][0]:.0f}, {c['touchdown_px'][1]:.0f}), {m['moved_px']:.0f} px;"
+                   f" MOD {b['mod_px']} -> {c['mod_px']}")
     typer.echo("")
     names = list(dict.fromkeys(n for role in roles for n in doc[role]["rule_names"]))
     st = doc["baseline"]["_stats"]

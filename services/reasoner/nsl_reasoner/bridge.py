@@ -343,11 +343,13 @@ class Reasoner:
 
     rules: path of a `.scl` file (None = the shipped landing.scl). provenance / k: as `nsl scallop run`.
     deterministic: DetFOL facts (thresholded), normally with provenance="unit" (`Reasoner.detfol()`).
+    `source` is the rule text when known (read from `rules`, or given with `program`): what a hot
+    swap publishes and a replay re-runs.
     """
 
     def __init__(self, rules: str | Path | None = None, provenance: str = "topkproofs", k: int = 3, *,
                  deterministic: bool = False, config: BridgeConfig | None = None,
-                 program: CompiledProgram | None = None, rules_id: str = "") -> None:
+                 program: CompiledProgram | None = None, rules_id: str = "", source: str = "") -> None:
         from nsl_engine.provenance import PROVENANCES
 
         if provenance not in PROVENANCES:
@@ -355,8 +357,8 @@ class Reasoner:
         if k < 1:
             raise ReasonerError(f"k must be at least 1, got {k}")
         if program is None:
-            text, rules_id = load_rules(rules)
-            program = compile_program(text)
+            source, rules_id = load_rules(rules)
+            program = compile_program(source)
         for name in ("hazard", "safe", "landable"):
             if name not in program.relations:
                 raise ReasonerError(f"the rule set defines no `{name}` relation; the assessment needs hazard, safe"
@@ -367,6 +369,7 @@ class Reasoner:
         self.deterministic = deterministic
         self.config = config or BridgeConfig()
         self.rules_id = rules_id
+        self.source = source
         self._info = _ProgramInfo(program)
 
     @classmethod

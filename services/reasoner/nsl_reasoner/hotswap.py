@@ -114,7 +114,7 @@ def vet_rules(name: str, text: str, like: Reasoner | None = None,
     same = {} if like is None else {"provenance": like.provenance, "k": like.k, "deterministic": like.deterministic,
                                     "config": like.config}
     try:
-        reasoner = Reasoner(program=report.program, rules_id=ident, **same)
+        reasoner = Reasoner(program=report.program, rules_id=ident, source=text, **same)
     except ReasonerError as e:  # lint's missing-output should have caught it; refuse rather than crash
         raise RulesRefused("lint", f"{name}: {e}", ident) from None
     return Vetted(reasoner, ident, tuple(d.format(name) for d in report.warnings), len(results))

@@ -9,6 +9,10 @@ health by kind (`rules:size`, `rules:lint`, `rules:fixtures`, `rules:decode`, ..
 reference assignment; each frame reads the reference once, so every frame is assessed by exactly
 one rule set and the first frame after the reply carries the new identity. A swap lasts until the
 process ends: a restarted reasoner runs the rules it was started with.
+
+The rule set in force is a `RuleSet` on `nsl/{v}/reasoner/rules` (`Keys.rules_in_force`): put after
+every swap and answered to a query, so a recorder (`nsl replay record`) or the ground station
+knows the text behind each assessment's `rules` identity.
 """
 
 from __future__ import annotations
@@ -85,6 +89,7 @@ def reasoner_stage(vehicle: str, reasoner: Reasoner | None = None) -> Stage:
         old = slot.swap(vetted.reasoner)
         note = "already in force" if old == vetted.identity else f"replaces {old}"
         log.info("reasoner: rule set %s taken (%s; %d fixture cases passed)", vetted.identity, note, vetted.cases)
+        ctx.publish(keys.rules_in_force, RuleSet(vehicle=vehicle, name=msg.name, text=msg.text))
         query.reply(keys.rules, encode(RuleSetReply(vehicle=vehicle, accepted=True, rules=vetted.identity,
                                                     offered=vetted.identity, reason=note)))
 
@@ -114,7 +119,13 @@ def reasoner_stage(vehicle: str, reasoner: Reasoner | None = None) -> Stage:
                 finally:
                     del query  # dropping the query sends Zenoh's final reply
 
+        def on_in_force(query: zenoh.Query) -> None:
+            current = slot.current
+            name = current.rules_id.rsplit("@", 1)[0] or "rules.scl"
+            query.reply(keys.rules_in_force, encode(RuleSet(vehicle=vehicle, name=name, text=current.source)))
+
         thread = threading.Thread(target=worker, name="reasoner-rules", daemon=True)
+        stack.enter_context(ctx.session.declare_queryable(keys.rules_in_force, on_in_force))
         stack.enter_context(ctx.session.declare_queryable(keys.rules, on_query))
         thread.start()
 
