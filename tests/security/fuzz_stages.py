@@ -80,8 +80,13 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
     key_of = {"nsl.camera.frame": keys.frame, "nsl.segmenter.labels": keys.labels, "nsl.pssg.graph": keys.graph,
               "nsl.reasoner.assessment": keys.assessment, "nsl.ranker.proposal": keys.proposal,
               "nsl.gateway.status": keys.gateway_status, "nsl.vehicle.telemetry": keys.telemetry,
-              "nsl.mission": keys.mission, "nsl.health": keys.health("ranker")}
+              "nsl.mission": keys.mission, "nsl.health": keys.health("ranker"), "nsl.ranker.why": keys.why}
     assert all(expected_type(k) is not None for k in key_of.values())
+    # Read by the ground's ranker client (`nsl mission`, the console), not drawn by the ground station.
+    from nsl_cli.commands.mission import describe_status
+    from nsl_groundstation.mission import _status_lines
+
+    client_only = {"nsl.ranker.mission": lambda msg: (describe_status(msg), _status_lines(msg))}
     stages = {"segmenter": segmenter_stage("uav0"), "pssg": pssg_stage("uav0"), "reasoner": reasoner_stage("uav0"),
               "ranker": ranker_stage("uav0")}
     consumer = {"nsl.camera.frame": "segmenter", "nsl.segmenter.labels": "pssg", "nsl.pssg.graph": "reasoner",
@@ -115,6 +120,10 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
             gateway.on_liveliness(s, True)
 
         def on_decoded(schema: str, data: bytes, msg: Any) -> None:
+            if schema in client_only:
+                client_only[schema](msg)
+                stage_runs["client"] += 1
+                return
             worker.handle(Item("sample", key_of[schema], data))
             worker.view.console.file.seek(0)
             worker.view.console.file.truncate()
@@ -141,6 +150,8 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
                 stage_runs["gateway"] += 1
 
         def on_refused(schema: str, data: bytes, _exc) -> None:
+            if schema in client_only:
+                return  # the client raises RankerClientError("reply", ...) for it
             worker.handle(Item("sample", key_of[schema], data))  # the ground station counts it
 
         t0 = time.process_time()
