@@ -95,9 +95,18 @@ def camera_stage(cfg: CameraConfig) -> Stage:
             time.sleep(0.05)
 
     def frames():
+        # A simulated scenario is the same every pass: keep its frames instead of rendering them again
+        # (0.3 s of CPU a frame on a 2-core board, taken from the pipeline and stalling the camera).
+        kept: list[SourceFrame] = []
+        keep = cfg.loop and cfg.source.startswith("sim://")
         while True:
-            src = open_source(cfg.source, size=cfg.size, hfov_deg=cfg.hfov_deg, altitude_m=cfg.altitude_m)
-            yield from src
+            if kept:
+                yield from kept
+            else:
+                for f in open_source(cfg.source, size=cfg.size, hfov_deg=cfg.hfov_deg, altitude_m=cfg.altitude_m):
+                    if keep:
+                        kept.append(f)
+                    yield f
             if not cfg.loop:
                 return
 
