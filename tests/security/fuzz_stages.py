@@ -84,9 +84,9 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
     assert all(expected_type(k) is not None for k in key_of.values())
     # Read by the ground's ranker client (`nsl mission`, the console), not drawn by the ground station.
     from nsl_cli.commands.mission import describe_status
-    from nsl_groundstation.mission import _status_lines
+    from nsl_groundstation.mission import status_lines
 
-    client_only = {"nsl.ranker.mission": lambda msg: (describe_status(msg), _status_lines(msg))}
+    client_only = {"nsl.ranker.mission": lambda msg: (describe_status(msg), status_lines(msg))}
     stages = {"segmenter": segmenter_stage("uav0"), "pssg": pssg_stage("uav0"), "reasoner": reasoner_stage("uav0"),
               "ranker": ranker_stage("uav0")}
     consumer = {"nsl.camera.frame": "segmenter", "nsl.segmenter.labels": "pssg", "nsl.pssg.graph": "reasoner",

@@ -22,7 +22,7 @@ import zenoh
 from nsl_runtime.ranker_client import RankerClientError, ask_why, change_state, mission_status, set_mission
 from nsl_schemas.messages import Proposal
 
-__all__ = ["MissionConsole", "HELP", "start_console"]
+__all__ = ["MissionConsole", "HELP", "start_console", "status_lines"]
 
 HELP = ("commands: set safe|emergency|rescue [X,Y | ground N,E] [frame F], hold, resume, abort, show, "
         "why REGION|chosen|runner-up, why-not REGION|chosen|runner-up, help, quit")
@@ -36,7 +36,8 @@ def _pair(text: str) -> tuple[float, float]:
     return a, b
 
 
-def _status_lines(st) -> list[str]:
+def status_lines(st) -> list[str]:
+    """One line for a person about a MissionStatus: mode, state, seq, the target on the ground and in the latest frame."""
     m = st.mission
     line = f"ranker of {st.vehicle}: {m.mode} {m.state} (seq {m.seq})"
     if m.target_ground_m is not None:
@@ -79,9 +80,9 @@ class MissionConsole:
             if verb == "set":
                 return self._set(args)
             if verb in _STATES and not args:
-                return _status_lines(change_state(self.session, self.vehicle, _STATES[verb], self.timeout_s))
+                return status_lines(change_state(self.session, self.vehicle, _STATES[verb], self.timeout_s))
             if verb == "show" and not args:
-                return _status_lines(mission_status(self.session, self.vehicle, self.timeout_s))
+                return status_lines(mission_status(self.session, self.vehicle, self.timeout_s))
             if verb in ("why", "why-not") and len(args) == 1:
                 answer = ask_why(self.session, self.vehicle, self._region(args[0]), verb.replace("-", "_"),
                                  self.timeout_s)
@@ -109,7 +110,7 @@ class MissionConsole:
             return ["error: mission safe takes no target"]
         st = set_mission(self.session, self.vehicle, mode, target_px=px, target_ground_m=ground, frame_id=frame,
                          timeout_s=self.timeout_s)
-        return _status_lines(st)
+        return status_lines(st)
 
 
 @contextlib.contextmanager
