@@ -96,8 +96,10 @@ class Profile:
             return []
         f = d / f"{name}.json5"
         if not f.is_file():
-            raise ProfileError(f"profile {self.name}: no credentials {f}; run `nsl secure provision` first "
-                               "(docs/SECURITY.md)")
+            # A directory without the file: provisioned by an older release (no router files on the vehicle).
+            how = ("`nsl secure provision --force` to provision again (then copy every part anew and set the new "
+                   "mavlink.key on the autopilot)") if d.is_dir() else "`nsl secure provision` first"
+            raise ProfileError(f"profile {self.name}: no credentials {f}; run {how} (docs/SECURITY.md)")
         return ["--zenoh-config", str(f)]
 
     def _signing(self, args: list[str]) -> list[str]:
