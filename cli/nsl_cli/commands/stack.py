@@ -252,6 +252,7 @@ class DemoOperator(threading.Thread):
         from nsl_runtime.supervisor import tcp_listening
         from nsl_runtime.zconfig import open_session
         from nsl_schemas import Keys, SchemaError, decode
+        from nsl_schemas.messages import Proposal
 
         ports = [int(e.rsplit(":", 1)[1]) for e in self.endpoints]
         while not all(tcp_listening(p) for p in ports):  # connect once every stage listens
@@ -263,9 +264,11 @@ class DemoOperator(threading.Thread):
                 p = decode(sample.payload.to_bytes())
             except SchemaError:
                 return
+            if not isinstance(p, Proposal):
+                return
             with self._cond:
                 self.latest = p
-                self.seen[p.frame_id] = (p.mission, p.status, getattr(p, "rules", ""))
+                self.seen[p.frame_id] = (p.mission, p.status, p.rules)
                 self._cond.notify_all()
 
         try:
