@@ -283,3 +283,42 @@ def test_replica_options_refuse_misuse_with_one_line():
     assert res.exit_code == 2 and "--replica-id only makes sense with --replica" in res.output
     res = CliRunner().invoke(app, ["stage", "run", "segmenter", "--replica", "--replica-id", "a/b"])
     assert res.exit_code == 2 and "replica id 'a/b' must match" in res.output and "Traceback" not in res.output
+
+
+def test_ranker_window_survives_an_interleaved_stream():
+    """Assessments arrive as two replicas upstream would interleave them (3 before 2): the ranker
+    drops 2 as late, so its multi-frame window is never restarted by a capture stamp going back."""
+    from nsl_pssg import PssgBuilder
+    from nsl_ranker.service import UPSTREAM, ranker_stage
+    from nsl_reasoner.bridge import Reasoner
+
+    builder, reasoner = PssgBuilder(), Reasoner()
+    t0 = time.time_ns()
+    assessments = {}
+    for i in range(5):
+        lab = _labels(i, t0 + i * 200_000_000)
+        graph = builder.build(lab.labels, lab.posteriors, None, K, altitude_m=30.0, frame_id=i, stamp_ns=lab.stamp_ns,
+                              vehicle="uav0")
+        assessments[i] = reasoner.assess(graph)
+    ep, ep_client = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    proposals: dict[int, list[str]] = {}
+    with zenoh.open(zenoh_config(ZenohOptions(listen=[ep_client]))) as s:
+        tokens = [s.liveliness().declare_token(KEYS.alive(u)) for u in UPSTREAM]  # the pipeline is whole
+        sub = s.declare_subscriber(KEYS.proposal, lambda smp: (m := decode(smp.payload.to_bytes())).frame_id >= 0
+                                   and proposals.setdefault(m.frame_id, list(m.reasons)))
+        stop, t = _run(ranker_stage("uav0"), ep, [ep_client])
+        pub = s.declare_publisher(KEYS.assessment)
+        assert _wait(lambda: pub.matching_status.matching)
+        for n, i in enumerate([0, 1, 3, 2, 4]):
+            pub.put(encode(assessments[i]))
+            assert _wait(lambda n=n: (lambda h: h.processed + h.late)(_health(s, "ranker")) >= n + 1), f"input {n} unseen"
+        assert _wait(lambda: 4 in proposals)
+        h = _health(s, "ranker")
+        stop.set()
+        t.join(20)
+        sub.undeclare()
+        for tok in tokens:
+            tok.undeclare()
+    text = " ".join(proposals[4])
+    assert "validated over 4 of 5 window frames" in text and "window restarted" not in text
+    assert h.late == 1 and h.processed == 4 and sorted(proposals) == [0, 1, 3, 4]
