@@ -63,6 +63,7 @@ def camera(
     altitude: Annotated[float | None, typer.Option(help="altitude above ground (m) if no telemetry")] = None,
     wait_for: Annotated[list[str] | None, typer.Option(help="stage whose liveliness to await before sending (repeatable)")] = None,
     lockstep_timeout: Annotated[float, typer.Option(help="with --lockstep, send the next frame anyway after this many seconds (0 = never)")] = 30.0,
+    thumbnail_hz: Annotated[float, typer.Option(min=0.0, help="at most this many JPEG thumbnails a second on nsl/{v}/camera/thumbnail, the ground link's light stream (0 = none)")] = 5.0,
     vehicle: Vehicle = "uav0", mode: Mode = "peer", connect: Connect = None, listen: Listen = None,
     zenoh_config: ZenohConfigFile = None, cfg: ZenohOverride = None, log_level: LogLevel = "info",
 ) -> None:
@@ -71,7 +72,7 @@ def camera(
 
     conf = CameraConfig(source=source, fps=fps, lockstep=lockstep, loop=loop, max_frames=max_frames,
                         hfov_deg=hfov, altitude_m=altitude, wait_for=list(wait_for or []),
-                        lockstep_timeout_s=lockstep_timeout)
+                        lockstep_timeout_s=lockstep_timeout, thumbnail_hz=thumbnail_hz)
     if not source.startswith("sim://"):  # a sim source is checked when the scenario renders
         _validate_source(source)
     _serve(lambda: camera_stage(conf), vehicle, zenoh_options(mode, connect, listen, zenoh_config, cfg), log_level)
@@ -135,6 +136,7 @@ def reasoner(
 def ranker(
     missions: Annotated[str | None, typer.Option(help="missions YAML (default: the shipped missions.yaml)")] = None,
     mission: Annotated[str | None, typer.Option(help="initial mission: safe, emergency or rescue")] = None,
+    downlink: Annotated[bool, typer.Option("--downlink/--no-downlink", help="publish each frame's digest on nsl/{v}/ranker/digest (the ground link's light stream)")] = True,
     vehicle: Vehicle = "uav0", mode: Mode = "peer", connect: Connect = None, listen: Listen = None,
     zenoh_config: ZenohConfigFile = None, cfg: ZenohOverride = None, log_level: LogLevel = "info",
 ) -> None:
@@ -142,7 +144,7 @@ def ranker(
     from nsl_ranker import RankerConfig
     from nsl_ranker.service import ranker_stage
 
-    _serve(lambda: ranker_stage(vehicle, RankerConfig.load(missions) if missions else None, mission), vehicle,
+    _serve(lambda: ranker_stage(vehicle, RankerConfig.load(missions) if missions else None, mission, downlink=downlink), vehicle,
            zenoh_options(mode, connect, listen, zenoh_config, cfg), log_level)
 
 

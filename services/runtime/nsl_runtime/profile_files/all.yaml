@@ -16,4 +16,5 @@ stages:
   ranker:    {listen: "tcp/127.0.0.1:7454"}
   gateway:   {listen: "tcp/127.0.0.1:7455", args: ["--mavlink", "${mavlink}"]}
   camera:    {listen: "tcp/127.0.0.1:7450", args: ["--source", "${camera}", "--fps", "${fps}", "--loop"]}
-  ground:    {listen: "tcp/127.0.0.1:7456", args: ["--headless"]}
+  # One machine, no radio link: the ground sees every stream (--raw), not only the light downlink set.
+  ground:    {listen: "tcp/127.0.0.1:7456", args: ["--headless", "--raw"]}
