@@ -25,6 +25,7 @@ __all__ = [
     "nadir_px",
     "bearing",
     "ground_offset",
+    "ground_offsets",
     "ground_to_image",
     "Clearance",
     "region_clearance",
@@ -142,6 +143,19 @@ def ground_offset(
         return None
     t = altitude_m / d[2]
     return (float(t * d[0]), float(t * d[1])), float(t * np.linalg.norm(d))
+
+
+def ground_offsets(xy: np.ndarray, intr: Intrinsics, altitude_m: float, att: Attitude | None = None) -> np.ndarray:
+    """`ground_offset` for many points: (N, 2) image px -> (N, 2) (forward, right) m; NaN rows where
+    the ray does not reach the ground."""
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    rays = np.stack([-(xy[:, 1] - intr.cy) / intr.fy, (xy[:, 0] - intr.cx) / intr.fx, np.ones(len(xy))], axis=1)
+    d = rays @ _level_from_body(att).T
+    out = np.full((len(xy), 2), np.nan)
+    ok = d[:, 2] > 1e-6
+    if altitude_m > 0 and ok.any():
+        out[ok] = d[ok, :2] * (altitude_m / d[ok, 2])[:, None]
+    return out
 
 
 def ground_to_image(

@@ -35,7 +35,7 @@ import numpy as np
 from nsl_schemas.messages import Attitude, Intrinsics, PssgGraph
 from nsl_schemas.taxonomy import DYNAMIC
 
-from .geometry import ground_offset, ground_to_image
+from .geometry import ground_offset, ground_offsets, ground_to_image
 
 __all__ = ["View", "GroundTrack", "MIN_SHARED"]
 
@@ -128,7 +128,7 @@ class GroundTrack:
         intr = graph.intrinsics
         alt = graph.altitude_m if graph.altitude_m else graph.gsd_m * intr.fx
         base = View(frame_id, intr, float(alt), graph.attitude, (0.0, 0.0), np.zeros(0, np.int64), np.zeros((0, 2)))
-        ids, rel = [], []
+        ids, xy = [], []
         w, h = intr.width, intr.height
         for r in graph.regions:
             x0, y0, x1, y1 = r.bbox_px
@@ -137,12 +137,13 @@ class GroundTrack:
             d = r.descriptors
             if d.get("split", 0.0) >= 0.5 or d.get("speed_mps", 0.0) > MAX_LANDMARK_SPEED_MPS:
                 continue  # a tile of a cut-up lawn (its outline is the cut), or seen moving
-            g = _relative(base, *r.centroid_px)
-            if g is not None:
-                ids.append(r.id)
-                rel.append(g)
-        ids_a = np.asarray(ids, np.int64).reshape(-1)
-        rel_a = np.asarray(rel, np.float64).reshape(-1, 2)
+            ids.append(r.id)
+            xy.append(r.centroid_px)
+        fr = ground_offsets(np.asarray(xy, np.float64).reshape(-1, 2), intr, base.altitude_m, base.attitude)
+        c, s = math.cos(base.yaw), math.sin(base.yaw)
+        rel_a = np.stack([fr[:, 0] * c - fr[:, 1] * s, fr[:, 0] * s + fr[:, 1] * c], axis=1)
+        hit = ~np.isnan(rel_a[:, 0])
+        ids_a, rel_a = np.asarray(ids, np.int64).reshape(-1)[hit], rel_a[hit]
         view = View(frame_id, intr, float(alt), graph.attitude, (0.0, 0.0), ids_a, rel_a, _edges(graph))
         prev = self.latest
         if prev is not None:
