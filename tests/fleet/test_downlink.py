@@ -13,7 +13,7 @@ import zlib
 import numpy as np
 import pytest
 import zenoh
-from nsl_eval.bench_fleet import Router, free_endpoint, record
+from nsl_eval.bench_fleet import Router, free_endpoint
 from nsl_groundstation.app import GroundConfig, main
 from nsl_runtime import ZenohOptions, zenoh_config
 from nsl_runtime.downlink import PROOF_REGIONS, assessment_of, named_regions
@@ -23,11 +23,6 @@ from nsl_schemas.messages import AssessmentDigest, FrameThumbnail, Proposal, jpe
 from rich.console import Console
 
 K = Keys("uav0")
-
-
-@pytest.fixture(scope="module")
-def rec():
-    return record(2, perception="gt")  # the real PSSG, reasoner and ranker on simulator labels
 
 
 def test_digest_round_trips_and_keeps_what_the_ground_draws(rec):

@@ -10,18 +10,13 @@ import io
 import time
 
 import pytest
-from nsl_eval.bench_fleet import LIGHT_BUDGET_KBPS, bandwidth, fleet, record, table
+from nsl_eval.bench_fleet import LIGHT_BUDGET_KBPS, bandwidth, fleet, table
 from nsl_groundstation.fleet import FLEET_ENTITY, FleetOverview
 from nsl_schemas import Keys
 from nsl_schemas.keys import STAGES
 from nsl_schemas.messages import GatewayStatus, Health, Proposal
 from rich.console import Console
 from typer.testing import CliRunner
-
-
-@pytest.fixture(scope="module")
-def rec():
-    return record(2, perception="gt")
 
 
 def test_ten_vehicles_reach_one_ground_station_and_its_overview(rec):

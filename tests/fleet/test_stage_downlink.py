@@ -10,7 +10,7 @@ import time
 import pytest
 import zenoh
 from nsl_camera.service import CameraConfig, camera_stage
-from nsl_eval.bench_fleet import free_endpoint, record
+from nsl_eval.bench_fleet import free_endpoint
 from nsl_ranker.service import ranker_stage
 from nsl_runtime import ZenohOptions, run_stage, zenoh_config
 from nsl_schemas import Keys, decode, encode
@@ -37,8 +37,7 @@ def _wait(cond, timeout=30.0) -> bool:
 
 
 @pytest.mark.parametrize("downlink", [True, False])
-def test_the_ranker_sends_the_digest_before_the_proposal(downlink):
-    rec = record(1, perception="gt")
+def test_the_ranker_sends_the_digest_before_the_proposal(rec, downlink):
     endpoint = free_endpoint()
     stop, t = _start(ranker_stage("uav0", downlink=downlink), endpoint)
     got: list[tuple[str, object]] = []
