@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 import rerun as rr
 from nsl_groundstation import translate as tr
-from nsl_groundstation.explain import chosen_site_proofs, format_fact, format_proof
+from nsl_groundstation.explain import chosen_site_proofs, focus_of, format_fact, format_proof
 from nsl_groundstation.inbox import Inbox, Item
 from nsl_groundstation.recorder import Recorder, RenderError
 from nsl_schemas.messages import (
     Assessment,
     CameraFrame,
+    Candidate,
     Fact,
     GatewayStatus,
     Health,
@@ -48,12 +49,14 @@ def _paths(entries: list[tr.Entry]) -> dict[str, list[type]]:
 
 
 @pytest.mark.parametrize(("msg", "expected"), [
-    (FRAME[CameraFrame], {"uav0/camera/image": [rr.Image]}),
-    (FRAME[SegmenterLabels], {"uav0/camera/segmentation": [rr.SegmentationImage],
+    # Images carry the transform that draws a thumbnail at frame px (scale 1 at full size).
+    (FRAME[CameraFrame], {"uav0/camera/image": [rr.Transform3D, rr.Image]}),
+    (FRAME[SegmenterLabels], {"uav0/camera/segmentation": [rr.Transform3D, rr.SegmentationImage],
                               "uav0/latency/segmenter/compute_ms": [rr.Scalars]}),
     (FRAME[PssgGraph], {"uav0/pssg/graph": [rr.GraphNodes, rr.GraphEdges], "uav0/camera/regions": [rr.Boxes2D]}),
-    (FRAME[Assessment], {"uav0/verdicts/r12": [rr.Scalars], "uav0/verdicts/r31": [rr.Scalars],
-                         "uav0/verdicts/table": [rr.TextDocument], "uav0/pssg/graph": [rr.GraphNodes, rr.GraphEdges]}),
+    # Before its proposal no region is in focus: no labelled node or box, and no per-region series.
+    (FRAME[Assessment], {"uav0/verdicts/table": [rr.TextDocument], "uav0/pssg/graph": [rr.GraphNodes, rr.GraphEdges],
+                         "uav0/pssg/focus": [rr.Clear], "uav0/camera/focus": [rr.Clear]}),
     (SIDE[GatewayStatus], {"uav0/gateway/status": [rr.TextLog], "uav0/gateway/targets_sent": [rr.Scalars]}),
     (SIDE[VehicleTelemetry], {"uav0/vehicle/altitude_m": [rr.Scalars], "uav0/vehicle/attitude_deg": [rr.Scalars],
                               "uav0/vehicle/position": [rr.GeoPoints]}),
@@ -139,13 +142,46 @@ def test_graph_edges(relations, edges):
     assert got == edges
 
 
+def _rgb(colors) -> list[tuple[int, int, int]]:
+    return [((c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255) for c in colors.as_arrow_array().to_pylist()]
+
+
 def test_graph_nodes_take_verdict_colours_and_chosen_is_larger():
     a = FRAME[Assessment]
-    (_, nodes) = tr.pssg_graph(a.graph, verdicts=a.verdicts, chosen=GRASS)[0]
-    colors = nodes.colors.as_arrow_array().to_pylist()
-    rgb = [((c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255) for c in colors]
-    assert rgb == [tr.SAFE_RGB, tr.HAZARD_RGB, tr.UNSURE_RGB]
+    (_, nodes) = tr.pssg_graph(a.graph, verdicts=a.verdicts)[0]
+    assert _rgb(nodes.colors) == [tr.SAFE_RGB, tr.HAZARD_RGB, tr.UNSURE_RGB]
+    # With the proposal's focus the roles win: chosen (larger), then the verdict colours.
+    entries = tr.pssg_graph(a.graph, verdicts=a.verdicts, focus=focus_of(FRAME[Proposal], a))
+    nodes = entries[0][1]
+    assert _rgb(nodes.colors) == [tr.CHOSEN_RGB, tr.HAZARD_RGB, tr.UNSURE_RGB]
     assert nodes.radii.as_arrow_array().to_pylist() == [14.0, 8.0, 8.0]
+    assert not nodes.show_labels.as_arrow_array().to_pylist()[0]  # the dots carry no text
+
+
+def test_labels_only_on_the_chosen_site_runners_up_and_the_hazards_near_them():
+    a = FRAME[Assessment]
+    focus = focus_of(FRAME[Proposal], a)
+    # The person is named by the grass's hazard proof; the roof is neither a candidate nor named.
+    assert (focus.chosen, focus.runners_up, focus.hazards) == (GRASS, (), (PERSON,))
+    got = dict(tr.pssg_graph(a.graph, verdicts=a.verdicts, focus=focus))
+    labels = got["uav0/pssg/focus"].labels.as_arrow_array().to_pylist()
+    assert labels == ["r12 grass (chosen)", "r31 person (hazard)"]
+    boxes = got["uav0/camera/focus"]
+    assert boxes.labels.as_arrow_array().to_pylist() == labels
+    assert got["uav0/camera/regions"].labels is None  # every region outlined, none labelled
+    # A runner-up (passed the gate, not chosen) is in focus too; the roof stays unlabelled.
+    two = dataclasses.replace(FRAME[Proposal], candidates=[*FRAME[Proposal].candidates,
+                                                          Candidate(region_id=ROOF, score=0.3, passed_gate=True)])
+    assert focus_of(two, a).runners_up == (ROOF,)
+    none = focus_of(no_site_proposal(5), a)
+    assert none.chosen is None and none.rejected == (PERSON,)
+
+
+def test_legend_lists_every_verdict_colour():
+    (_, points), = tr.legend("uav0")
+    assert points.labels.as_arrow_array().to_pylist() == [name for name, _ in tr.LEGEND]
+    assert _rgb(points.colors) == [c for _, c in tr.LEGEND]
+    assert len(set(c for _, c in tr.LEGEND)) == len(tr.LEGEND)
 
 
 def test_proposal_draws_touchdown_and_no_site_clears_it():

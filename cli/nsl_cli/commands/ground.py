@@ -42,6 +42,11 @@ def ground(
     bind: str = typer.Option("127.0.0.1", "--bind", help="Address the --serve gRPC server binds (0.0.0.0: other machines too)."),
     open_browser: bool = typer.Option(False, "--open-browser", help="With --serve: open the web viewer in a browser."),
     jpeg: int | None = typer.Option(None, "--jpeg", min=1, max=100, help="JPEG-compress camera images at this quality."),
+    thumbnail: int | None = typer.Option(None, "--thumbnail", min=0, help="Thumbnail mode: images and segmentation at most PX wide "
+                                         "(default with --serve/--spawn: 320; 0 for full size)."),
+    max_rate: float | None = typer.Option(None, "--max-rate", min=0.0, help="At most HZ frames a second per vehicle to Rerun, "
+                                          "the rest counted as thinned (default with --serve/--spawn: 2; 0: all)."),
+    server_memory: str = typer.Option("256MiB", "--server-memory-limit", help="What the --serve gRPC server buffers for late viewers."),
     relation_floor: float = typer.Option(0.5, "--relation-floor", min=0.0, max=1.0, help="Draw PSSG relations with p >= this."),
     health_period: float = typer.Option(1.0, "--health-period", min=0.05, help="Seconds between health queries."),
     top_reasons: int = typer.Option(4, "--top-reasons", min=0, help="Reasons printed per proposal in the terminal view."),
@@ -53,7 +58,7 @@ def ground(
     spawns the viewer when a display is available, else runs the terminal view."""
     import logging
 
-    from nsl_groundstation.app import GroundConfig, main
+    from nsl_groundstation.app import LIVE_MAX_RATE_HZ, LIVE_THUMBNAIL_PX, GroundConfig, main
     from nsl_groundstation.recorder import Outputs
     from nsl_groundstation.translate import TranslateConfig
     from nsl_runtime import ZenohOptions
@@ -81,10 +86,13 @@ def ground(
         config = GroundConfig(
             vehicle=vehicle,
             outputs=Outputs(save=save, spawn=spawn, viewer_port=viewer_port, serve=serve, grpc_port=grpc_port,
-                            web_port=web_port, bind=bind, open_browser=open_browser),
+                            web_port=web_port, bind=bind, open_browser=open_browser, server_memory_limit=server_memory),
             headless=headless, raw=raw, max_frames=max_frames, duration_s=duration, health_period_s=health_period,
             strict=strict, top_reasons=top_reasons,
-            translate=TranslateConfig(relation_floor=relation_floor, jpeg_quality=jpeg),
+            # A live viewer stays within a second of live only at a bounded rate (docs/DESIGN.md#ground-station).
+            max_rate_hz=max_rate if max_rate is not None else (LIVE_MAX_RATE_HZ if spawn or serve else None),
+            translate=TranslateConfig(relation_floor=relation_floor, jpeg_quality=jpeg, thumbnail_width=(
+                (thumbnail or None) if thumbnail is not None else (LIVE_THUMBNAIL_PX if spawn or serve else None))),
         )
         with stop_on_signals() as stop:
             main(config, zopts, stop)

@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,22 +45,26 @@ from nsl_schemas.messages import (
     PssgGraph,
     SegmenterLabels,
     VehicleTelemetry,
+    WhyAnswer,
 )
 from rich.console import Console
 
 from . import translate as tr
 from .blueprint import blueprint
-from .bounds import BoundedCounter, DistinctRecent, KeyAdmission
+from .bounds import BoundedCounter, DistinctRecent, KeyAdmission, RateGate
 from .fleet import FleetOverview
 from .headless import HeadlessView
 from .inbox import Inbox, Item
 from .recorder import Outputs, Recorder, RenderError
 
-__all__ = ["GroundConfig", "GroundStats", "expected_type", "main"]
+__all__ = ["GroundConfig", "GroundStats", "expected_type", "main", "LIVE_MAX_RATE_HZ", "LIVE_THUMBNAIL_PX"]
 
 log = logging.getLogger("nsl.ground")
 
 ALL = "all"
+# Live viewing defaults (`nsl ground view --serve / --spawn`): frames a second per vehicle, image width.
+LIVE_MAX_RATE_HZ = 2.0
+LIVE_THUMBNAIL_PX = 320
 
 
 @dataclass
@@ -86,6 +92,14 @@ class GroundConfig:
     # Subscribe to every key (frames, labels, graphs, full assessments: MB/s per vehicle) instead of
     # the light downlink set (keys.downlink_selectors: proposals, digests, thumbnails, status).
     raw: bool = False
+    # Live viewing (docs/DESIGN.md#ground-station): per vehicle, at most this many frames a second
+    # reach Rerun (images, graphs, proposals; each stream on its own), the rest are counted as
+    # thinned. None or 0: every message (a recording for later).
+    max_rate_hz: float | None = None
+    # Ask the ranker why (the chosen site) and why not (the runners-up) at most this often per
+    # vehicle (s); None: never (the why document then shows the assessment's proofs).
+    why_period_s: float | None = 1.0
+    why_timeout_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.vehicle != ALL:
@@ -94,6 +108,8 @@ class GroundConfig:
             raise ValueError(f"max_frames must be >= 1, got {self.max_frames}")
         if self.duration_s is not None and self.duration_s <= 0:
             raise ValueError(f"duration_s must be > 0, got {self.duration_s}")
+        if self.max_rate_hz is not None and self.max_rate_hz < 0:
+            raise ValueError(f"max_rate_hz must be >= 0, got {self.max_rate_hz}")
 
 
 @dataclass
@@ -104,6 +120,8 @@ class GroundStats:
     refused: collections.Counter[str] = field(default_factory=collections.Counter)  # over a cap, by cap
     errors: BoundedCounter = field(default_factory=lambda: BoundedCounter(32))  # worker failures, by kind
     dropped: int = 0
+    thinned: collections.Counter[str] = field(default_factory=collections.Counter)  # held back by max_rate_hz, by stream
+    why_asked: int = 0  # why / why-not queries sent to rankers
     inbox_peak_keys: int = 0  # most keys queued at once
     render_errors: int = 0
     health_replies: int = 0
@@ -124,6 +142,10 @@ class GroundStats:
             f"  malformed {sum(self.malformed.values())}, dropped (newest kept) {self.dropped}, "
             f"Rerun errors {self.render_errors}, health replies {self.health_replies}; ended by {self.ended_by or 'stop'}",
         ]
+        if self.thinned or self.why_asked:
+            thin = ", ".join(f"{stream} {n}" for stream, n in sorted(self.thinned.items()))
+            lines.append(f"  thinned for the live view {sum(self.thinned.values())} ({thin or 'none'}); "
+                         f"why / why-not queries {self.why_asked}")
         if self.refused or self.errors:
             caps = ", ".join(f"{n} over the {cap} cap" for cap, n in sorted(self.refused.items()))
             errs = ", ".join(f"{kind} {n}" for kind, n in sorted(self.errors.items()))
@@ -149,7 +171,7 @@ def expected_type(key: str) -> type[Message] | None:
     table: dict[str, type[Message]] = {
         k.frame: CameraFrame, k.labels: SegmenterLabels, k.graph: PssgGraph, k.assessment: Assessment,
         k.proposal: Proposal, k.gateway_status: GatewayStatus, k.telemetry: VehicleTelemetry, k.mission: Mission,
-        k.digest: AssessmentDigest, k.thumbnail: FrameThumbnail,
+        k.digest: AssessmentDigest, k.thumbnail: FrameThumbnail, k.why: WhyAnswer,
     }
     if key in table:
         return table[key]
@@ -169,9 +191,15 @@ def _is_frame_key(key: str) -> bool:
 class _Worker:
     """Everything that runs on the worker thread: decode, translate, log, print, count."""
 
-    def __init__(self, cfg: GroundConfig, recorder: Recorder | None, view: HeadlessView | None, inbox: Inbox) -> None:
+    def __init__(self, cfg: GroundConfig, recorder: Recorder | None, view: HeadlessView | None, inbox: Inbox,
+                 ask_why: Callable[[str, int, str], None] | None = None) -> None:
         self.cfg, self.recorder, self.view, self.inbox = cfg, recorder, view, inbox
-        self.translator = tr.Translator(cfg.translate)
+        # The light downlink carries no labels: the segmentation is drawn from the digest's region map.
+        self.translator = tr.Translator(dataclasses.replace(
+            cfg.translate, region_segmentation=cfg.translate.region_segmentation or not cfg.raw))
+        self.gate = RateGate(cfg.max_rate_hz)
+        self.ask_why = ask_why  # (vehicle, region id, "why" | "why_not"): a query whose reply comes back as an Item
+        self._why_at: dict[str, float] = {}
         self.stats = GroundStats(saved=cfg.outputs.save)
         self._frames = DistinctRecent()  # (vehicle, frame id)
         self._proposals = DistinctRecent()
@@ -276,10 +304,7 @@ class _Worker:
             self._assessments[key] = msg
             while len(self._assessments) > self.cfg.translate.assessments_kept * 4:
                 self._assessments.popitem(last=False)
-        if isinstance(msg, FrameThumbnail):  # counted as the frame it stands for; not drawn yet
-            self.fleet.on_message(msg)
-            return
-        if self.recorder is not None:
+        if self.recorder is not None and self._live(msg):
             try:
                 self._log(self.translator.translate(msg))
             except RenderError:
@@ -288,6 +313,7 @@ class _Worker:
                 self.recorder.fail(f"could not translate {msg.SCHEMA} frame {msg.frame_id}: {type(exc).__name__}: {exc}", exc)
         if isinstance(msg, Proposal):
             self._proposals.add(key)
+            self._maybe_ask_why(msg)
             if self.view is not None:
                 self.view.on_proposal(msg, self._assessments.get(key))
         elif isinstance(msg, Health) and self.view is not None:
@@ -297,6 +323,35 @@ class _Worker:
                 self.view.on_gateway(msg, self._gateway.get(msg.vehicle))
             self._gateway[msg.vehicle] = msg
         self.fleet.on_message(msg)  # after showing it: a proposal's latency ends here
+
+    _STREAMS: dict[type[Message], str] = {CameraFrame: "image", FrameThumbnail: "image", SegmenterLabels: "labels",
+                                          VehicleTelemetry: "telemetry", GatewayStatus: "gateway"}
+
+    def _live(self, msg: Message) -> bool:
+        """Whether `msg` goes to Rerun under `max_rate_hz` (the terminal view and counts see everything)."""
+        now = time.monotonic()
+        stream = self._STREAMS.get(type(msg))
+        if stream is not None:
+            return self.gate.admit_stream(msg.vehicle, stream, now)
+        if isinstance(msg, (PssgGraph, Assessment, Proposal)):
+            return self.gate.admit_frame(msg.vehicle, msg.frame_id, now)
+        return True  # health, missions, why answers: a few a second by construction
+
+    def _maybe_ask_why(self, msg: Proposal) -> None:
+        """Asks the ranker about the chosen site (why) and the runners-up (why not), at most every `why_period_s`."""
+        period = self.cfg.why_period_s
+        if self.ask_why is None or self.recorder is None or period is None:
+            return
+        now = time.monotonic()
+        if now - self._why_at.get(msg.vehicle, -1e9) < period:
+            return
+        self._why_at[msg.vehicle] = now
+        focus = self.translator.focus_for(msg.vehicle)
+        asks = ([(focus.chosen, "why")] if focus.chosen is not None else [])
+        asks += [(rid, "why_not") for rid in focus.runners_up + focus.rejected]
+        for rid, question in asks:
+            self.ask_why(msg.vehicle, rid, question)
+            self.stats.why_asked += 1
 
     def _alive(self, item: Item) -> None:
         parts = item.key.split("/")
@@ -322,6 +377,7 @@ class _Worker:
         s.frames, s.proposals = len(self._frames), len(self._proposals)
         s.vehicles = sorted({v for v, _ in self._frames} | {v for v, _ in self._proposals} | set(self.translator.vehicles))
         s.dropped = sum(self.inbox.dropped.values())
+        s.thinned.update(self.gate.thinned)
         s.inbox_peak_keys = self.inbox.peak_keys
         s.render_errors = self.recorder.errors if self.recorder is not None else 0
         s.elapsed_s, s.ended_by = elapsed_s, ended_by
@@ -367,7 +423,14 @@ def main(
         for line in recorder.info:
             console.print(line)
     view = HeadlessView(console, top_reasons=cfg.top_reasons, table_period_s=cfg.table_period_s) if cfg.headless else None
-    worker = _Worker(cfg, recorder, view, inbox)
+    sessions: list[zenoh.Session] = []  # the session, once open: why queries are sent on it
+
+    def ask_why(vehicle: str, region_id: int, question: str) -> None:
+        if sessions:
+            sessions[0].get(f"{Keys(vehicle).why}?region={int(region_id)};question={question}", on_why,
+                            timeout=cfg.why_timeout_s)
+
+    worker = _Worker(cfg, recorder, view, inbox, ask_why)
 
     def admitted(key: str, alive: bool = False) -> bool:
         """Whether a key may take a ring in the inbox (Zenoh's threads: counting only, no decoding)."""
@@ -390,6 +453,10 @@ def main(
         if reply.ok is not None and admitted(key := str(reply.ok.key_expr)):
             inbox.put(Item("health", key, reply.ok.payload.to_bytes()))
 
+    def on_why(reply: zenoh.Reply) -> None:
+        if reply.ok is not None and admitted(key := str(reply.ok.key_expr)):
+            inbox.put(Item("why", key, reply.ok.payload.to_bytes()))
+
     def on_alive(sample: zenoh.Sample) -> None:
         kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
         if admitted(key := str(sample.key_expr), alive=True):
@@ -407,6 +474,7 @@ def main(
             except Exception as exc:  # zenoh raises its own ZError (bad endpoint, port in use, ...)
                 raise ConnectionError(f"could not open the Zenoh session (mode {zopts.mode}, connect {zopts.connect}, "
                                       f"listen {zopts.listen}): {exc}") from None
+            sessions.append(session)
             for sub_key in sub_keys:
                 stack.enter_context(session.declare_subscriber(sub_key, on_sample))
             stack.enter_context(session.liveliness().declare_subscriber(alive_key, on_alive, history=True))

@@ -1,9 +1,11 @@
 """The ground station's layout: one tab per vehicle.
 
-Per vehicle, left to right: the camera image with the segmentation, touchdown point, clearance
-circle and chosen region over it (and below it the segmentation alone with the regions' boxes);
-the PSSG graph and the proposal's reasons and proofs; the latency plots, per-region verdicts
-and the verdict table / stage logs.
+Per vehicle, left to right: the camera image with the segmentation, every region's outline in its
+verdict colour, labels only on the chosen site, the runners-up and the hazards near them, the
+touchdown point, clearance circle and mission target; below it "why here, why not there" (the
+ranker's answers as wrapped markdown). Then the PSSG graph coloured by verdict with its legend and
+the decision / proof log; then mission and rule-set changes, the P(hazard) / P(safe) of the chosen
+site and runners-up, and the latency plots and verdict table.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from collections.abc import Sequence
 import rerun.blueprint as rrb
 from nsl_schemas.keys import STAGES
 
-from .translate import EntityPaths
+from .translate import LEGEND, LEGEND_COLUMNS, EntityPaths
 
 __all__ = ["vehicle_layout", "blueprint"]
 
@@ -25,15 +27,18 @@ def vehicle_layout(vehicle: str, stages: Sequence[str] = STAGES) -> rrb.Containe
     """Entity filters only allow `/**` at the end of a path, so the per-stage plots name each stage."""
     p = EntityPaths(vehicle)
     camera = rrb.Spatial2DView(
-        name=f"{vehicle} camera + touchdown", origin=p.camera,
-        contents=["$origin/image", "$origin/segmentation", "$origin/touchdown", "$origin/clearance", "$origin/chosen"],
+        name=f"{vehicle} camera: chosen site, runners-up, hazards near them", origin=p.camera,
+        contents=["$origin/image", "$origin/segmentation", "$origin/regions", "$origin/focus", "$origin/chosen",
+                  "$origin/touchdown", "$origin/clearance", "$origin/target"],
     )
-    segmentation = rrb.Spatial2DView(
-        name=f"{vehicle} segmentation + regions", origin=p.camera,
-        contents=["$origin/segmentation", "$origin/regions", "$origin/touchdown", "$origin/chosen"],
-    )
-    graph = rrb.GraphView(name=f"{vehicle} PSSG (coloured by verdict)", origin=p.graph)
-    proofs = rrb.TextLogView(name=f"{vehicle} proposal: reasons and proofs", origin=p.proposal,
+    why = rrb.TextDocumentView(name=f"{vehicle} why here, why not there", origin=p.why)
+    graph = rrb.GraphView(name=f"{vehicle} PSSG coloured by verdict", origin=p.root,
+                          contents=[p.graph, p.graph_focus])
+    rows = -(-len(LEGEND) // LEGEND_COLUMNS)
+    legend = rrb.Spatial2DView(name="legend", origin=p.legend,
+                               visual_bounds=rrb.VisualBounds2D(x_range=[-150.0, 150.0 + 300.0 * (LEGEND_COLUMNS - 1)],
+                                                                y_range=[-25.0, 40.0 * rows + 5.0]))
+    proofs = rrb.TextLogView(name=f"{vehicle} decisions and proofs (log)", origin=p.proposal,
                              contents=[p.reasons, p.proofs], columns=_BODY_COLUMNS)
     since_capture = rrb.TimeSeriesView(name="since capture (ms)", origin=p.root,
                                        contents=[p.since_capture(s) for s in stages])
@@ -42,20 +47,21 @@ def vehicle_layout(vehicle: str, stages: Sequence[str] = STAGES) -> rrb.Containe
                                 contents=[p.stage_latency(s) for s in stages])
     counts = rrb.TimeSeriesView(name="dropped / errors (health)", origin=p.root,
                                 contents=[p.stage_counts(s) for s in stages])
-    verdicts = rrb.TimeSeriesView(name="P(hazard) / P(safe) per region", origin=p.verdicts,
+    verdicts = rrb.TimeSeriesView(name="P(hazard) / P(safe): chosen site and runners-up", origin=p.verdicts,
                                   contents=["$origin/**", f"- {p.verdict_table}"])
     table = rrb.TextDocumentView(name="verdicts", origin=p.verdict_table)
+    events = rrb.TextLogView(name="mission and rule-set changes", origin=p.events, columns=_BODY_COLUMNS)
     logs = rrb.TextLogView(name="gateway, health, warnings", origin=p.root,
                            contents=[p.gateway_status, p.health_log, p.warnings, p.mission])
     vehicle_state = rrb.TimeSeriesView(name="altitude (m) / attitude (deg) / score", origin=p.root,
                                        contents=[p.altitude, p.attitude, p.score])
     return rrb.Horizontal(
-        rrb.Vertical(camera, segmentation, row_shares=[3, 2]),
-        rrb.Vertical(graph, proofs, row_shares=[3, 2]),
+        rrb.Vertical(camera, why, row_shares=[3, 3]),
+        rrb.Vertical(graph, legend, proofs, row_shares=[4, 1, 2]),
         rrb.Vertical(
-            rrb.Tabs(since_capture, compute, health, counts, vehicle_state, active_tab=0),
+            rrb.Tabs(events, logs, active_tab=0),
             verdicts,
-            rrb.Tabs(table, logs, active_tab=0),
+            rrb.Tabs(since_capture, compute, health, counts, vehicle_state, table, active_tab=0),
             row_shares=[2, 2, 2],
         ),
         column_shares=[3, 3, 2],

@@ -13,7 +13,7 @@ from collections.abc import Hashable
 
 from nsl_schemas.keys import STAGES, Keys
 
-__all__ = ["OTHER_KEYS", "BoundedCounter", "KeyAdmission", "DistinctRecent"]
+__all__ = ["OTHER_KEYS", "BoundedCounter", "KeyAdmission", "DistinctRecent", "RateGate"]
 
 OTHER_KEYS = "(other keys)"
 
@@ -65,7 +65,7 @@ class KeyAdmission:
     def _own_keys(vehicle: str) -> frozenset[str]:
         k = Keys(vehicle)
         own = {k.frame, k.labels, k.graph, k.assessment, k.proposal, k.gateway_status, k.telemetry, k.mission,
-               k.digest, k.thumbnail}
+               k.digest, k.thumbnail, k.why}
         own |= {k.health(s) for s in STAGES} | {k.alive(s) for s in STAGES}
         return frozenset(own)
 
@@ -125,3 +125,50 @@ class DistinctRecent:
 
     def __iter__(self):
         return iter(self._recent)
+
+
+class RateGate:
+    """What keeps a live viewer within a second of live: at most `max_hz` of each stream per vehicle.
+
+    Two kinds of decisions, per vehicle, so a proposal is never shown with another frame's graph:
+    `admit_frame(vehicle, frame_id, now)` decides once per frame, on its first message (graph,
+    assessment, digest or proposal), and every later message of that frame follows the decision;
+    `admit_stream(vehicle, stream, now)` limits an independent stream (images, labels, telemetry,
+    gateway status) on its own. `max_hz` None or 0: everything passes. What is held back is
+    counted (`thinned`, by stream), never queued: the viewer gets the newest data, never a backlog.
+    """
+
+    def __init__(self, max_hz: float | None, *, window: int = 64) -> None:
+        if max_hz is not None and max_hz < 0:
+            raise ValueError(f"max_hz must be >= 0, got {max_hz}")
+        self.period = 1.0 / max_hz if max_hz else 0.0
+        self.window = window
+        self._last: dict[tuple[str, str], float] = {}
+        self._frames: dict[str, collections.OrderedDict[int, bool]] = {}
+        self.thinned: BoundedCounter = BoundedCounter(32)
+
+    def _due(self, key: tuple[str, str], now: float) -> bool:
+        last = self._last.get(key)
+        if last is not None and now - last < self.period:
+            return False
+        self._last[key] = now
+        return True
+
+    def admit_frame(self, vehicle: str, frame_id: int, now: float) -> bool:
+        if not self.period:
+            return True
+        seen = self._frames.setdefault(vehicle, collections.OrderedDict())
+        decided = seen.get(frame_id)
+        if decided is None:
+            decided = seen[frame_id] = self._due((vehicle, "frame"), now)
+            while len(seen) > self.window:
+                seen.popitem(last=False)
+        if not decided:
+            self.thinned.add("frame")
+        return decided
+
+    def admit_stream(self, vehicle: str, stream: str, now: float) -> bool:
+        if not self.period or self._due((vehicle, stream), now):
+            return True
+        self.thinned.add(stream)
+        return False

@@ -20,12 +20,12 @@ from .bounds import OTHER_KEYS, BoundedCounter
 
 __all__ = ["Item", "Inbox"]
 
-Kind = Literal["sample", "health", "alive", "gone"]
+Kind = Literal["sample", "health", "why", "alive", "gone"]
 
 
 @dataclass(frozen=True)
 class Item:
-    kind: Kind  # a subscribed sample, a health reply, a liveliness PUT ("alive") or DELETE ("gone")
+    kind: Kind  # a subscribed sample, a health or why reply, a liveliness PUT ("alive") or DELETE ("gone")
     key: str
     payload: bytes = b""
 

@@ -57,10 +57,18 @@ class Outputs:
     web_port: int = 9090
     bind: str = "127.0.0.1"
     open_browser: bool = False
+    # What the served gRPC server buffers for viewers that connect late; the oldest data goes
+    # first beyond it, and a late viewer gets the newest first (it is live at once).
+    server_memory_limit: str = "256MiB"
 
     @property
     def any(self) -> bool:
         return self.save is not None or self.spawn or self.serve
+
+    @property
+    def live(self) -> bool:
+        """A viewer watches as it happens (spawned or served), so the logging rate must be bounded."""
+        return self.spawn or self.serve
 
 
 class Recorder:
@@ -101,7 +109,8 @@ class Recorder:
         server_uri = None
         if outputs.serve:
             try:
-                server = rr.GrpcServerSink(bind_ip=outputs.bind, port=outputs.grpc_port)
+                server = rr.GrpcServerSink(bind_ip=outputs.bind, port=outputs.grpc_port,
+                                           server_memory_limit=outputs.server_memory_limit, newest_first=True)
                 server_uri = server.uri
                 sinks.append(server)
             except Exception as exc:
