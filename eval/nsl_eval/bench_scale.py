@@ -296,8 +296,13 @@ def table(doc: dict[str, Any]) -> str:
         if "skipped" in r:
             lines.append(f"| distributed {r['config']} | skipped: {r['skipped']} | | | | | | |")
             continue
-        seg = (f"{r['replicas']} replica{'s' if r['replicas'] > 1 else ''} x {r['segmenter_threads']} thread"
-               + (f", core{'s' if len(r['pinned']) > 1 else ''} {','.join(map(str, r['pinned']))}" if r["pinned"] else ""))
+        t = r["segmenter_threads"]
+        if r["pinned"]:
+            n = r["replicas"]
+            seg = (f"{n} replica{'s' if n > 1 else ''} x {t} thread{'s' if t > 1 else ''}, "
+                   f"core{'s' if n > 1 else ''} {','.join(map(str, r['pinned']))}")
+        else:
+            seg = f"1 process x {t} thread{'s' if t > 1 else ''}"
         lines.append(f"| distributed {r['config']} | {seg} | {r['fps']:.2f} | {ratio(r['fps'], base1)} | {ratio(r['fps'], base2)} | "
                      f"{r['e2e_ms']['median']:.0f} / {r['e2e_ms']['p95']:.0f} | {r['slowest_stage_fps']:.2f} | "
                      f"{r['cpu_s_per_proposal']:.3f} |")
