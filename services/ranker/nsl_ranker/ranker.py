@@ -592,7 +592,8 @@ class Ranker:
     def _localised_text(self, chosen: RegionEvaluation, obs, index_of: dict[int, int]) -> str:
         """What the ranker checked itself instead of holding it against the whole region."""
         parts = []
-        for src in sorted(set(obs.sources), key=lambda s: s.region_id)[:4]:
+        # A set: ordered by value, not by hash (the same input gives the same reasons in every process).
+        for src in sorted(set(obs.sources), key=lambda s: (s.region_id, s.rule))[:4]:
             i = index_of.get(src.region_id)
             if i is None:
                 continue
