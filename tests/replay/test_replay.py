@@ -123,3 +123,61 @@ def test_the_writer_stops_at_its_bound(tmp_path, frames):
         kept = [w.message("camera/frame", f) for f in frames]
     man = json.loads((tmp_path / "small" / MANIFEST).read_text())
     assert man["truncated"] and man["bytes"] <= 50_000 and kept[-1] is False
+
+
+def test_nsl_replay_run_exit_codes_and_json(recorded, tmp_path):
+    from nsl_cli.main import app
+    from typer.testing import CliRunner
+
+    folder, _ = recorded
+    run = lambda *a: CliRunner().invoke(app, ["replay", "run", *map(str, a)])  # noqa: E731
+    res = run(folder, "--json", tmp_path / "same.json")
+    assert res.exit_code == 0 and "0 differences, bit for bit" in res.output, res.output
+    assert json.loads((tmp_path / "same.json").read_text())["ok"] is True
+    cand = tmp_path / "smooth.scl"
+    cand.write_text(SMOOTH)
+    res = run(folder, "--rules", cand, "--show", "3", "--json", tmp_path / "diff.json")
+    assert res.exit_code == 1 and "difference(s) in" in res.output
+    doc = json.loads((tmp_path / "diff.json").read_text())
+    assert not doc["ok"] and doc["differences"] and doc["differing_frames"]
+    assert res.output.splitlines()[0].lstrip().startswith("frame ") and "proposal" in res.output.splitlines()[0]
+    res = run(tmp_path / "nowhere")
+    assert res.exit_code == 2 and "is not a folder" in res.output
+
+
+def test_nsl_replay_record_off_the_bus(tmp_path, frames):
+    import socket
+    import threading
+
+    import zenoh
+    from nsl_cli.main import app
+    from nsl_runtime import ZenohOptions, zenoh_config
+    from nsl_schemas import Keys, encode
+    from typer.testing import CliRunner
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    done = threading.Event()
+    with zenoh.open(zenoh_config(ZenohOptions(listen=[ep]))) as s:
+        pub = s.declare_publisher(Keys("uav0").frame)
+
+        def feed() -> None:
+            k = 0
+            while not done.is_set():
+                pub.put(encode(frames[k % len(frames)]))
+                k += 1
+                time.sleep(0.1)
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        try:
+            res = CliRunner().invoke(app, ["replay", "record", str(tmp_path / "bus"), "--connect", ep, "--frames", "3"])
+        finally:
+            done.set()
+            feeder.join(5)
+    assert res.exit_code == 0, res.output
+    man = json.loads((tmp_path / "bus" / MANIFEST).read_text())
+    assert man["source"] == "bus" and man["records"]["camera/frame"] == 3
+    res = CliRunner().invoke(app, ["replay", "record", str(tmp_path / "bus"), "--connect", ep, "--frames", "3"])
+    assert res.exit_code == 2 and "already holds a recording" in res.output

@@ -1,6 +1,6 @@
 """`nsl replay`: record a run's inputs and decisions, re-run them through the cores, report what differs.
 
-    nsl replay record DIR [--duration S] [--frames N] [--connect E]   # subscribe to a running stack
+    nsl replay record DIR [--duration S] [--frames N] [--connect E]   # subscribe to a running stack (Ctrl-C ends)
     nsl replay record DIR --scenario sil:0 [--frames N]               # an in-process run of a scenario
     nsl replay run DIR [--rules FILE] [--json PATH]                   # 0 differences, or each one
 
@@ -44,7 +44,8 @@ def register(app: typer.Typer) -> None:
         folder: Annotated[Path, typer.Argument(help="Recording folder to create (stream.msgpack + manifest.json)")],
         scenario: Annotated[str | None, typer.Option("--scenario", help="Record an in-process run of one simulator"
                                                      " scenario, SUITE:INDEX (e.g. sil:0), instead of the bus")] = None,
-        frames: Annotated[int | None, typer.Option("--frames", min=1, help="Camera frames to record")] = None,
+        frames: Annotated[int | None, typer.Option("--frames", min=1, help="Camera frames to record (default: until"
+                                                   " Ctrl-C; --scenario: 5)")] = None,
         duration: Annotated[float | None, typer.Option("--duration", min=0.001, help="Bus: seconds to record")] = None,
         size: Annotated[str, typer.Option("--size", help="--scenario: frame size HxW in px")] = "480x640",
         max_mb: Annotated[float, typer.Option("--max-mb", min=1.0, help="Stop recording at this size (MiB)")] = 512.0,
@@ -86,15 +87,17 @@ def register(app: typer.Typer) -> None:
                        f" last proposal: {last.status if last else '-'}"
                        + (f" region {last.region_id}" if last is not None and last.region_id is not None else ""))
             return
-        if frames is None and duration is None:
-            raise fail("give --frames N or --duration S (or --scenario for an in-process run)")
+        from nsl_runtime.stage import stop_on_signals
+
         zopts = zenoh_options(mode, connect, listen, zenoh_config, cfg)
-        typer.echo(f"recording nsl/{vehicle}/** to {folder}"
-                   + (f" for {duration:g} s" if duration else "") + (f", {frames} frames" if frames else ""), err=True)
-        try:
-            man = record_bus(zopts, vehicle, folder, duration_s=duration, max_frames=frames, max_bytes=max_bytes)
-        except (ConnectionError, ValueError) as e:
-            raise fail(str(e)) from None
+        typer.echo(f"recording nsl/{vehicle}/** to {folder}" + (f" for {duration:g} s" if duration else "")
+                   + (f", {frames} frames" if frames else "") + "; Ctrl-C (or SIGTERM) ends it", err=True)
+        with stop_on_signals() as stop:  # a stopped recorder still writes its manifest
+            try:
+                man = record_bus(zopts, vehicle, folder, duration_s=duration, max_frames=frames, max_bytes=max_bytes,
+                                 stop=stop)
+            except (ConnectionError, ValueError) as e:
+                raise fail(str(e)) from None
         counts = ", ".join(f"{k} {v}" for k, v in sorted(man["records"].items())) or "nothing"
         dropped = f", {man['dropped']} dropped" if man.get("dropped") else ""
         typer.echo(f"recorded {counts} ({man['bytes']} bytes{', cut at --max-mb' if man['truncated'] else ''}"
