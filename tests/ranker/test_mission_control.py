@@ -119,6 +119,9 @@ def test_a_target_given_on_the_ground_and_one_waiting_for_its_frame(sil0):
     assert p.target_px is None and any("target lost" in s for s in p.reasons), p.reasons
     with pytest.raises(MissionRejected, match="not newer"):
         r.set_mission(Mission(mode="safe", seq=2))
+    with pytest.raises(MissionRejected, match="not a finite"):
+        r.set_mission(Mission(mode="rescue", target_ground_m=(float("nan"), 1.0)))
+    assert r.mission.mode == "rescue" and r.mission.seq == 3  # the refused ones changed nothing
 
 
 def test_hold_and_abort_proposals_reach_the_real_gateway_as_no_target(sil0):
@@ -268,6 +271,11 @@ def test_cli_mission_set_is_acknowledged_and_unacknowledged_exits_non_zero(sil0,
     assert "mission emergency active (seq 2)" in res.stderr and "target on the ground" in res.stderr
     res = _nsl("mission", "set", "rescue", "--target-px", "999,10", "--connect", endpoint)
     assert res.returncode == 1 and "refused" in res.stderr and "Traceback" not in res.stderr
+    res = _nsl("mission", "abort", "--connect", endpoint)
+    assert res.returncode == 0 and "mission emergency aborted (seq 3)" in res.stdout, res.stderr
+    res = _nsl("mission", "show", "--connect", endpoint)
+    assert res.returncode == 0 and "mission emergency aborted (seq 3), latest frame 0" in res.stdout
+    assert "target on the ground: N " in res.stdout and "vehicle's nadir: N " in res.stdout
     # A bus without a ranker: a Zenoh peer listening, nobody answering.
     lonely = f"tcp/127.0.0.1:{_free_port()}"
     with zenoh.open(zenoh_config(ZenohOptions(listen=[lonely]))):
