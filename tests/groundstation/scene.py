@@ -17,6 +17,7 @@ from nsl_schemas.messages import (
     Message,
     Mission,
     Proof,
+    ProofCheck,
     Proposal,
     PssgGraph,
     Region,
@@ -24,6 +25,7 @@ from nsl_schemas.messages import (
     Relation,
     SegmenterLabels,
     VehicleTelemetry,
+    WhyAnswer,
 )
 from nsl_schemas.taxonomy import CLASS_ID, NUM_CLASSES
 
@@ -121,3 +123,20 @@ def side_messages(vehicle: str = "uav0") -> list[Message]:
         Health(vehicle=vehicle, stage="segmenter", received=10, processed=9, dropped=1, errors=1,
                latency_ms_p50=12.0, latency_ms_p95=20.0, last_error="bad frame"),
     ]
+
+
+DISCHARGED = ProofCheck(text="0.83 via r_hazard_near_person: near_to(12, 31) 0.91, person(31) 0.92", prob=0.83,
+                        rules=["r_hazard_near_person"], status="discharged", neighbour=PERSON, clearance_m=3.4,
+                        required_m=2.5, how="checked at pixel level: the touchdown point is 3.4 m from person 31 (need 2.5 m)")
+
+
+def why_answer(vehicle: str, frame_id: int, region_id: int, question: str) -> WhyAnswer:
+    """What a ranker answers for the scene: the grass chosen, its person proof discharged at 3.4 m."""
+    chosen = region_id == GRASS
+    return WhyAnswer(vehicle=vehicle, frame_id=frame_id, question=question, region_id=region_id, found=True,
+                     mission="safe", mission_seq=2, cls="grass" if chosen else "roof",
+                     verdict="chosen" if chosen else "hazardous", chosen_id=GRASS, hazard=0.12, safe=0.81,
+                     landable=0.9, own_hazard=0.0 if chosen else 0.4, hazard_proofs=[DISCHARGED] if chosen else [],
+                     frames_window=5, frames_present=5, gate_passed=chosen, clearance_m=2.5 if chosen else None,
+                     lines=[f"region {region_id} in frame {frame_id}, mission safe (seq 2): "
+                            + ("CHOSEN" if chosen else "rejected (hazardous)")])

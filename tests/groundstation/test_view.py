@@ -22,8 +22,7 @@ from nsl_schemas.messages import (
     SegmenterLabels,
 )
 
-from .scene import GRASS, PERSON, frame_messages
-from .test_webview import DISCHARGED, why_answer
+from .scene import DISCHARGED, GRASS, PERSON, frame_messages, why_answer
 
 FRAME = {type(m): m for m in frame_messages(5)}
 # A 1x1 baseline JPEG (the smallest a header check accepts): 8 x 6 px declared.
