@@ -232,8 +232,11 @@ def test_a_killed_replica_process_is_absorbed_by_the_other(tmp_path):
     def start(i: int) -> subprocess.Popen:
         others = [w for e in eps if e != eps[i] for w in ("--connect", e)]
         argv = [sys.executable, "-m", "nsl_cli.main", "stage", "run", "segmenter", "--replica", "--replica-id", f"p{i}",
-                "--listen", eps[i], *others, "--log-level", "warning"]
+                "--listen", eps[i], *others, "--log-level", "info"]
         return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=open(tmp_path / f"p{i}.log", "wb"))
+
+    def log(i: int) -> str:
+        return (tmp_path / f"p{i}.log").read_text(errors="replace")
 
     got: dict[int, int] = {}
     cond = threading.Condition()
@@ -248,7 +251,8 @@ def test_a_killed_replica_process_is_absorbed_by_the_other(tmp_path):
     try:
         with zenoh.open(zenoh_config(ZenohOptions(listen=[eps[2]], connect=eps[:2]))) as s, \
                 s.declare_subscriber(KEYS.labels, on_labels):
-            assert _wait(lambda: _replicas(s, "segmenter") == {"p0", "p1"}, 60), "replicas did not come up"
+            # Each replica logs the membership it sees: wait until both see both.
+            assert _wait(lambda: all("2 alive (p0, p1)" in log(i) for i in (0, 1)), 60), "replicas did not see each other"
             pub = s.declare_publisher(KEYS.frame)
             assert _wait(lambda: pub.matching_status.matching)
 
@@ -263,9 +267,9 @@ def test_a_killed_replica_process_is_absorbed_by_the_other(tmp_path):
             procs[1].send_signal(signal.SIGKILL)
             procs[1].wait(20)
             assert _wait(lambda: _replicas(s, "segmenter") == {"p0"}), "the killed replica's token stayed"
-            # The survivor may still be learning of the loss for the first frame; every later one is its.
+            assert _wait(lambda: "1 alive (p0)" in log(0)), "the survivor did not see the replica go"
             answered = [send(i) for i in range(4, 10)]
-            assert all(answered[1:]), f"frames after the loss went unanswered: {answered}"
+            assert all(answered), f"frames after the loss went unanswered: {answered}"
             assert all(got[i] == 1 for i in got), f"a frame segmented twice: {got}"
             assert [h.processed for h in _healths(s, "segmenter")] == [len(got) - 2]  # p1 had taken 2
     finally:
