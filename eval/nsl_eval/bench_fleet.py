@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import copy
 import multiprocessing
+import queue
 import socket
 import threading
 import time
@@ -319,7 +320,10 @@ def fleet(recording: Recording, *, vehicles: int = 10, rate: float = 2.0, durati
         elapsed = _drive(sims, rate, duration_s)
         time.sleep(1.5)  # the last proposals are shown
         stop.set()
-        doc = out.get(timeout=60) if out is not None else None
+        try:
+            doc = out.get(timeout=60) if out is not None else None
+        except queue.Empty:
+            raise RuntimeError(f"the ground station process ended without its counts (exit code {proc.exitcode})") from None
         proc.join(30)
         if out is None:
             doc = result
