@@ -271,7 +271,8 @@ def test_a_killed_replica_process_is_absorbed_by_the_other(tmp_path):
             answered = [send(i) for i in range(4, 10)]
             assert all(answered), f"frames after the loss went unanswered: {answered}"
             assert all(got[i] == 1 for i in got), f"a frame segmented twice: {got}"
-            assert [h.processed for h in _healths(s, "segmenter")] == [len(got) - 2]  # p1 had taken 2
+            # p1 had taken 2 (a stage counts a frame once its output is out: wait for the count)
+            assert _wait(lambda: [h.processed for h in _healths(s, "segmenter")] == [len(got) - 2])
     finally:
         for p in procs:
             if p.poll() is None:
