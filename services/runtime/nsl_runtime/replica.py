@@ -17,12 +17,11 @@ Only a stage without state across frames may be replicated: the PSSG's tracker a
 window must see one ordered stream, which `FrameOrder` gives them.
 
 **Frame order.** Replicas finish out of order. `FrameOrder` (one per stage, checked by the stage
-loop after decoding) drops an input that is older than the newest one the stage has taken, i.e.
-both its frame id and its capture stamp are not newer, and the stage counts it as `late` in its
-health. An input is late when neither its frame id nor its capture stamp is newer than the last
-input taken: a camera that restarts counts frame ids from 0 again but stamps them later, and a
-clock stepped back keeps counting frame ids up, so neither is mistaken for late frames; a second
-copy of a frame is late; an input without a capture stamp (0) is never late.
+loop after decoding) drops an input when neither its frame id nor its capture stamp is newer than
+the last input the stage took, and the stage counts it as `late` in its health. A camera that
+restarts counts frame ids from 0 again but stamps them later, and a clock stepped back keeps
+counting frame ids up, so neither is mistaken for late frames; a second copy of a frame is late;
+an input without a capture stamp (0) is never late.
 """
 
 from __future__ import annotations
