@@ -16,9 +16,9 @@ runner = CliRunner()
 GRAMMAR = {
     "stage": {"run"}, "stack": {"up", "demo", "router", "show"}, "ground": {"view"}, "site": {"assess", "why", "why-not"},
     "mission": {"set", "hold", "resume", "abort", "show", "console"},
-    "scallop": {"run"}, "rules": {"check", "test", "eval", "stats", "prompt", "import"},
+    "scallop": {"run"}, "rules": {"check", "test", "eval", "stats", "prompt", "import", "deploy"},
     "pssg": {"build", "render"}, "sim": {"render", "preview"}, "eval": {"sil", "sweep", "blame", "report"},
-    "bench": {"run"}, "model": {"train", "export"},
+    "bench": {"run"}, "model": {"train", "export"}, "replay": {"record", "run"},
 }
 STAGE_RUN = {"camera", "segmenter", "pssg", "reasoner", "ranker", "gateway"}
 
