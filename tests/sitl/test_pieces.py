@@ -138,3 +138,24 @@ def test_summary_and_table() -> None:
     assert s["failed"] == [{"scenario": 3, "error": "timed out waiting for arming"}]
     text = table(doc)
     assert "failed: timed out waiting for arming" in text and "safe 2/3 flown" in text and "[1]" in text
+
+
+def test_private_namespace_has_only_a_loopback_that_comes_up() -> None:
+    import subprocess
+    import sys
+
+    from nsl_eval.sitl.process import SitlError, isolated_command
+
+    code = ("import socket\n"
+            "from nsl_eval.sitl.process import bring_loopback_up\n"
+            "bring_loopback_up()\n"
+            "srv = socket.socket(); srv.bind(('0.0.0.0', 5760)); srv.listen()\n"
+            "c = socket.create_connection(('127.0.0.1', 5760), timeout=5)\n"
+            "print(sorted(n for _, n in socket.if_nameindex()))\n")
+    try:
+        argv = isolated_command([sys.executable, "-c", code])
+    except SitlError as exc:
+        pytest.skip(str(exc))
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "['lo']"  # a port bound to 0.0.0.0 in there is reachable on loopback only

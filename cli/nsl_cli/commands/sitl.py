@@ -104,9 +104,13 @@ def register(app: typer.Typer) -> None:
                   settle: Settle = 3.0, timeout: Timeout = 300.0, no_open_loop: NoOpenLoop = False,
                   plots: Annotated[Path | None, typer.Option("--plots", help="Write each flight's track plot into "
                                                                              "this folder")] = None,
+                  workers: Annotated[int, typer.Option("--workers", help="Flights at a time (each has its own SITL "
+                                                                         "and network namespace)")] = 1,
                   json_out: JsonOut = None) -> None:
         """Flights one after another: the closed-loop table (safe touchdowns, error to proposal, time to land)."""
         check_json_out(json_out)
+        if not 1 <= workers <= 8:
+            raise fail(f"--workers must be 1..8, got {workers}")
         if plots is not None and not plots.is_dir():
             raise fail(f"--plots {plots}: not a folder")
         configs = _configs(scenario, run, sitl_binary, perception, size, validity, lag, speedup, rate, settle, timeout,
@@ -128,7 +132,7 @@ def register(app: typer.Typer) -> None:
                 out(f"{r['suite']}:{r['scenario']} {r['family']}: safe {r['safe']}, error {r['error_to_proposal_m']} m, "
                     f"land {r['time_to_land_s']} s")
 
-        doc = fly_suite(configs, progress=progress)
+        doc = fly_suite(configs, progress=progress, workers=workers)
         out(table(doc))
         write_json(doc, json_out)
         if doc["summary"]["flown"] == 0:

@@ -561,25 +561,35 @@ def fly(cfg: FlightConfig) -> dict[str, Any]:
         raise SitlError(f"the flight process exited with code {proc.returncode}: {tail}")
 
 
-def fly_suite(configs: Sequence[FlightConfig], progress: Callable[[dict[str, Any]], None] | None = None
-              ) -> dict[str, Any]:
-    """Flights one after another; a flight that fails is recorded with its error. The suite document
-    (`report.summarize`): per flight, and the closed-loop table's numbers."""
+def fly_suite(configs: Sequence[FlightConfig], progress: Callable[[dict[str, Any]], None] | None = None,
+              workers: int = 1) -> dict[str, Any]:
+    """The flights, `workers` at a time (each in its own namespace, so they never share a port); a
+    flight that fails is recorded with its error. The suite document (`report.summarize`): per
+    flight in the order given, and the closed-loop table's numbers."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from ..machine import describe
     from .report import summarize
 
-    flights = []
-    t0 = time.time()
-    for c in configs:
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    lock = threading.Lock()
+
+    def one(c: FlightConfig) -> dict[str, Any]:
         try:
             r = fly(c)
         except SitlError as exc:
             r = {"suite": c.suite, "scenario": c.index, "run": c.run, "error": str(exc)}
-        flights.append(r)
         if progress is not None:
-            progress(r)
+            with lock:
+                progress(r)
+        return r
+
+    t0 = time.time()
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        flights = list(pool.map(one, configs))
     doc = summarize(flights)
-    doc["meta"] = {"wall_s": round(time.time() - t0, 1), "machine": describe()}
+    doc["meta"] = {"wall_s": round(time.time() - t0, 1), "workers": workers, "machine": describe()}
     return doc
 
 

@@ -50,9 +50,12 @@ _SCRIPTED: dict[str, float] = {
     "FS_GCS_ENABLE": 0,  # no ground station either
     "ARMING_CHECK": 0,  # the RC checks would refuse; the EKF must still be ready to take GUIDED
     "WP_YAW_BEHAVIOR": 0,  # keep the commanded heading on guided legs
+    "WPNAV_SPEED_UP": 500,  # climb to the approach at 5 m/s (the landing keeps ArduPilot's descent speeds)
     "LOG_DISARMED": 0,
     "LOG_FILE_DSRMROT": 1,  # one dataflash log per flight, closed at disarm
     "SYSID_THISMAV": 1,
+    "SERIAL0_PROTOCOL": 2,  # MAVLink 2 on the harness's port
+    "SERIAL1_PROTOCOL": 2,  # and on the gateway's (its position fields are MAVLink 2 extensions)
 }
 
 
