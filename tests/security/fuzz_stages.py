@@ -70,6 +70,7 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
     from nsl_ranker.service import UPSTREAM, ranker_stage
     from nsl_reasoner.service import reasoner_stage
     from nsl_runtime import HealthCounters, StageContext, ZenohOptions, zenoh_config
+    from nsl_runtime.replica import FrameOrder
     from nsl_runtime.stage import handle_message
     from nsl_schemas import Assessment, Keys, Mission, Proposal, decode
     from nsl_schemas.fuzz import fuzz
@@ -132,6 +133,7 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
             name = consumer.get(schema)
             if name is not None and (name != "segmenter" or stage_runs[name] < heavy):
                 stage_runs[name] += 1
+                ctxs[name].order = FrameOrder()  # each mutant on its own: a repeated frame id is not late here
                 handle_message(stages[name], ctxs[name], data)
             if isinstance(msg, Mission):
                 try:
