@@ -202,14 +202,17 @@ def ranker_bus():
 
         def rank(a: Assessment) -> Proposal:
             """Puts `a` until its proposal arrives (the stage keeps only the newest input)."""
+            def ranked(p: Proposal) -> bool:  # not refused while an upstream token was not yet seen
+                return p.frame_id == a.frame_id and not any(r.endswith("is not alive: not proposing") for r in p.reasons)
+
             def answered() -> bool:
-                if not any(p.frame_id == a.frame_id for p in proposals):
+                if not any(ranked(p) for p in proposals):
                     pub.put(encode(a))
                     return False
                 return True
 
             assert _wait(answered)
-            return next(p for p in proposals if p.frame_id == a.frame_id)
+            return next(p for p in proposals if ranked(p))
 
         yield endpoint, s, rank
         for t in tokens:

@@ -44,6 +44,11 @@ def _wait(cond, timeout: float = 10.0) -> bool:
     return False
 
 
+def _ranked(p: Proposal) -> bool:
+    """The ranker ranked the frame (rather than refusing it while an upstream token was not yet seen)."""
+    return not any(r.endswith("is not alive: not proposing") for r in p.reasons)
+
+
 @pytest.fixture(scope="module")
 def sil0():
     """sil:0's three frames through the in-process pipeline: the assessments and the last proposal."""
@@ -116,9 +121,10 @@ def ranker_with_frames(sil0):
         tokens = [s.liveliness().declare_token(KEYS.alive(st)) for st in UPSTREAM]
         pub = s.declare_publisher(KEYS.assessment)
         time.sleep(0.3)
-        for a in sil0[0]:
-            assert _wait(lambda a=a: any(p.frame_id == a.frame_id for p in proposals) or pub.put(encode(a)))
-        yield endpoint, s, next(p for p in proposals if p.frame_id == 2)
+        for a in sil0[0]:  # each until it was ranked (not answered "stage X is not alive" before the tokens arrived)
+            assert _wait(lambda a=a: any(p.frame_id == a.frame_id and _ranked(p) for p in proposals)
+                         or pub.put(encode(a)))
+        yield endpoint, s, next(p for p in proposals if p.frame_id == 2 and _ranked(p))
         for t in tokens:
             t.undeclare()
     stop.set()
@@ -178,3 +184,20 @@ def test_cli_site_why_and_the_ground_console(ranker_with_frames):
     assert console.handle("hold")[0].startswith("ranker of uav0: rescue hold (seq 3)")
     assert console.handle("set safe 1,2") == ["error: mission safe takes no target"]
     assert console.handle("fly away")[0].startswith("error: cannot read 'fly away'")
+
+
+def test_the_ground_station_view_takes_mission_commands_on_stdin(ranker_with_frames):
+    endpoint, _, p = ranker_with_frames
+    res = subprocess.run([sys.executable, "-m", "nsl_cli.main", "ground", "view", "--headless", "--vehicle", "uav0",
+                          "--mission", "--connect", endpoint, "--duration", "8"],
+                         input=f"show\nwhy {p.region_id}\nset rescue 150,110\nhold\n", capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = res.stdout
+    assert "[frame F]" in out  # the console's help, printed as text (not as rich markup)
+    assert "mission console for uav0" in out and "ranker of uav0: safe active (seq 1)" in out
+    assert f"region {p.region_id} (" in out and "CHOSEN" in out and "[discharged]" in out
+    assert "ranker of uav0: rescue active (seq 2)" in out and "ranker of uav0: rescue hold (seq 3)" in out
+    res = subprocess.run([sys.executable, "-m", "nsl_cli.main", "ground", "view", "--headless", "--mission"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "--mission needs one vehicle" in res.stderr

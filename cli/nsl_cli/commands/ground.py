@@ -34,6 +34,8 @@ def ground(
     headless: bool = typer.Option(False, "--headless", help="Terminal view: proposals with their reasons, stage health."),
     raw: bool = typer.Option(False, "--raw", help="Subscribe to every stream (frames, labels, graphs, full assessments: "
                              "MB/s per vehicle) instead of the light downlink set (proposals, digests, thumbnails, status)."),
+    mission: bool = typer.Option(False, "--mission", help="Mission console on stdin (set / hold / resume / abort / "
+                                 "show / why / why-not, acknowledged by the ranker); needs --vehicle V."),
     max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="End after proposals for N frames."),
     duration: float | None = typer.Option(None, "--duration", min=0.001, help="End after S seconds."),
     viewer_port: int = typer.Option(9876, "--viewer-port", help="gRPC port of the spawned viewer."),
@@ -68,6 +70,9 @@ def ground(
     if mode not in ("peer", "client"):
         typer.echo(f"error: --mode must be peer or client, got {mode!r}", err=True)
         raise typer.Exit(2)
+    if mission and vehicle == "all":
+        typer.echo("error: --mission needs one vehicle: --vehicle V", err=True)
+        raise typer.Exit(2)
     if save is not None and save.suffix != ".rrd":
         typer.echo(f"error: --save {save}: the recording file must end in .rrd", err=True)
         raise typer.Exit(2)
@@ -87,7 +92,7 @@ def ground(
             vehicle=vehicle,
             outputs=Outputs(save=save, spawn=spawn, viewer_port=viewer_port, serve=serve, grpc_port=grpc_port,
                             web_port=web_port, bind=bind, open_browser=open_browser, server_memory_limit=server_memory),
-            headless=headless, raw=raw, max_frames=max_frames, duration_s=duration, health_period_s=health_period,
+            headless=headless, raw=raw, mission_console=mission, max_frames=max_frames, duration_s=duration, health_period_s=health_period,
             strict=strict, top_reasons=top_reasons,
             # A live viewer stays within a second of live only at a bounded rate (docs/DESIGN.md#ground-station).
             max_rate_hz=max_rate if max_rate is not None else (LIVE_MAX_RATE_HZ if spawn or serve else None),

@@ -92,6 +92,8 @@ class GroundConfig:
     # Subscribe to every key (frames, labels, graphs, full assessments: MB/s per vehicle) instead of
     # the light downlink set (keys.downlink_selectors: proposals, digests, thumbnails, status).
     raw: bool = False
+    # Read mission / why commands from stdin for `vehicle` (nsl_groundstation.mission, `--mission`).
+    mission_console: bool = False
     # Live viewing (docs/DESIGN.md#ground-station): per vehicle, at most this many frames a second
     # reach Rerun (images, graphs, proposals; each stream on its own), the rest are counted as
     # thinned. None or 0: every message (a recording for later).
@@ -481,6 +483,11 @@ def main(
             what = "every vehicle" if cfg.vehicle == ALL else f"vehicle {cfg.vehicle}"
             console.print(f"ground station: watching {what} on {', '.join(sub_keys)}"
                           + ("" if cfg.raw else " (the light downlink set; --raw for every stream)"))
+            if cfg.mission_console:  # the operator's console (docs/DESIGN.md#ranking), on the same session
+                from .mission import start_console
+
+                stack.enter_context(start_console(session, cfg.vehicle, sys.stdin,
+                                                  lambda text: console.print(text, markup=False, highlight=False), stop))
             if ready is not None:
                 ready.set()
             next_poll = next_fleet = time.monotonic()

@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterable, Iterator
 
 import zenoh
 from nsl_runtime.ranker_client import RankerClientError, ask_why, change_state, mission_status, set_mission
+from nsl_schemas import Keys, SchemaError, decode
 from nsl_schemas.messages import Proposal
 
 __all__ = ["MissionConsole", "HELP", "start_console", "status_lines"]
@@ -115,12 +116,21 @@ class MissionConsole:
 
 @contextlib.contextmanager
 def start_console(session: zenoh.Session, vehicle: str, lines: Iterable[str], write: Callable[[str], None],
-                  stop: threading.Event | None = None, timeout_s: float = 3.0,
-                  latest: Callable[[], Proposal | None] | None = None) -> Iterator[threading.Thread]:
+                  stop: threading.Event | None = None, timeout_s: float = 3.0) -> Iterator[threading.Thread]:
     """Reads `lines` (e.g. sys.stdin) on a daemon thread until `quit`, their end or `stop`; each
-    answer goes to `write`. Use as a context manager next to the ground station's session;
-    `latest` (the newest proposal) lets `why chosen` / `why-not runner-up` name regions."""
-    console = MissionConsole(session, vehicle, timeout_s, latest)
+    answer goes to `write`. Use as a context manager next to the ground station's session. It follows
+    the vehicle's proposals itself, so `why chosen` / `why-not runner-up` name the latest ones."""
+    latest: list[Proposal] = []
+
+    def on_proposal(sample: zenoh.Sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes())
+        except SchemaError:
+            return  # the ground station counts bad messages; the console only needs good ones
+        if isinstance(msg, Proposal) and msg.vehicle == vehicle and msg.frame_id >= 0:
+            latest[:] = [msg]
+
+    console = MissionConsole(session, vehicle, timeout_s, lambda: latest[0] if latest else None)
     stop = stop or threading.Event()
 
     def loop() -> None:
@@ -131,7 +141,7 @@ def start_console(session: zenoh.Session, vehicle: str, lines: Iterable[str], wr
             for out in console.handle(line):
                 write(out)
 
-    thread = threading.Thread(target=loop, name="nsl-mission-console", daemon=True)
-    thread.start()
-    yield thread
-
+    with session.declare_subscriber(Keys(vehicle).proposal, on_proposal):
+        thread = threading.Thread(target=loop, name="nsl-mission-console", daemon=True)
+        thread.start()
+        yield thread
