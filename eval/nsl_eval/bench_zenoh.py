@@ -10,10 +10,12 @@ last, so nothing is dropped and each frame sees an idle pipeline); this process 
 stage's output and reports per frame:
 
 * hop `camera->segmenter` = labels.produced - frame.stamp (capture), `segmenter->pssg`,
-  `pssg->reasoner`, `reasoner->ranker` = each message's produced time minus the previous one's;
-* the hop's overhead = the hop minus the receiving stage's own compute for that frame (the time
-  its `process` call took, from the stage's health answer, `Health.frame_ms`): encode, put,
-  transport, receive, queue hand-off and decode;
+  `pssg->reasoner`, `reasoner->ranker` = each message's produced time minus the previous one's,
+  from each stage's own record of the frame (its health answer, `Health.frame_times`), so this
+  process listens only to keys no host hands over in process (it would make the host encode them);
+* the hop's overhead = the hop minus the receiving stage's own compute for that frame (from the
+  start of its core to its output's stamp): the upstream output's checks, encode, put, transport,
+  receive, queue hand-off, decode;
 * `e2e` = arrival of the proposal here minus the capture stamp;
 * each stage process's peak resident set (`VmHWM` in /proc/PID/status) and CPU time per measured
   frame (utime + stime in /proc/PID/stat), and their sums.
@@ -73,10 +75,63 @@ def run_layouts(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0, sou
             out["layouts"][name] = run_zenoh_bench(frames, warmup, timeout_s, source, profile, hosts=hosts)
         except Exception as exc:  # one layout that cannot start must not lose the other
             out["layouts"][name] = {"skipped": f"{type(exc).__name__}: {exc}"}
+    payloads: dict[str, bytes] = {}
+    for v in out["layouts"].values():
+        payloads.update(v.pop("_payloads", {}))
     first = next((v for v in out["layouts"].values() if "skipped" not in v), None)
     if first is None:
         return {"skipped": "; ".join(f"{k}: {v['skipped']}" for k, v in out["layouts"].items())}
     out.update({k: first[k] for k in ("hops", "e2e", "rss_mb", "frames", "profile")})
+    out["hop_cpu"] = hop_cpu(payloads)
+    return out
+
+
+def hop_cpu(payloads: dict[str, bytes], repeats: int = 20) -> dict[str, dict[str, float]]:
+    """CPU ms (this process, all threads) of what a hop between two processes adds, per hop, from
+    the last message each stage sent in the run: encode, Zenoh put -> receive (`to_bytes`) over
+    tcp/127.0.0.1 between two sessions, decode. Medians of `repeats`; CPU time, so a loaded
+    machine inflates it far less than the wall-clock hops."""
+    import socket
+
+    import zenoh
+    from nsl_runtime import ZenohOptions, zenoh_config
+    from nsl_schemas import decode, encode
+
+    def cpu_ms(fn) -> float:
+        xs = []
+        for _ in range(repeats):
+            t = time.process_time()
+            fn()
+            xs.append((time.process_time() - t) * 1e3)
+        return float(np.median(xs))
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    out: dict[str, dict[str, float]] = {}
+    got = threading.Semaphore(0)
+    with zenoh.open(zenoh_config(ZenohOptions(listen=[ep]))) as a, zenoh.open(zenoh_config(ZenohOptions(connect=[ep]))) as b:
+        sub = b.declare_subscriber("nsl/bench/hop", lambda smp: (smp.payload.to_bytes(), got.release()))
+        pub = a.declare_publisher("nsl/bench/hop")
+        deadline = time.monotonic() + 5
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for (a_name, b_name) in zip(("camera", *PIPE[:-1]), PIPE, strict=True):
+            raw = payloads.get(a_name)
+            if raw is None:
+                continue
+            msg = decode(raw)
+
+            def put(raw: bytes = raw) -> None:
+                pub.put(raw)
+                got.acquire(timeout=5)
+
+            row = {"bytes": len(raw), "encode_ms": cpu_ms(lambda msg=msg: encode(msg)), "transport_ms": cpu_ms(put),
+                   "decode_ms": cpu_ms(lambda raw=raw: decode(raw))}
+            row["total_ms"] = row["encode_ms"] + row["transport_ms"] + row["decode_ms"]
+            out[f"{a_name}->{b_name}"] = {k: round(v, 3) if k != "bytes" else v for k, v in row.items()}
+        sub.undeclare()
+        pub.undeclare()
     return out
 
 
@@ -109,10 +164,16 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
     keys = keys_for(prof.vehicle)
     key_stage = {keys.frame: "camera", keys.labels: "segmenter", keys.graph: "pssg", keys.assessment: "reasoner",
                  keys.proposal: "ranker"}
+    # Listening to a key a host hands over in process would make the host encode it for us: the
+    # hops come from the stages' own records (Health.frame_times), so listen only where it costs nothing.
+    internal = {keys.labels: "pssg", keys.graph: "reasoner", keys.assessment: "ranker"}
+    for group in prof.hosts:
+        key_stage = {k: v for k, v in key_stage.items() if not (v in group and internal.get(k) in group)}
     seen: dict[int, dict[str, tuple[int, int, int]]] = {}  # frame_id -> stage -> (stamp, produced, arrived)
     lock = threading.Lock()
     done = threading.Event()
     last_arrival = [time.monotonic()]
+    last_payload: dict[str, bytes] = {}  # stage -> the last message it sent (bench_zenoh.hop_cpu)
     cpu_marks: list[dict[str, float]] = []  # per process CPU s: when the warm-up ended, at the end
     sup_ref: list[Any] = []
 
@@ -125,11 +186,13 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
         stage = key_stage.get(str(sample.key_expr))
         if stage is None:
             return
+        raw = sample.payload.to_bytes()
         try:
-            msg = decode(sample.payload.to_bytes())
+            msg = decode(raw)
         except SchemaError:
             return
         with lock:
+            last_payload[stage] = raw
             seen.setdefault(msg.frame_id, {})[stage] = (msg.stamp_ns, msg.produced_ns, arrived)
             last_arrival[0] = time.monotonic()
             if stage == "ranker":
@@ -145,7 +208,7 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
     if warmup == 0:
         cpu_marks.append({})
     peak: dict[str, float] = {}
-    frame_ms: dict[str, dict[int, float]] = {}
+    records: dict[str, dict[int, tuple[int, int]]] = {}  # stage -> frame_id -> (core start, output stamp) ns
     with zenoh.open(conf) as session:
         subs = [session.declare_subscriber(k, on_sample) for k in key_stage]
         th = threading.Thread(target=sup.run, daemon=True)
@@ -171,13 +234,14 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
                 except SchemaError:
                     h = None
                 if h is not None and getattr(h, "stage", None) == s:
-                    frame_ms[s] = dict(h.frame_ms)
+                    records[s] = {f: (start, end) for f, start, end in h.frame_times}
         sup.stop.set()
         th.join(timeout=15)
         for sub in subs:
             sub.undeclare()
     with lock:
-        complete = {f: v for f, v in seen.items() if all(s in v for s in ("camera", *PIPE))}
+        complete = {f: v for f, v in seen.items()
+                    if "camera" in v and "ranker" in v and all(f in records.get(s, {}) for s in PIPE)}
     if not complete:
         raise RuntimeError(f"no frame made it through all stages within {timeout_s:.0f} s")
     ids = sorted(complete)[warmup:] or sorted(complete)
@@ -188,11 +252,10 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
         v = complete[f]
         prev = v["camera"][0]  # the capture stamp
         for a, b in zip(("camera", *PIPE[:-1]), PIPE, strict=True):
-            hop = (v[b][1] - prev) / 1e6
-            hops[f"{a}->{b}"].append(hop)
-            if f in frame_ms.get(b, {}):
-                over[f"{a}->{b}"].append(hop - frame_ms[b][f])
-            prev = v[b][1]
+            start, end = records[b][f]
+            hops[f"{a}->{b}"].append((end - prev) / 1e6)
+            over[f"{a}->{b}"].append((start - prev) / 1e6)  # upstream output made -> this core starts on it
+            prev = end
         e2e.append((v["ranker"][2] - v["camera"][0]) / 1e6)
     cpu = {}
     if len(cpu_marks) == 2:
@@ -207,6 +270,7 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
            "rss_mb": {p: round(peak.get(p, float("nan")), 1) for p in procs},
            "cpu_ms_per_frame": cpu}
     out["rss_mb_total"] = round(sum(peak.get(p, 0.0) for p in procs), 1)
+    out["_payloads"] = dict(last_payload)
     out["cpu_ms_per_frame_total"] = round(sum(cpu.values()), 2) if cpu else None
     out["e2e"]["fps_lockstep"] = round(1000.0 / out["e2e"]["median_ms"], 2)
     return out
@@ -222,6 +286,13 @@ def zenoh_table(zn: dict[str, Any], inprocess: dict[str, Any] | None = None) -> 
     ip_e2e = (inprocess or {}).get("e2e", {}).get("median_ms")
     ip_cpu = (inprocess or {}).get("cpu_ms_per_frame")
     out = ""
+    if zn.get("hop_cpu"):
+        out += ("\n**CPU per hop between two processes** (ms of CPU in one process, medians; the message each stage last sent)\n\n"
+                "| hop | KB | encode | put -> receive | decode | total |\n|---|---|---|---|---|---|\n")
+        for h, r in zn["hop_cpu"].items():
+            out += (f"| {h} | {r['bytes'] / 1e3:.0f} | {r['encode_ms']:.2f} | {r['transport_ms']:.2f} | {r['decode_ms']:.2f} "
+                    f"| {r['total_ms']:.2f} |\n")
+        out += "\nIn the hosted layout the hops inside the host cost none of this: the message object is handed over.\n"
     for name, d in layouts.items():
         if "skipped" in d:
             out += f"\nZenoh pipeline, {name}: {d['skipped']}\n"

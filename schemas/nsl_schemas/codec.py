@@ -66,6 +66,10 @@ class Bound:
     max_shape: arrays: the number of dimensions and each one's maximum.
     finite: floats (scalars: default True) and float arrays (default False) must be finite.
     max_abs: floats: the largest magnitude that is physically meaningful (e.g. an altitude in m).
+    unit_wire: "u1" / "u2": a float array of values in [0, 1] (probabilities) that travels as
+        uint8 / uint16 steps of 1/255 / 1/65535 (`encode` rounds and clips, `decode` gives float32
+        back: error at most half a step plus float32 rounding); float arrays sent as they are still
+        decode. For fields of a message itself, not of nested structs.
     Applies to the outermost container; its items keep their own (default) bounds.
     """
 
@@ -73,6 +77,7 @@ class Bound:
     max_shape: tuple[int, ...] | None = None
     finite: bool | None = None
     max_abs: float | None = None
+    unit_wire: str | None = None
 
 
 class SchemaError(ValueError):
@@ -180,6 +185,51 @@ def _embedded() -> frozenset[type]:
     return got
 
 
+_UNIT_WIRE = {"u1": (np.dtype(np.uint8), 255.0), "u2": (np.dtype("<u2"), 65535.0)}
+
+
+def _unit_fields(cls: type) -> dict[str, str]:
+    """field name -> its `Bound.unit_wire`, for the fields of `cls` that declare one."""
+    got = cls.__dict__.get("_nsl_unit_wire")
+    if got is None:
+        got = {n: b.unit_wire for n, tp in _hints(cls).items() if (b := _bound_of(tp)[1]).unit_wire}
+        for n, w in got.items():
+            if w not in _UNIT_WIRE:
+                raise TypeError(f"{cls.__name__}.{n}: unit_wire must be one of {sorted(_UNIT_WIRE)}, got {w!r}")
+        cls._nsl_unit_wire = got  # type: ignore[attr-defined]
+    return got
+
+
+def _to_unit(arr: np.ndarray, wire: str) -> np.ndarray:
+    """Values in [0, 1] -> unsigned round(v * steps); outside [0, 1] (or NaN) clipped to the ends."""
+    dtype, steps = _UNIT_WIRE[wire]
+    q = np.empty(arr.shape, np.float32)  # float32 passes in place: numpy's mixed-type loops are several times slower
+    np.multiply(arr, np.float32(steps), out=q)
+    q += np.float32(0.5)
+    np.fmax(q, np.float32(0.0), out=q)  # fmax / fmin, unlike clip, also take NaN to the bound
+    np.fmin(q, np.float32(steps), out=q)
+    return q.astype(dtype)
+
+
+def _body(data: bytes, cls: type) -> bytes | None:
+    """The map of `data` (an encoded `cls`) without its leading "schema" and "v" entries: what the
+    message is as a field of another (the wire form `_pack_value` gives). None when `data` does not
+    start with them as `encode` writes them (bytes received from another encoder)."""
+    head = data[0] if data else 0
+    if 0x80 <= head <= 0x8F:
+        n, at = head & 0x0F, 1
+    elif head == 0xDE:
+        n, at = int.from_bytes(data[1:3], "big"), 3
+    elif head == 0xDF:
+        n, at = int.from_bytes(data[1:5], "big"), 5
+    else:
+        return None
+    envelope = msgpack.packb("schema") + msgpack.packb(cls.SCHEMA) + msgpack.packb("v") + msgpack.packb(cls.VERSION)
+    if n < 2 or data[at:at + len(envelope)] != envelope:
+        return None
+    return msgpack.Packer().pack_map_header(n - 2) + data[at + len(envelope):]
+
+
 def encode(message: Any) -> bytes:
     """Typed message -> msgpack bytes (envelope first)."""
     cls = type(message)
@@ -189,6 +239,7 @@ def encode(message: Any) -> bytes:
     if names is None:
         names = _FIELD_NAMES[cls] = tuple(f.name for f in dataclasses.fields(message))
     embedded = _embedded()
+    unit = _unit_fields(cls)
     wire: dict[str, Any] = {"schema": cls.SCHEMA, "v": cls.VERSION}
     spliced: dict[str, bytes] = {}
     for n in names:
@@ -196,12 +247,15 @@ def encode(message: Any) -> bytes:
         if type(v) in _PLAIN:
             wire[n] = v
             continue
+        if n in unit and isinstance(v, np.ndarray) and v.dtype.kind == "f":
+            wire[n] = _pack_array(_to_unit(v, unit[n]))
+            continue
         if type(v) in embedded:
             cached = vars(v).get(_WIRE)
-            if cached is None:
-                cached = encode(v)
-            wire[n] = spliced[n] = cached  # the embedded message's own map, "schema" and "v" included
-            continue
+            body = _body(cached if cached is not None else encode(v), type(v))
+            if body is not None:
+                wire[n] = spliced[n] = body
+                continue
         wire[n] = _pack_value(v)
     if spliced:
         packer = msgpack.Packer(use_bin_type=True)
@@ -565,6 +619,7 @@ def _struct_decoder(cls: type) -> Callable[[Any], Any]:
 def _array_decoder(bound: Bound) -> Callable[[Any], Any]:
     max_shape = bound.max_shape
     finite = bool(bound.finite)
+    unit = _UNIT_WIRE.get(bound.unit_wire) if bound.unit_wire else None
 
     def array(value: Any) -> np.ndarray:
         if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
@@ -595,11 +650,21 @@ def _array_decoder(bound: Bound) -> Callable[[Any], Any]:
         if len(data) != expected:
             raise _Fail(f"{expected} bytes for shape {shape} of {dtype}", f"{len(data)} bytes", ".data")
         arr = np.frombuffer(data, dtype=dt).reshape(shape)
-        if finite and dt.kind == "f" and not np.isfinite(arr).all():
+        if unit is not None and dt == unit[0]:
+            out = arr.astype(np.float32)
+            out *= np.float32(1.0 / unit[1])
+            return out
+        if finite and dt.kind == "f" and not _all_finite(arr):
             raise _Fail("finite values", f"{int(arr.size - np.isfinite(arr).sum())} NaN / inf", ".data")
         return arr
 
     return array
+
+
+def _all_finite(arr: np.ndarray) -> bool:
+    if arr.dtype.itemsize == 2:  # float16: numpy's isfinite is ~10x slower than this exponent test
+        return not arr.size or int((arr.view(np.uint16) & 0x7C00).max()) < 0x7C00
+    return bool(np.isfinite(arr).all())
 
 
 def _type_name(tp: Any) -> str:

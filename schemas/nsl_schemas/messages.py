@@ -63,7 +63,7 @@ __all__ = [
     "MAX_FACTS",
     "MAX_TEXT",
     "MAX_METRES",
-    "POSTERIOR_RTOL",
+    "POSTERIOR_ATOL",
     "MAX_RULE_TEXT",
     "now_ns",
 ]
@@ -83,7 +83,7 @@ _Grid = Annotated[np.ndarray, Bound(max_shape=(_SIDE, _SIDE))]
 _ShortText = Annotated[str, Bound(max_len=_ID_TEXT)]
 # Heights and distances in m: 100 km bounds any flight (a value of 1e300 m overflowed the PSSG's area maths).
 MAX_METRES = 1e5
-POSTERIOR_RTOL = 2.0**-11  # SegmenterLabels.posteriors are float16: relative error of a float32 value
+POSTERIOR_ATOL = 1.0 / 65535  # SegmenterLabels.posteriors travel as uint16 steps: half a step + float32 rounding
 _Metres = Annotated[float, Bound(max_abs=MAX_METRES)]
 _Reasons = Annotated[list[str], Bound(max_len=256)]
 
@@ -194,10 +194,10 @@ class SegmenterLabels(Message):
 
     labels: _Grid  # (H, W) uint8 class ids at frame resolution
     confidence: _Grid  # (H, W) uint8, max posterior * 255
-    # (C, h, w) class posteriors at reduced resolution, given as float32 or float16 and held (and
-    # sent) as float16: relative error at most 2**-11 (POSTERIOR_RTOL), half the bytes of float32,
-    # and the PSSG (their one consumer) decides the same on sil:0-17 (docs/RESULTS.md#data-plane).
-    posteriors: Annotated[np.ndarray, Bound(max_shape=(NUM_CLASSES, _SIDE, _SIDE), finite=True)]
+    # (C, h, w) float32 (or float16) class posteriors at reduced resolution. They travel as uint16
+    # (p * 65535, half of float32's bytes) and decode as float32 within POSTERIOR_ATOL; the PSSG
+    # (their one consumer) decides the same on sil:0-17 (docs/RESULTS.md#data-plane).
+    posteriors: Annotated[np.ndarray, Bound(max_shape=(NUM_CLASSES, _SIDE, _SIDE), finite=True, unit_wire="u2")]
     intrinsics: Intrinsics
     altitude_m: _Metres | None = None
     attitude: Attitude | None = None
@@ -217,9 +217,6 @@ class SegmenterLabels(Message):
         _require_array(self.posteriors, "posteriors", 3, ("f2", "f4"))
         _require(self.posteriors.shape[0] == NUM_CLASSES,
                  f"posteriors must have {NUM_CLASSES} channels, got {self.posteriors.shape[0]}")
-        with np.errstate(over="ignore"):  # a value past float16's range is refused just below
-            self.posteriors = self.posteriors.astype(np.float16, copy=False)
-        _require(bool(np.isfinite(self.posteriors).all()), "posteriors must be finite in float16 (|p| <= 65504)")
         if self.relief is not None:
             _require_relief(self.relief, self.posteriors.shape[1:], "the posteriors' grid")
 
@@ -608,9 +605,9 @@ class Health(Message):
     uptime_s: float = 0.0
     last_error: str = ""
     error_kinds: dict[str, int] = field(default_factory=dict)  # errors by kind ("decode", "process:ValueError", ...)
-    # (frame_id, ms from its core's start to its output's produced_ns) of its latest frames, oldest
-    # first: a hop minus this is the hop's overhead (nsl_eval.bench_zenoh)
-    frame_ms: Annotated[list[tuple[int, float]], Bound(max_len=256)] = field(default_factory=list)
+    # (frame_id, its core's start, its output's produced_ns), ns, of its latest frames, oldest first:
+    # the start minus the upstream output's produced_ns is the hop's overhead (nsl_eval.bench_zenoh)
+    frame_times: Annotated[list[tuple[int, int, int]], Bound(max_len=256)] = field(default_factory=list)
 
 
 # -- the ground link's light stream (docs/DESIGN.md#deployment) -----------------------------------

@@ -82,7 +82,7 @@ def test_hosted_stages_hand_over_in_process_and_still_publish_on_the_bus(endpoin
             ha, hb = _health(s, "a"), _health(s, "b")
             assert (ha.stage, hb.stage) == ("a", "b")
             assert ha.processed >= 1 and hb.received >= 1 and hb.processed >= 1 and hb.errors == 0
-            assert [f for f, _ in hb.frame_ms][:1] == [7]
+            assert [f for f, _, _ in hb.frame_times][:1] == [7] and hb.frame_times[0][1] <= hb.frame_times[0][2]
     finally:
         stop.set()
         th.join(10)

@@ -16,7 +16,7 @@ import hypothesis.extra.numpy as hnp
 import numpy as np
 from hypothesis import strategies as st
 from nsl_schemas import messages as m
-from nsl_schemas.codec import Bound
+from nsl_schemas.codec import Bound, _unit_fields
 from nsl_schemas.taxonomy import NUM_CLASSES
 from nsl_schemas.vocab import RELATIONS
 
@@ -206,15 +206,22 @@ def message(cls: type) -> st.SearchStrategy:
     return SPECIAL[cls] if cls in SPECIAL else generic(cls)
 
 
-def assert_equal(a: Any, b: Any, path: str = "") -> None:
-    """Deep equality that compares arrays by dtype, shape and bytes."""
+def assert_equal(a: Any, b: Any, path: str = "", atol: float | None = None) -> None:
+    """Deep equality that compares arrays by dtype, shape and bytes; a field that travels quantized
+    (`Bound.unit_wire`) must come back as float32 within its half step plus float32 rounding (`atol`)."""
     if isinstance(a, np.ndarray):
         assert isinstance(b, np.ndarray), path
+        if atol is not None:
+            assert b.dtype == np.float32 and a.shape == b.shape, path
+            assert np.all(np.abs(a.astype(np.float64) - b) <= atol), path
+            return
         assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), path
     elif dataclasses.is_dataclass(a):
         assert type(a) is type(b), path
+        units = _unit_fields(type(a)) if getattr(type(a), "SCHEMA", "") else {}
         for f in dataclasses.fields(a):
-            assert_equal(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
+            step = {"u1": 1 / 255, "u2": 1 / 65535}.get(units.get(f.name, ""))
+            assert_equal(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}", None if step is None else step)
     elif isinstance(a, (list, tuple)):
         assert len(a) == len(b), path
         for i, (x, y) in enumerate(zip(a, b, strict=True)):

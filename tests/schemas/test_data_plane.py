@@ -1,9 +1,8 @@
-"""The codec's fast paths (bulk checks, spliced embedded messages, float16 posteriors) keep every
+"""The codec's fast paths (bulk checks, spliced embedded messages, uint16 posteriors) keep every
 check and word each error as the per-item decoders did (the texts below are the old decoder's)."""
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 
 import msgpack
@@ -22,7 +21,7 @@ from nsl_schemas import (
     decode,
     encode,
 )
-from nsl_schemas.messages import NUM_CLASSES, POSTERIOR_RTOL
+from nsl_schemas.messages import NUM_CLASSES, POSTERIOR_ATOL
 from nsl_schemas.vocab import ATTRIBUTES
 
 _K = Intrinsics(fx=100.0, fy=100.0, cx=3.5, cy=2.5, width=8, height=6)
@@ -111,8 +110,10 @@ def test_an_embedded_graph_is_spliced_from_its_bytes_and_decodes_the_same():
     back = decode(again)
     assert encode(back.graph) == encode(g)
     assert back.verdicts == _assessment(g).verdicts
-    # The spliced map still carries the graph's envelope; the Assessment's own fields win.
-    assert msgpack.unpackb(again, raw=False)["graph"]["schema"] == PssgGraph.SCHEMA
+    # The wire form is the one a field has always had: the graph's map without its envelope.
+    nested = msgpack.unpackb(again, raw=False)["graph"]
+    alone = msgpack.unpackb(encode(g), raw=False)
+    assert nested == {k: v for k, v in alone.items() if k not in ("schema", "v")}
     assert isinstance(back, Assessment)
 
 
@@ -122,23 +123,34 @@ def _labels(post: np.ndarray) -> SegmenterLabels:
                            intrinsics=_K)
 
 
-def test_posteriors_travel_as_float16_within_their_stated_precision():
+def test_posteriors_travel_as_uint16_within_their_stated_precision():
     rng = np.random.default_rng(7)
     p = rng.dirichlet(np.ones(NUM_CLASSES), size=(3, 4)).transpose(2, 0, 1).astype(np.float32)
-    p[0, 0, 0] = 1e-6  # float16 subnormal range: absolute error up to 2**-25
-    back = decode(encode(_labels(p))).posteriors
-    assert back.dtype == np.float16 and back.shape == p.shape
-    err = np.abs(back.astype(np.float64) - p)
-    assert np.all(err <= POSTERIOR_RTOL * np.abs(p) + 2.0**-25)
-    assert np.array_equal(back.argmax(axis=0), p.argmax(axis=0))
-    assert msgpack.unpackb(encode(_labels(p)), raw=False)["posteriors"]["dtype"] == "<f2"  # half of float32's bytes
-    assert not back.flags.writeable  # a view over the received bytes: consumers read, never write
+    p[0, 0, :2] = (0.0, 1.0)
+    sent = encode(_labels(p))
+    wire = msgpack.unpackb(sent, raw=False)["posteriors"]
+    assert wire["dtype"] == "<u2" and len(wire["data"]) == 2 * p.size  # half of float32's bytes
+    back = decode(sent).posteriors
+    assert back.dtype == np.float32 and back.shape == p.shape
+    assert float(np.abs(back - p).max()) <= POSTERIOR_ATOL
+    assert (back[0, 0, 0], back[0, 0, 1]) == (0.0, 1.0)  # the ends are exact
 
 
-def test_posteriors_outside_float16_are_refused_by_name():
-    p = np.zeros((NUM_CLASSES, 3, 4), np.float32)
-    p[2, 1, 1] = 1e6
-    wire = copy.deepcopy(msgpack.unpackb(encode(_labels(np.zeros((NUM_CLASSES, 3, 4), np.float32))), raw=False))
-    wire["posteriors"] = {"dtype": "<f4", "shape": list(p.shape), "data": p.tobytes()}
-    with pytest.raises(SchemaError, match=r"field '<root>': expected valid SegmenterLabels, got posteriors must be finite in float16"):
+@pytest.mark.parametrize("dtype", ["<f4", "<f2"])
+def test_float_posteriors_from_an_older_sender_still_decode_and_are_checked(dtype):
+    p = np.full((NUM_CLASSES, 3, 4), 1.0 / NUM_CLASSES, np.float32).astype(dtype)
+    wire = msgpack.unpackb(encode(_labels(p.astype(np.float32))), raw=False)
+    wire["posteriors"] = {"dtype": dtype, "shape": list(p.shape), "data": p.tobytes()}
+    back = decode(msgpack.packb(wire, use_bin_type=True)).posteriors
+    assert back.dtype == np.dtype(dtype) and np.array_equal(back, p)
+    p[2, 1, 1] = np.nan
+    wire["posteriors"]["data"] = p.tobytes()
+    with pytest.raises(SchemaError, match=r"field 'posteriors.data': expected finite values, got 1 NaN / inf"):
         decode(msgpack.packb(wire, use_bin_type=True))
+
+
+def test_posteriors_outside_zero_one_are_clipped_when_sent():
+    p = np.zeros((NUM_CLASSES, 3, 4), np.float32)
+    p[0], p[1, 0, 0], p[2, 0, 0] = 1.0, 1.5, -0.5
+    back = decode(encode(_labels(p))).posteriors
+    assert (back[1, 0, 0], back[2, 0, 0]) == (1.0, 0.0)

@@ -118,10 +118,10 @@ def test_float_arrays_declared_finite_refuse_nan():
     import numpy as np
 
     wire = _wire("nsl.segmenter.labels")
-    post = wire["posteriors"]
-    arr = np.frombuffer(post["data"], post["dtype"]).copy()
+    post = wire["posteriors"]  # sent as uint16 steps; float32 (an older sender's) must still be finite
+    arr = np.frombuffer(post["data"], post["dtype"]).astype("<f4") / 65535
     arr[3] = np.nan
-    post["data"] = arr.tobytes()
+    post["dtype"], post["data"] = "<f4", arr.tobytes()
     with pytest.raises(SchemaError, match="NaN / inf") as info:
         decode(_pack(wire))
     assert info.value.field == "posteriors.data"

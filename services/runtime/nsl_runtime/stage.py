@@ -45,9 +45,9 @@ class StageContext:
     """What a stage's hooks may touch: the open session, its keys and counters, and `publish`.
 
     `local[key]`: in-process consumers of `key` (co-located stages' queues), called with the
-    message object before it goes on the bus. `recent`: (frame_id, compute ms) of the latest
-    frames, newest last: from the start of `process` to its output's `produced_ns` stamp (so a
-    hop's produced-to-produced time minus it is everything between two stages' cores).
+    message object before it goes on the bus. `recent`: (frame_id, start of `process`, its
+    output's `produced_ns`) of the latest frames in ns, newest last: a hop's overhead is the start
+    minus the upstream output's `produced_ns` (everything between two stages' cores).
     """
 
     session: zenoh.Session
@@ -57,7 +57,7 @@ class StageContext:
     publishers: dict[str, Any] = field(default_factory=dict)
     order: FrameOrder = field(default_factory=FrameOrder)  # drops late inputs (nsl_runtime.replica)
     local: dict[str, list[Callable[[Message], None]]] = field(default_factory=dict)
-    recent: collections.deque[tuple[int, float]] = field(default_factory=lambda: collections.deque(maxlen=RECENT_FRAMES))
+    recent: collections.deque[tuple[int, int, int]] = field(default_factory=lambda: collections.deque(maxlen=RECENT_FRAMES))
 
     def drop(self, kind: str, what: str, exc: BaseException | None = None) -> None:
         """Counts a dropped input of `kind` and logs it, rate-limited per kind (any thread).
@@ -91,7 +91,7 @@ class StageContext:
     def health(self) -> Health:
         """The counters' snapshot with the latest frames' process times."""
         snap = self.counters.snapshot()
-        snap.frame_ms = list(self.recent)
+        snap.frame_times = list(self.recent)
         return snap
 
 
@@ -168,7 +168,7 @@ def handle_message(stage: Stage, ctx: StageContext, raw: bytes | Message) -> Non
         ctx.drop(f"process:{type(exc).__name__}", f"frame {msg.frame_id}: {type(exc).__name__}: {exc}", exc)
         return
     ended_ns = out.produced_ns if out is not None else time.time_ns()
-    ctx.recent.append((msg.frame_id, (ended_ns - started_ns) / 1e6))
+    ctx.recent.append((msg.frame_id, started_ns, ended_ns))
     if out is not None and stage.output_key:
         ctx.publish(stage.output_key, out)
     ctx.counters.on_processed((time.perf_counter() - t0) * 1e3)

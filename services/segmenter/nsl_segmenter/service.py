@@ -15,8 +15,8 @@ __all__ = ["segmenter_stage", "to_message"]
 def to_message(frame: CameraFrame, seg, model_name: str) -> SegmenterLabels:
     """The core's Segmentation for `frame` as the wire message.
 
-    Posteriors travel as the float32 the core made, so a distributed run decides exactly as the
-    in-process pipeline does (about 0.4 ms more per frame on loopback than float16).
+    The message holds the float32 posteriors the core made; on the wire they travel as uint8
+    (`SegmenterLabels.posteriors`), a co-located PSSG (`nsl stage host`) gets the float32 itself.
     """
     return SegmenterLabels(
         vehicle=frame.vehicle, frame_id=frame.frame_id, stamp_ns=frame.stamp_ns,
