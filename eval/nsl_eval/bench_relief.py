@@ -19,8 +19,10 @@ import time
 from typing import Any
 
 import numpy as np
+from nsl_schemas.dataflow import pipeline
 
-_STAGES = ("pssg", "reasoner", "ranker")
+# the in-process stages after the segmenter, as the pipeline definition orders them
+_STAGES = tuple(s for s in pipeline().inprocess if s != "segmenter")
 
 
 def _median(xs: list[float]) -> float:
