@@ -18,7 +18,8 @@ same ones or the PSSG's tracks and the ranker's window would differ).
 
 Replay runs the in-process cores (`nsl_pipeline.Pipeline`'s segmenter, PSSG builder, reasoner and
 ranker) on the recorded frames in order, stage by stage as the recording says each stage
-processed them; each frame's reasoner is the rule set its recorded assessment names (or `rules=`,
+processed them (for a bus recording the segmenter's output goes through the codec, as it does
+between stage processes, so the wire's rounding of the posteriors is replayed too); each frame's reasoner is the rule set its recorded assessment names (or `rules=`,
 a what-if), missions are applied in the order they arrived. Compared bit for bit: per region the
 verdict's P(hazard), P(safe), P(landable) and the rules of its hazard proofs; per proposal the
 status, region, touchdown point and score.
@@ -402,12 +403,15 @@ def _compare_proposal(rec: Proposal, new: Proposal, out: list[Difference]) -> No
 
 
 def replay(folder: Path, *, rules: str | Path | None = None, ranker_config: Any = None, pipe: Any = None,
-           progress: Callable[[int], None] | None = None) -> ReplayReport:
+           hosted: bool = False, progress: Callable[[int], None] | None = None) -> ReplayReport:
     """Re-run a recording's inputs through the cores; every decision that differs, bit for bit.
 
     rules: a rule file to use for every frame instead of the recorded rule sets (a what-if).
     pipe: a `nsl_pipeline.Pipeline` (model perception) whose segmenter, PSSG and ranker settings and
-    reasoner settings to use (its loaded model is reused; its tracks, window and mission are not). Raises ReplayError for an unreadable recording or one whose rule set is unknown.
+    reasoner settings to use (its loaded model is reused; its tracks, window and mission are not).
+    hosted: the live segmenter and PSSG shared a process (`nsl stage host`), which hands the labels
+    over as an object, without the wire's rounding. Raises ReplayError for an unreadable recording
+    or one whose rule set is unknown.
     """
     from nsl_engine.api import compile_program
     from nsl_engine.errors import ReasonerError
@@ -499,8 +503,9 @@ def replay(folder: Path, *, rules: str | Path | None = None, ranker_config: Any 
         seg = pipe.segmenter.segment(frame.image)
         if graphs_live and fid not in seen["pssg/graph"]:
             continue
-        if on_bus:  # exactly what the segmenter and PSSG services do with it (the wire's float16 posteriors)
-            graph = pssg_process(to_message(frame, seg, model_name), None)
+        if on_bus:  # what the PSSG service receives: the segmenter's message, through the codec unless hosted
+            msg = to_message(frame, seg, model_name)
+            graph = pssg_process(msg if hosted else decode(encode(msg)), None)
         else:  # exactly what nsl_pipeline.Pipeline.process does
             graph = pipe.pssg.build(seg.labels, seg.posteriors, frame.altitude_m / frame.intrinsics.fx, frame.intrinsics,
                                     altitude_m=frame.altitude_m, attitude=frame.attitude, frame_id=fid,

@@ -114,6 +114,8 @@ def register(app: typer.Typer) -> None:
         missions: Annotated[Path | None, typer.Option("--missions", help="Ranker YAML the live ranker ran with"
                                                       " (default: the shipped missions.yaml)")] = None,
         show: Annotated[int, typer.Option("--show", min=0, help="Differences to print (all are in --json)")] = 20,
+        hosted: Annotated[bool, typer.Option("--hosted", help="The live segmenter and PSSG ran in one process"
+                                             " (`nsl stage host`): labels passed without the wire")] = False,
         json_out: JsonOut = None,
     ) -> None:
         """Re-run RECORDING's inputs through the cores; print every decision that differs (exit 1 if any)."""
@@ -135,7 +137,7 @@ def register(app: typer.Typer) -> None:
             except (ConfigError, OSError) as e:
                 raise fail(f"--missions {missions}: {e}") from None
         try:
-            rep = replay(recording, rules=rules, ranker_config=ranker_config)
+            rep = replay(recording, rules=rules, ranker_config=ranker_config, hosted=hosted)
         except ReplayError as e:
             raise fail(str(e)) from None
         # the proposals first: a changed landing decision matters more than the verdicts behind it
