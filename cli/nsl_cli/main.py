@@ -25,6 +25,7 @@ Every command is `nsl NOUN VERB [OPTIONS]`:
   pssg build|render        scene graphs from a label map or a simulation
   sim render|preview       simulated scenarios with ground truth
   eval sil|sweep|blame|report   the SIL evaluation
+  sitl fly|suite           closed-loop landings with ArduCopter SITL
   bench run                per-stage latency, throughput and memory
   model train|export       train the segmenter, export and quantize it
 
