@@ -306,3 +306,45 @@ def test_the_real_ground_station_works_under_the_access_control(deployment: Depl
     assert "uav0/gateway is alive" in res.stdout
     replies = int(res.stdout.split("health replies ")[1].split(";")[0].split()[0])
     assert replies > 0
+
+
+def test_only_the_ground_deploys_rules_and_only_the_reasoner_answers(deployment: Deployment) -> None:
+    """`nsl rules deploy` under the access control: a real reasoner stage with the reasoner's
+    identity answers the ground's rule set; a vehicle identity's deploy gets no answer, and a
+    vehicle identity cannot pose as the reasoner on `nsl/{v}/rules`."""
+    import threading
+
+    from nsl_reasoner.bridge import load_rules
+    from nsl_reasoner.service import reasoner_stage
+    from nsl_rulebench.deploy import send_rules
+    from nsl_runtime import run_stage
+    from nsl_schemas import RuleSetReply
+
+    dep = deployment
+    text, shipped = load_rules()
+    stricter = text.replace("rel min_area_m2(13)", "rel min_area_m2(20)", 1)
+
+    def opts(part: str, identity: str) -> ZenohOptions:
+        return ZenohOptions(mode="client", connect=[dep.endpoint], config_file=dep.secrets / part / f"{identity}.json5")
+
+    stop, ready = threading.Event(), threading.Event()
+    thread = threading.Thread(target=run_stage, args=(reasoner_stage("uav0"), "uav0", opts("vehicle", "reasoner"),
+                                                      stop, ready), daemon=True)
+    thread.start()
+    try:
+        assert ready.wait(20)
+        forged = encode(RuleSetReply(vehicle="uav0", accepted=True, rules="forged.scl@00000000"))
+        with dep.session("vehicle", "camera") as camera:
+            camera.declare_queryable(KEYS.rules, lambda q: q.reply(KEYS.rules, forged))
+            time.sleep(0.5)
+            res = send_rules(opts("vehicle", "gateway"), "uav0", "stricter.scl", stricter, timeout_s=3)
+            assert res.replies == [] and res.errors == [], "a vehicle identity deployed rules"
+            ground = opts("ground", "ground")
+            wait_until(lambda: bool(send_rules(ground, "uav0", "landing.scl", text, timeout_s=3).replies), 20,
+                       "the reasoner's answer to the ground", step_s=0.2)
+            res = send_rules(ground, "uav0", "stricter.scl", stricter, timeout_s=5)
+        assert [(r.accepted, r.rules) for r in res.replies] == [(True, res.replies[0].offered)], res
+        assert res.replies[0].rules.startswith("stricter.scl@") and "forged" not in res.replies[0].rules
+    finally:
+        stop.set()
+        thread.join(10)
