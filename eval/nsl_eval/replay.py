@@ -26,8 +26,8 @@ status, region, touchdown point and score.
 
 Guaranteed identical: the same frames through the same model with the same ONNX Runtime thread
 count (1, the shipped default) on the same machine type, the same rule text, mission sequence and
-ranker configuration. ORT's CPU kernels are deterministic for a fixed thread count and build;
-the PSSG, reasoner and ranker are deterministic Python / numpy (no seeds, no clocks in decisions:
+ranker configuration. ONNX Runtime's CPU run of the shipped model was checked to give the same
+bits in separate processes and at 1 and 2 intra-op threads (sil:7 frames, 240 x 320); the PSSG, reasoner and ranker are deterministic Python / numpy (no seeds, no clocks in decisions:
 the only clock, `stamp_ns`, comes from the recording). Not covered: a different ORT build or CPU
 instruction set (float reductions may round differently), or a ranker started with another
 missions file (`replay(..., ranker_config=)` takes one).
