@@ -49,9 +49,8 @@ def _paths(entries: list[tr.Entry]) -> dict[str, list[type]]:
 
 
 @pytest.mark.parametrize(("msg", "expected"), [
-    # Images carry the transform that draws a thumbnail at frame px (scale 1 at full size).
-    (FRAME[CameraFrame], {"uav0/camera/image": [rr.Transform3D, rr.Image]}),
-    (FRAME[SegmenterLabels], {"uav0/camera/segmentation": [rr.Transform3D, rr.SegmentationImage],
+    (FRAME[CameraFrame], {"uav0/camera/image": [rr.Image]}),
+    (FRAME[SegmenterLabels], {"uav0/camera/segmentation": [rr.SegmentationImage],
                               "uav0/latency/segmenter/compute_ms": [rr.Scalars]}),
     (FRAME[PssgGraph], {"uav0/pssg/graph": [rr.GraphNodes, rr.GraphEdges], "uav0/camera/regions": [rr.Boxes2D]}),
     # Before its proposal no region is in focus: no labelled node or box, and no per-region series.

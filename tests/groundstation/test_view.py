@@ -81,26 +81,30 @@ def test_runners_up_get_a_why_not_section():
 def test_thumbnail_mode_strides_images_and_draws_them_at_frame_scale():
     cfg = tr.TranslateConfig(thumbnail_width=16)
     img = np.zeros((48, 64, 3), np.uint8)
-    (path, transform), (_, image), *_ = tr.camera_frame(dataclasses.replace(FRAME[CameraFrame], image=img), cfg)
+    (path, image), *_ = tr.camera_frame(dataclasses.replace(FRAME[CameraFrame], image=img), cfg)
     assert path == "uav0/camera/image"
     assert isinstance(image, rr.EncodedImage)  # a JPEG (Pillow is installed with the tests)
-    assert transform.scale.as_arrow_array().to_pylist()[0] == [4.0, 4.0, 1.0]  # 64 px -> 16 px, drawn at frame px
-    (_, seg_t), (_, seg), *_ = tr.segmenter_labels(FRAME[SegmenterLabels], cfg)
-    assert seg.format.as_arrow_array().to_pylist()[0]["width"] == 16
+    (_, seg), *_ = tr.segmenter_labels(FRAME[SegmenterLabels], cfg)
+    assert seg.format.as_arrow_array().to_pylist()[0]["width"] == 16  # 64 px -> 16 px
+    # The overlays follow the thumbnail: frame px / 4.
+    t = tr.Translator(cfg)
+    t.translate(FRAME[Assessment])
+    got = dict(t.translate(FRAME[Proposal]).entries)
+    assert got["uav0/camera/touchdown"].positions.as_arrow_array().to_pylist() == [[6.0, 5.0]]  # (24, 20) / 4
 
 
 def test_downlink_thumbnail_and_region_map_segmentation():
     thumb = FrameThumbnail(frame_id=5, stamp_ns=1, jpeg=TINY_JPEG, width=8, height=6, frame_width=64, frame_height=48)
-    (path, _), (_, enc), *_ = tr.frame_thumbnail(thumb)
+    (path, enc), *_ = tr.frame_thumbnail(thumb)
     assert path == "uav0/camera/image" and isinstance(enc, rr.EncodedImage)
     g = FRAME[Assessment].graph
     rmap = np.zeros((12, 16), np.uint16)
     rmap[:, :8] = 1
     rmap[:, 8:] = 3
-    got = dict(tr.region_segmentation(dataclasses.replace(g, region_map=rmap)))
-    seg = got["uav0/camera/segmentation"]
-    buf = np.frombuffer(bytes(seg.buffer.as_arrow_array().to_pylist()[0]), np.uint8).reshape(12, 16)
-    assert buf[0, 0] == g.regions[0].cls and buf[0, 15] == g.regions[2].cls
+    got = dict(tr.region_segmentation(dataclasses.replace(g, region_map=rmap), scale=0.5))
+    seg = got["uav0/camera/segmentation"]  # resampled to the shown image: 64 x 48 frame px * 0.5
+    buf = np.frombuffer(bytes(seg.buffer.as_arrow_array().to_pylist()[0]), np.uint8).reshape(24, 32)
+    assert buf[0, 0] == g.regions[0].cls and buf[0, 31] == g.regions[2].cls
 
 
 def test_rule_set_and_mission_changes_are_marked():

@@ -190,7 +190,7 @@ class TranslateConfig:
     graph_width: float = 800.0  # graph node positions: image centroids scaled to this width
     assessments_kept: int = 16  # per vehicle, to find the assessment behind a proposal
     # Thumbnail mode (live viewing): images and segmentation at most this wide (px), strided down
-    # and drawn back at frame scale, images JPEG-compressed when Pillow is there; None: full resolution.
+    # (the overlays follow), images JPEG-compressed when Pillow is there; None: full resolution.
     thumbnail_width: int | None = None
     # Draw the segmentation from the assessment's region map (the light downlink has no labels).
     region_segmentation: bool = False
@@ -277,9 +277,10 @@ def _stride(width: int, cfg: TranslateConfig) -> int:
     return math.ceil(width / cfg.thumbnail_width)
 
 
-def _scale(sx: float, sy: float) -> rr.Transform3D:
-    """Draws a downscaled image at frame scale, so overlays in frame px stay where they belong."""
-    return rr.Transform3D(scale=[float(sx), float(sy), 1.0])
+def display_scale(frame_width: int, cfg: TranslateConfig) -> float:
+    """Shown px per frame px: 1 at full size, 1 / stride in thumbnail mode. Overlays (boxes,
+    touchdown, circles, targets: frame px in the messages) are drawn multiplied by it."""
+    return 1.0 / _stride(frame_width, cfg)
 
 
 def camera_frame(msg: CameraFrame, cfg: TranslateConfig = TranslateConfig()) -> list[Entry]:
@@ -292,14 +293,13 @@ def camera_frame(msg: CameraFrame, cfg: TranslateConfig = TranslateConfig()) -> 
     if quality is None and cfg.thumbnail_width is not None and _HAVE_PIL:
         quality = THUMBNAIL_JPEG_QUALITY  # a 320 px thumbnail: ~15 kB as JPEG, 230 kB raw
     archetype: rr.AsComponents = image.compress(jpeg_quality=quality) if quality else image
-    return [(p.image, _scale(k, k)), (p.image, archetype), *_latency_entries(msg, "camera", None)]
+    return [(p.image, archetype), *_latency_entries(msg, "camera", None)]
 
 
 def frame_thumbnail(msg: FrameThumbnail) -> list[Entry]:
-    """The downlink's JPEG thumbnail at `{v}/camera/image`, scaled up to the frame's px."""
+    """The downlink's JPEG thumbnail at `{v}/camera/image` (overlays follow at `width / frame_width`)."""
     p = EntityPaths(msg.vehicle)
-    return [(p.image, _scale(msg.frame_width / msg.width, msg.frame_height / msg.height)),
-            (p.image, rr.EncodedImage(contents=msg.jpeg, media_type="image/jpeg")),
+    return [(p.image, rr.EncodedImage(contents=msg.jpeg, media_type="image/jpeg")),
             *_latency_entries(msg, "camera", None)]
 
 
@@ -308,23 +308,26 @@ def segmenter_labels(msg: SegmenterLabels, cfg: TranslateConfig = TranslateConfi
     p = EntityPaths(msg.vehicle)
     k = _stride(msg.labels.shape[1], cfg)
     labels = msg.labels[::k, ::k] if k > 1 else msg.labels
-    return [(p.segmentation, _scale(k, k)), (p.segmentation, rr.SegmentationImage(labels)),
+    return [(p.segmentation, rr.SegmentationImage(labels)),
             *_latency_entries(msg, "segmenter", msg.inference_ms)]
 
 
-def region_segmentation(graph: PssgGraph, vehicle: str | None = None) -> list[Entry]:
+def region_segmentation(graph: PssgGraph, vehicle: str | None = None, scale: float = 1.0) -> list[Entry]:
     """The class map rebuilt from the graph's region map (h, w) uint16 on the PSSG's work grid
-    (0: no region, i + 1: region i), drawn at frame px: the light downlink carries no labels."""
+    (0: no region, i + 1: region i), resampled to the shown image (frame px * `scale`): the light
+    downlink carries no labels."""
     p = EntityPaths(vehicle or graph.vehicle)
     rmap = np.asarray(graph.region_map)
     if rmap.ndim != 2 or rmap.size == 0:
         return []
     lut = np.zeros(len(graph.regions) + 1, np.uint8)
     lut[1:] = [r.cls for r in graph.regions]
-    labels = lut[np.minimum(rmap, len(graph.regions))]
-    s = graph.intrinsics.width / rmap.shape[1]
-    return [(p.segmentation, _scale(s, graph.intrinsics.height / rmap.shape[0] if rmap.shape[0] else s)),
-            (p.segmentation, rr.SegmentationImage(labels))]
+    h = max(1, round(graph.intrinsics.height * scale))
+    w = max(1, round(graph.intrinsics.width * scale))
+    ys = np.minimum(np.arange(h) * rmap.shape[0] // h, rmap.shape[0] - 1)
+    xs = np.minimum(np.arange(w) * rmap.shape[1] // w, rmap.shape[1] - 1)
+    labels = lut[np.minimum(rmap[ys[:, None], xs[None, :]], len(graph.regions))]
+    return [(p.segmentation, rr.SegmentationImage(labels))]
 
 
 def verdict_color(v: RegionVerdict) -> tuple[int, int, int]:
@@ -371,8 +374,9 @@ def _focus_label(region_id: int, cls: int, focus: Focus) -> str:
 
 def pssg_graph(msg: PssgGraph, cfg: TranslateConfig = TranslateConfig(), *,
                verdicts: Sequence[RegionVerdict] | None = None, chosen: int | None = None,
-               vehicle: str | None = None, focus: Focus | None = None) -> list[Entry]:
-    """The PSSG as a graph at `{v}/pssg/graph`, plus the regions' boxes on the camera image.
+               vehicle: str | None = None, focus: Focus | None = None, scale: float = 1.0) -> list[Entry]:
+    """The PSSG as a graph at `{v}/pssg/graph`, plus the regions' boxes on the camera image
+    (frame px * `scale`, the shown image's px).
 
     Nodes are regions (id `r{id}`) placed at their image centroid, scaled so the image is
     `cfg.graph_width` wide, drawn as unlabelled dots: coloured by class, by verdict when `verdicts`
@@ -416,7 +420,7 @@ def pssg_graph(msg: PssgGraph, cfg: TranslateConfig = TranslateConfig(), *,
                 show_labels=True)))
         else:
             out.append((p.graph_focus, rr.Clear(recursive=False)))
-    boxes = np.array([r.bbox_px for r in msg.regions], dtype=np.float32).reshape(-1, 4)
+    boxes = np.array([r.bbox_px for r in msg.regions], dtype=np.float32).reshape(-1, 4) * np.float32(scale)
     # Every region as a thin unlabelled outline (white before the verdicts, then its colour).
     out.append((p.regions, rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY,
                                       colors=[(255, 255, 255)] if verdicts is None else colors,
@@ -447,15 +451,17 @@ def _verdict_table(msg: Assessment, focus: Focus | None = None) -> str:
 
 
 def assessment(msg: Assessment, cfg: TranslateConfig = TranslateConfig(), *, chosen: int | None = None,
-               focus: Focus | None = None, latency: bool = True) -> list[Entry]:
+               focus: Focus | None = None, latency: bool = True, scale: float | None = None) -> list[Entry]:
     """A table of all verdicts (focus regions first) and the graph coloured by verdict (by role
     once the proposal's `focus` is known); the segmentation from the region map when configured;
-    the reasoner's latency unless `latency` is False (a redraw)."""
+    the reasoner's latency unless `latency` is False (a redraw). `scale`: shown px per frame px
+    (default: `display_scale` of the config)."""
     p = EntityPaths(msg.vehicle)
+    scale = display_scale(msg.graph.intrinsics.width, cfg) if scale is None else scale
     out: list[Entry] = [(p.verdict_table, rr.TextDocument(_verdict_table(msg, focus), media_type=rr.MediaType.MARKDOWN))]
-    out += pssg_graph(msg.graph, cfg, verdicts=msg.verdicts, chosen=chosen, vehicle=msg.vehicle, focus=focus)
+    out += pssg_graph(msg.graph, cfg, verdicts=msg.verdicts, chosen=chosen, vehicle=msg.vehicle, focus=focus, scale=scale)
     if cfg.region_segmentation:
-        out += region_segmentation(msg.graph, msg.vehicle)
+        out += region_segmentation(msg.graph, msg.vehicle, scale)
     if latency:
         out += _latency_entries(msg, "reasoner", msg.reason_ms)
     return out
@@ -527,7 +533,7 @@ def why_document(msg: Proposal, source: Assessment | None, focus: Focus, answers
 
 def proposal(msg: Proposal, cfg: TranslateConfig = TranslateConfig(), *, source: Assessment | None = None,
              answers: dict[int, WhyAnswer] | None = None, rules_changed_at: int | None = None,
-             logs: bool = True) -> list[Entry]:
+             logs: bool = True, scale: float = 1.0) -> list[Entry]:
     """The touchdown point, clearance circle and chosen region's box on the camera image, the
     mission's target, the why document, the decision and proofs as text logs, the score, and the
     P(hazard) / P(safe) series of the chosen site and runners-up.
@@ -535,6 +541,7 @@ def proposal(msg: Proposal, cfg: TranslateConfig = TranslateConfig(), *, source:
     `source` is the assessment of the same frame; without it the proofs, the chosen box and the
     clearance circle (which needs the graph's ground sample distance) are left out. `logs` False:
     only what is redrawn when the assessment arrives after its proposal (no text logs, score or latency).
+    `scale`: shown px per frame px (the overlay follows a thumbnail).
     """
     p = EntityPaths(msg.vehicle)
     out: list[Entry] = []
@@ -543,22 +550,25 @@ def proposal(msg: Proposal, cfg: TranslateConfig = TranslateConfig(), *, source:
         region = next((r for r in source.graph.regions if r.id == msg.region_id), None)
     focus = focus_of(msg, source, runners_up=cfg.runners_up)
     if msg.target_px is not None:
-        out.append((p.target, rr.Points2D([msg.target_px], colors=[TARGET_RGB], radii=rr.Radius.ui_points(9.0),
+        tx, ty = msg.target_px
+        out.append((p.target, rr.Points2D([(tx * scale, ty * scale)], colors=[TARGET_RGB], radii=rr.Radius.ui_points(9.0),
                                           labels=[f"{msg.mission} target"], show_labels=True)))
     else:
         out.append((p.target, rr.Clear(recursive=False)))
     if msg.status == "ok" and msg.touchdown_px is not None:
         x, y = float(msg.touchdown_px[0]), float(msg.touchdown_px[1])
+        sx, sy = x * scale, y * scale
         label = f"touchdown {region_label(msg.region_id)} score {msg.score:.2f}" if msg.region_id is not None else "touchdown"
-        out.append((p.touchdown, rr.Points2D([(x, y)], radii=rr.Radius.ui_points(7.0), colors=[TOUCHDOWN_RGB], labels=[label], show_labels=True)))
+        out.append((p.touchdown, rr.Points2D([(sx, sy)], radii=rr.Radius.ui_points(7.0), colors=[TOUCHDOWN_RGB], labels=[label], show_labels=True)))
         if msg.clearance_m is not None and source is not None and msg.clearance_m > 0:
-            r_px = msg.clearance_m / source.graph.gsd_m
-            out.append((p.clearance, rr.LineStrips2D([_circle((x, y), r_px)], colors=[TOUCHDOWN_RGB], radii=rr.Radius.ui_points(1.5))))
+            r_px = msg.clearance_m / source.graph.gsd_m * scale
+            out.append((p.clearance, rr.LineStrips2D([_circle((sx, sy), r_px)], colors=[TOUCHDOWN_RGB], radii=rr.Radius.ui_points(1.5))))
         else:
             out.append((p.clearance, rr.Clear(recursive=False)))
         if region is not None:
             x0, y0, x1, y1 = region.bbox_px
-            out.append((p.chosen, rr.Boxes2D(array=[[x0, y0, x1, y1]], array_format=rr.Box2DFormat.XYXY,
+            out.append((p.chosen, rr.Boxes2D(array=[[x0 * scale, y0 * scale, x1 * scale, y1 * scale]],
+                                             array_format=rr.Box2DFormat.XYXY,
                                              colors=[TOUCHDOWN_RGB], radii=rr.Radius.ui_points(2.5))))
         else:
             out.append((p.chosen, rr.Clear(recursive=False)))
@@ -686,6 +696,7 @@ class _VehicleState:
     rules: str = ""  # the rule-set identity of the latest assessment / proposal
     rules_changed_at: int | None = None  # frame at which it last changed (None: never, since start)
     mission: tuple[str, int] | None = None  # (mode, seq) of the latest proposal
+    thumbnail_scale: float | None = None  # shown px per frame px of the downlink's thumbnails
 
 
 class Translator:
@@ -760,19 +771,27 @@ class Translator:
     def _answers(self, st: _VehicleState, frame_id: int) -> dict[int, WhyAnswer]:
         return {rid: a for rid, a in st.why.items() if frame_id - a.frame_id <= WHY_MAX_AGE_FRAMES}
 
+    def _scale(self, st: _VehicleState, frame_width: int | None) -> float:
+        """Shown px per frame px: the thumbnails' own ratio, else the config's (1 at full size)."""
+        if st.thumbnail_scale is not None:
+            return st.thumbnail_scale
+        return display_scale(frame_width, self.cfg) if frame_width else 1.0
+
     def _proposal(self, st: _VehicleState, msg: Proposal, static: list[Entry], *, logs: bool = True) -> list[Entry]:
         cfg = self.cfg
         source = st.assessments.get(msg.frame_id)
+        scale = self._scale(st, source.graph.intrinsics.width if source is not None else None)
         entries = self._rules_seen(st, msg.vehicle, msg.rules, msg.frame_id) + self._mission_seen(st, msg)
         entries += proposal(msg, cfg, source=source, answers=self._answers(st, msg.frame_id),
-                            rules_changed_at=st.rules_changed_at, logs=logs)
+                            rules_changed_at=st.rules_changed_at, logs=logs, scale=scale)
         focus = focus_of(msg, source, runners_up=cfg.runners_up)
         for rid in ((focus.chosen,) if focus.chosen is not None else ()) + focus.runners_up:
             if rid not in st.styled_regions:
                 st.styled_regions.add(rid)
                 static += region_static_entries(msg.vehicle, rid)
         if source is not None:  # the graph, boxes and table again, coloured by role, focus labelled
-            entries += assessment(source, dataclasses.replace(cfg, region_segmentation=False), focus=focus, latency=False)
+            entries += assessment(source, dataclasses.replace(cfg, region_segmentation=False), focus=focus, latency=False,
+                                  scale=scale)
         return entries
 
     def translate(self, msg: Message) -> Logged:
@@ -789,16 +808,18 @@ class Translator:
         if isinstance(msg, CameraFrame):
             entries = camera_frame(msg, cfg)
         elif isinstance(msg, FrameThumbnail):
+            st.thumbnail_scale = msg.width / msg.frame_width
             entries = frame_thumbnail(msg)
         elif isinstance(msg, SegmenterLabels):
             entries = segmenter_labels(msg, cfg)
         elif isinstance(msg, PssgGraph):
-            entries = pssg_graph(msg, cfg)
+            entries = pssg_graph(msg, cfg, scale=self._scale(st, msg.intrinsics.width))
         elif isinstance(msg, Assessment):
             st.assessments[msg.frame_id] = msg
             while len(st.assessments) > cfg.assessments_kept:
                 st.assessments.popitem(last=False)
-            entries = self._rules_seen(st, msg.vehicle, msg.rules, msg.frame_id) + assessment(msg, cfg)
+            entries = self._rules_seen(st, msg.vehicle, msg.rules, msg.frame_id)
+            entries += assessment(msg, cfg, scale=self._scale(st, msg.graph.intrinsics.width))
             last = st.last_proposal
             if last is not None and last.frame_id == msg.frame_id:
                 # The downlink sends the digest after its proposal: redraw the proposal with it.
