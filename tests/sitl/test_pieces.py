@@ -159,3 +159,24 @@ def test_private_namespace_has_only_a_loopback_that_comes_up() -> None:
     r = subprocess.run(argv, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "['lo']"  # a port bound to 0.0.0.0 in there is reachable on loopback only
+
+
+def test_track_plot_draws_a_flight_over_the_scene(view, tmp_path: Path) -> None:
+    from nsl_eval.sitl.report import plot_flight
+
+    f0, f = view.scenario.frames[0], view.scenario.frames[-1]
+    w = WorldFrame(float(f0.position[0]), float(f0.position[1]), float(f.yaw))
+    target = ground_xy(f, (100.0, 50.0))
+    n1, e1, _ = w.ned_from_world(*f.position)
+    nt, et, _ = w.ned_from_world(target[0], target[1], 0.0)
+    track = [(0.1 * i, n1 + (nt - n1) * i / 99, e1 + (et - e1) * i / 99, -f.position[2] * (1 - i / 99)) for i in range(100)]
+    result = {"suite": "sil", "scenario": 7, "family": view.scenario.family, "safe": True,
+              "approach_world_m": list(f.position), "touchdown_world_m": list(target),
+              "last_proposal": {"point_world_m": list(target)}, "error_to_proposal_m": 0.0, "time_to_land_s": 9.9,
+              "times_s": {"land_s": 2.0}}
+    out = tmp_path / "track.png"
+    plot_flight(result, view, w, track, [{"point_world_m": list(target)}], out)
+    import cv2
+
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[0] > 300 and img.shape[1] > 600

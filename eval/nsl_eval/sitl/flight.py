@@ -517,11 +517,17 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
         "wall_s": round(time.time() - t_start, 1),
     })
     logs = sitl.logs()
-    result["log"] = precland_log(logs[-1], land_after_s=None) if logs else {"error": "no dataflash log written"}
+    try:
+        result["log"] = precland_log(logs[-1]) if logs else {"error": "no dataflash log written"}
+    except Exception as exc:  # a truncated log must not cost the flight's result
+        result["log"] = {"error": f"{logs[-1].name}: {type(exc).__name__}: {exc}"}
     result["log_file"] = str(logs[-1]) if logs and cfg.keep_dir else None
     if cfg.plot:
-        plot_flight(result, view, world, vehicle.track, camera.proposals, cfg.plot)
-        result["plot"] = cfg.plot
+        try:
+            plot_flight(result, view, world, vehicle.track, camera.proposals, cfg.plot)
+            result["plot"] = cfg.plot
+        except Exception as exc:  # likewise a plot
+            result["plot_error"] = f"{type(exc).__name__}: {exc}"
     if not cfg.keep_dir:
         shutil.rmtree(workdir, ignore_errors=True)
     return result
