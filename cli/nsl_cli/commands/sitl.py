@@ -124,8 +124,15 @@ def register(app: typer.Typer) -> None:
             configs = [dataclasses.replace(c, plot=str((plots / f"{c.suite}_{c.index:03d}_r{c.run}.png").resolve()))
                        for c in configs]
         out = say(json_out)
+        done: list[dict] = []
 
         def progress(r: dict) -> None:
+            done.append(r)
+            if json_out is not None and str(json_out) != "-":
+                from nsl_eval.sitl.report import summarize
+
+                # the flights so far, so an interrupted suite still leaves its document
+                write_json({**summarize(done), "partial": True}, json_out)
             if "error" in r:
                 out(f"{r['suite']}:{r['scenario']} failed: {r['error']}")
             else:
