@@ -38,7 +38,7 @@ from nsl_schemas.dataflow import pipeline
 __all__ = ["run_zenoh_bench", "run_layouts", "zenoh_table", "HOSTED"]
 
 PIPE = pipeline().inprocess  # the stages between the camera and the gateway
-HOSTED = ("pssg", "reasoner", "ranker")  # the `hosted` layout's one process
+HOSTED = PIPE[1:]  # the `hosted` layout's one process: the in-process stages after the segmenter
 
 
 def _vm_hwm_mb(pid: int) -> float | None:

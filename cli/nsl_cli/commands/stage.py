@@ -148,20 +148,20 @@ def ranker(
            zenoh_options(mode, connect, listen, zenoh_config, cfg), log_level)
 
 
-_HOSTABLE = ("segmenter", "pssg", "reasoner", "ranker")
-
-
 @stage_app.command("host")
 def host(
-    stages: Annotated[str, typer.Argument(help=f"comma-separated stages for this process, from {', '.join(_HOSTABLE)} (each with its defaults)")],
+    stages: Annotated[str, typer.Argument(help="comma-separated stages for this process, from the pipeline definition's in-process ones (segmenter, pssg, ...; each with its defaults)")],
     vehicle: Vehicle = "uav0", mode: Mode = "peer", connect: Connect = None, listen: Listen = None,
     zenoh_config: ZenohConfigFile = None, cfg: ZenohOverride = None, log_level: LogLevel = "info",
 ) -> None:
     """Several stages in one process over one Zenoh session: in-process delivery between them, the same keys for everyone else."""
+    from nsl_schemas.dataflow import pipeline
+
+    hostable = pipeline().inprocess  # the stage cores nsl_pipeline composes: each builds from its defaults
     names = [n.strip() for n in stages.split(",") if n.strip()]
-    unknown = [n for n in names if n not in _HOSTABLE]
+    unknown = [n for n in names if n not in hostable]
     if not names or unknown:
-        raise fail(f"stage host: {unknown[0] if unknown else stages!r} is not a stage it can host; choose from {', '.join(_HOSTABLE)}")
+        raise fail(f"stage host: {unknown[0] if unknown else stages!r} is not a stage it can host; choose from {', '.join(hostable)}")
     if len(set(names)) != len(names):
         raise fail(f"stage host: a stage is named twice in {stages!r}")
 
@@ -178,9 +178,11 @@ def host(
             from nsl_reasoner.service import reasoner_stage
 
             return reasoner_stage(vehicle)
-        from nsl_ranker.service import ranker_stage
+        if name == "ranker":
+            from nsl_ranker.service import ranker_stage
 
-        return ranker_stage(vehicle)
+            return ranker_stage(vehicle)
+        raise ValueError(f"no stage host factory for the in-process stage {name!r} (add one here)")
 
     from nsl_runtime.stage import stop_on_signals
     from nsl_runtime.stagehost import run_host
