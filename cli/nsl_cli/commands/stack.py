@@ -23,6 +23,8 @@ def up(
     port_offset: Annotated[int | None, typer.Option(help="add this to every port of the profile (a second deployment on this host)")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="NAME=VALUE: a variable of the profile (its vars:), e.g. camera=0, vehicle_addr=10.0.0.5; also NSL_NAME in the environment (repeatable)")] = None,
     log_level: LogLevel = "info",
+    record: Annotated[Path | None, typer.Option("--record", help="also record the run for `nsl replay run DIR`"
+                                                " (frames, missions, rule sets, decisions; a recorder process)")] = None,
 ) -> None:
     """Start a profile's stages as separate processes; restart crashed ones; Ctrl-C stops all."""
     from nsl_runtime.profiles import ProfileError, load_profile, parse_sets
@@ -44,6 +46,8 @@ def up(
         raise fail(str(exc)) from None
     if not specs:
         raise fail(f"profile {prof.name} has none of the stages {only}")
+    if record is not None:  # started first, so it hears the first frame (docs/DESIGN.md#evaluation)
+        specs.insert(0, recorder_spec(specs, prof.vehicle, record))
     typer.echo("\n".join(describe(prof, only)))
     sup = Supervisor(specs, on_event=lambda text: typer.echo(f"[up] {text}"))
     with stop_on_signals() as stop:
@@ -341,6 +345,19 @@ def show(
     except (DataflowError, ValueError) as exc:
         raise fail(str(exc)) from None
     typer.echo("\n".join(lines))
+
+
+def recorder_spec(specs: list, vehicle: str, folder: Path):
+    """`nsl replay record FOLDER` as one more child, on the Zenoh options of the profile's first stage
+    (its --mode, --connect, --zenoh-config, --cfg; not its --listen): it reads what that stage reads."""
+    from nsl_runtime.supervisor import ChildSpec
+
+    argv = specs[0].argv
+    head = argv[:argv.index("nsl_cli.main") + 1]
+    zopts = ("--mode", "--connect", "--zenoh-config", "--cfg")
+    flags = [f for i in range(1, len(argv)) if argv[i - 1] in zopts for f in (argv[i - 1], argv[i])]
+    return ChildSpec("recorder", [*head, "replay", "record", str(folder), "--force", "--vehicle", vehicle, *flags],
+                     restart=False)
 
 
 def describe(prof, only: list[str] | None = None) -> list[str]:
