@@ -111,7 +111,9 @@ def test_twenty_frames_match_the_in_process_pipeline(tmp_path):
         assert (a.status, a.region_id) == (b.status, b.region_id), f"frame {a.frame_id}"
         if a.status == "ok":
             np.testing.assert_allclose(a.touchdown_px, b.touchdown_px)
-            assert a.score == pytest.approx(b.score)
+            # The posteriors cross the wire as uint16 steps (SegmenterLabels, POSTERIOR_ATOL = 1.5e-5):
+            # the same decisions, scores within a few 1e-6.
+            assert a.score == pytest.approx(b.score, abs=1e-4)
     assert any(p.status == "ok" for p in got)
 
 
