@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 runner = CliRunner()
 
 GRAMMAR = {
-    "stage": {"run"}, "stack": {"up", "demo", "router", "show"}, "ground": {"view"}, "site": {"assess", "why", "why-not"},
+    "stage": {"run", "host"}, "stack": {"up", "demo", "router", "show"}, "ground": {"view"}, "site": {"assess", "why", "why-not"},
     "mission": {"set", "hold", "resume", "abort", "show", "console"},
     "scallop": {"run"}, "rules": {"check", "test", "eval", "stats", "prompt", "import", "deploy"},
     "pssg": {"build", "render"}, "sim": {"render", "preview"}, "eval": {"sil", "sweep", "blame", "report"},
