@@ -140,9 +140,9 @@ class Profile:
         hosted = self._hosted(extra, listens)
         specs = []
         for s in sorted(self.stages, key=lambda e: flow.start_order.index(e.name)):
-            if only is not None and s.name not in only:
-                continue
             group = hosted.get(s.name)
+            if only is not None and s.name not in only and not (group and set(group[1:]) & only):
+                continue  # a group starts when any of its members is asked for
             if group is not None and s.name != group[0]:
                 continue  # started with its group
             ready: tuple[int, ...] = ()
