@@ -135,6 +135,10 @@ def test_a_profile_group_starts_as_one_stage_host_process(tmp_path):
     assert host_listen in seg  # the others connect to the host's one endpoint
     grouped = {prof.endpoint(e.listen) for e in prof.stages if e.name in ("pssg", "reasoner", "ranker")} - {host_listen}
     assert not grouped & set(seg)  # and not to the endpoints its members would have listened on alone
+    secured = load_profile("edge")
+    secured.hosts = [["pssg", "reasoner"]]
+    with pytest.raises(ProfileError, match="hosts are not supported with secrets"):
+        secured.children()
     only_one = [s.name for s in prof.children(only={"pssg"})]
     assert only_one == ["pssg+reasoner+ranker"]  # asking for one member starts its host
     bad = tmp_path / "bad.yaml"
