@@ -398,8 +398,8 @@ def pssg_graph(msg: PssgGraph, cfg: TranslateConfig = TranslateConfig(), *,
         else:
             colors.append(role_color(r.id, focus, by_id.get(r.id)))
     radii = [cfg.chosen_node_radius if r.id == focus.chosen else cfg.node_radius for r in msg.regions]
-    scale = cfg.graph_width / max(1, msg.intrinsics.width)
-    positions = [(float(r.centroid_px[0]) * scale, float(r.centroid_px[1]) * scale) for r in msg.regions]
+    to_graph = cfg.graph_width / max(1, msg.intrinsics.width)
+    positions = [(float(r.centroid_px[0]) * to_graph, float(r.centroid_px[1]) * to_graph) for r in msg.regions]
     nodes = rr.GraphNodes(ids, positions=positions, colors=colors, radii=radii, show_labels=False)
     pairs: dict[tuple[int, int], float] = {}
     for rel in msg.relations:
