@@ -3,9 +3,9 @@
 Part of `nsl bench run` (`nsl_eval.bench.zenoh_pipeline`).
 
 Starts the `all` profile's camera, segmenter, pssg, reasoner and ranker as supervised processes
-(exactly what `nsl stack up --profile all --only ...` starts) in two layouts, one after the other:
-`separate` (a process per stage) and `hosted` (pssg, reasoner and ranker in one `nsl stage host`
-process, `HOSTED`). The camera runs in lockstep (the next frame leaves once the ranker answered the
+(exactly what `nsl stack up --profile all --only ...` starts) in three layouts, one after the other:
+`separate` (a process per stage), `hosted` (pssg, reasoner and ranker in one `nsl stage host`
+process, `HOSTED`) and `one host` (the segmenter too). The camera runs in lockstep (the next frame leaves once the ranker answered the
 last, so nothing is dropped and each frame sees an idle pipeline); this process listens to every
 stage's output and reports per frame:
 
@@ -67,10 +67,11 @@ def _stats(xs: list[float]) -> dict[str, float]:
 
 def run_layouts(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0, source: str = "sim://val/0",
                 profile: str = "all") -> dict[str, Any]:
-    """`separate` then `hosted`: {"layouts": {name: run_zenoh_bench's document}}, plus the
-    separate layout's keys at the top (hops, e2e, rss_mb: what the bench reported before hosts)."""
+    """`separate`, `hosted` and `one host` (all four stages in one process): {"layouts": {name:
+    run_zenoh_bench's document}}, `hop_cpu`, and the separate layout's keys at the top (hops, e2e,
+    rss_mb: what the bench reported before hosts)."""
     out: dict[str, Any] = {"layouts": {}}
-    for name, hosts in (("separate", []), ("hosted", [list(HOSTED)])):
+    for name, hosts in (("separate", []), ("hosted", [list(HOSTED)]), ("one host", [list(PIPE)])):
         try:
             out["layouts"][name] = run_zenoh_bench(frames, warmup, timeout_s, source, profile, hosts=hosts)
         except Exception as exc:  # one layout that cannot start must not lose the other
