@@ -15,7 +15,7 @@ import pytest
 import zenoh
 from nsl_reasoner.bridge import Reasoner, load_rules, rules_identity
 from nsl_reasoner.fixtures import DEFAULT_ATTRIBUTES, fixture_graph
-from nsl_reasoner.hotswap import MAX_RULES_BYTES, RulesRefused, vet_rules
+from nsl_reasoner.hotswap import MAX_RULES_BYTES, RulesRefused, vet_isolated, vet_rules
 from nsl_reasoner.service import MAX_QUERY_BYTES, reasoner_stage
 from nsl_rulebench.deploy import send_rules
 from nsl_runtime import ZenohOptions, run_stage, zenoh_config
@@ -87,6 +87,32 @@ def test_vet_takes_a_good_set_keeps_provenance_and_changes_the_verdict():
     assert before[1].safe > 0.9 and after[1].safe == 0.0  # the 13.5 m2 lawn: now too small
     assert after[1].hazard_proofs[0].rules == ["r_hazard_small"]
     assert before[2].safe == pytest.approx(after[2].safe)  # the 100 m2 paving: unchanged
+
+
+# lints clean and compiles, but its fixture runs derive a 4000 x 4000 cross product in one join
+BOMB = TEXT.replace("query landable", "type n(x: i32)\nrel n(0)\nrel n(x + 1) = n(x), x < 4000\n"
+                    "rel big(x, y) = n(x), n(y)\n@name(\"r_hazard_big\")\nrel hazard(x) = candidate(x), big(x, y)\n"
+                    "query landable", 1)
+
+
+@pytest.mark.parametrize("limits,why", [
+    ({"max_mb": 300}, "over 300 MiB"),  # the address-space cap ends the child
+    ({"timeout_s": 0.5, "max_mb": 4096}, "took more than 0.5 s"),  # the clock ends it first
+])
+def test_an_exploding_set_is_refused_by_the_isolated_vetting(limits, why):
+    with pytest.raises(RulesRefused) as info:
+        vet_isolated("bomb.scl", BOMB, **limits)
+    assert info.value.kind == "budget" and why in str(info.value)
+
+
+def test_the_isolated_vetting_gives_what_vet_rules_gives():
+    like = Reasoner(k=2)
+    a, b = vet_isolated("area14.scl", AREA14, like=like), vet_rules("area14.scl", AREA14, like=like)
+    assert (a.identity, a.cases, a.warnings, a.reasoner.k) == (b.identity, b.cases, b.warnings, 2)
+    assert [v.safe for v in a.reasoner.assess(_graph()).verdicts] == [v.safe for v in b.reasoner.assess(_graph()).verdicts]
+    with pytest.raises(RulesRefused) as info:
+        vet_isolated(*REFUSED[1][1:3])
+    assert info.value.kind == "lint" and "unknown-predicate" in str(info.value)
 
 
 def test_the_identity_is_the_content_hash():

@@ -32,6 +32,7 @@ from nsl_engine.api import InputFact, Result, compile_program, run
 from nsl_engine.compiler import BNeg, CompiledProgram
 from nsl_engine.errors import ReasonerError
 from nsl_engine.provenance import accelerator, flatten_rules
+from nsl_engine.runtime import Budget
 from nsl_schemas.messages import Assessment, Fact, Proof, PssgGraph, RegionVerdict, RelationTable
 from nsl_schemas.taxonomy import CLASS_NAMES, LANDABLE
 from nsl_schemas.vocab import ATTRIBUTES, RELATIONS
@@ -344,12 +345,14 @@ class Reasoner:
     rules: path of a `.scl` file (None = the shipped landing.scl). provenance / k: as `nsl scallop run`.
     deterministic: DetFOL facts (thresholded), normally with provenance="unit" (`Reasoner.detfol()`).
     `source` is the rule text when known (read from `rules`, or given with `program`): what a hot
-    swap publishes and a replay re-runs.
+    swap publishes and a replay re-runs. budget: tuple / time bounds of each frame's run
+    (`nsl_engine.Budget`; None = none), e.g. while vetting a rule set nobody has run yet.
     """
 
     def __init__(self, rules: str | Path | None = None, provenance: str = "topkproofs", k: int = 3, *,
                  deterministic: bool = False, config: BridgeConfig | None = None,
-                 program: CompiledProgram | None = None, rules_id: str = "", source: str = "") -> None:
+                 program: CompiledProgram | None = None, rules_id: str = "", source: str = "",
+                 budget: Budget | None = None) -> None:
         from nsl_engine.provenance import PROVENANCES
 
         if provenance not in PROVENANCES:
@@ -370,6 +373,7 @@ class Reasoner:
         self.config = config or BridgeConfig()
         self.rules_id = rules_id
         self.source = source
+        self.budget = budget
         self._info = _ProgramInfo(program)
 
     @classmethod
@@ -387,7 +391,7 @@ class Reasoner:
         facts = grouped_facts(graph, self.program, deterministic=self.deterministic, config=self.config,
                               info=self._info)
         return run(self.program, self.provenance, self.k, outputs=list(outputs), facts=facts, check=False,
-                   track_rules=self._info.explained_rules)
+                   track_rules=self._info.explained_rules, budget=self.budget)
 
     def assess(self, graph: PssgGraph) -> Assessment:
         t0 = time.perf_counter()

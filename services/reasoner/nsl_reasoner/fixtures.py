@@ -367,8 +367,11 @@ def run_fixture(fx: Fixture, reasoner_for) -> list[CaseResult]:
     return out
 
 
-def run_fixtures(paths: list[Path], rules: str | Path | None = None, *, program=None) -> tuple[list[CaseResult], list[str]]:
+def run_fixtures(paths: list[Path], rules: str | Path | None = None, *, program=None,
+                 budget=None) -> tuple[list[CaseResult], list[str]]:
     """Run fixture files against a rule file (None = shipped landing.scl) or a compiled `program`.
+
+    budget: an `nsl_engine.Budget` for each fixture's run (a set over it fails that fixture).
 
     Returns the case results and, per fixture file that could not be run, an error line
     (`FixtureError`, or a reasoner error such as a rule set without `hazard`).
@@ -388,7 +391,7 @@ def run_fixtures(paths: list[Path], rules: str | Path | None = None, *, program=
     def reasoner_for(provenance: str, k: int):
         key = (provenance, k)
         if key not in cache:
-            cache[key] = Reasoner(program=program, provenance=provenance, k=k, rules_id=ident)
+            cache[key] = Reasoner(program=program, provenance=provenance, k=k, rules_id=ident, budget=budget)
         return cache[key]
 
     results: list[CaseResult] = []

@@ -2,9 +2,10 @@
 
 Hot swap (docs/DESIGN.md#reasoning): a query on `nsl/{v}/rules` carrying a `RuleSet` offers a new
 rule set. Zenoh's thread only queues the query (at most `DEPLOY_QUEUE`; more are answered "busy");
-a worker thread vets it (`hotswap.vet_rules`: name, size, control characters, compile, lint, the
-shipped fixtures) and replies with a `RuleSetReply`: accepted with the new identity, or refused
-with the kind and reason while the old set keeps running. A refusal is counted in the stage's
+a worker thread vets it (`hotswap.vet_isolated`: name, size, control characters, compile, lint, the
+shipped fixtures, in a child process with a memory and a time limit) and replies with a
+`RuleSetReply`: accepted with the new identity, or refused with the kind and reason while the old
+set keeps running. A refusal is counted in the stage's
 health by kind (`rules:size`, `rules:lint`, `rules:fixtures`, `rules:decode`, ...). The swap is one
 reference assignment; each frame reads the reference once, so every frame is assessed by exactly
 one rule set and the first frame after the reply carries the new identity. A swap lasts until the
@@ -27,7 +28,7 @@ from nsl_runtime import Stage, StageContext
 from nsl_schemas import Assessment, Keys, PssgGraph, RuleSet, RuleSetReply, SchemaError, decode, encode
 
 from .bridge import Reasoner
-from .hotswap import MAX_RULES_BYTES, RulesRefused, vet_rules
+from .hotswap import MAX_RULES_BYTES, RulesRefused, vet_isolated
 
 __all__ = ["reasoner_stage", "DEPLOY_QUEUE", "MAX_QUERY_BYTES"]
 
@@ -49,7 +50,8 @@ class _RuleSlot:
         return old
 
 
-def reasoner_stage(vehicle: str, reasoner: Reasoner | None = None) -> Stage:
+def reasoner_stage(vehicle: str, reasoner: Reasoner | None = None, *, vet_timeout_s: float = 60.0) -> Stage:
+    """The stage; `vet_timeout_s`: how long a rule set's checks may run (in a child process) before it is refused."""
     keys = Keys(vehicle)
     slot = _RuleSlot(reasoner if reasoner is not None else Reasoner())
 
@@ -82,7 +84,7 @@ def reasoner_stage(vehicle: str, reasoner: Reasoner | None = None) -> Stage:
             refuse("vehicle", f"a rule set for vehicle {msg.vehicle!r} on {vehicle!r}'s key")
             return
         try:
-            vetted = vet_rules(msg.name, msg.text, like=slot.current)
+            vetted = vet_isolated(msg.name, msg.text, like=slot.current, timeout_s=vet_timeout_s)
         except RulesRefused as exc:
             refuse(exc.kind, str(exc), exc.identity)
             return
