@@ -484,7 +484,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Hot-swap FILE into the running reasoners of --vehicle: each takes it only if it compiles, passes lint and the
         shipped fixtures, else refuses with the reason and keeps its rules. Exit 1 when any refused, 2 when none answered."""
-        from nsl_reasoner.hotswap import RulesRefused, vet_rules
+        from nsl_reasoner.hotswap import RulesRefused, vet_isolated
         from nsl_rulebench.deploy import send_rules
         from nsl_schemas import Keys
 
@@ -503,7 +503,7 @@ def register(app: typer.Typer) -> None:
             raise fail(f"{file} is not UTF-8 text: {e}") from None
         doc: dict = {"file": str(file), "key": key, "checked": False, "replies": [], "errors": []}
         try:
-            vetted = vet_rules(file.name, text)
+            vetted = vet_isolated(file.name, text)  # what the reasoner will run, with its limits
         except RulesRefused as e:
             doc.update(refused={"kind": e.kind, "reason": str(e)}, identity=e.identity)
             out(f"not sent: {file.name} would be refused ({e.kind}): {e}")
