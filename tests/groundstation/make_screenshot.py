@@ -54,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", default="1600x1000", help="window W x H (CSS px)")
     ap.add_argument("--wait", type=float, default=420.0, help="seconds to wait for the viewer to show the frame")
     ap.add_argument("--colours", type=int, default=64, help="palette size of the saved PNG")
+    ap.add_argument("--settle", type=float, default=90.0, help="seconds to wait once the colours are there (the "
+                    "images, the largest chunks, tend to arrive last)")
     args = ap.parse_args(argv)
     from nsl_groundstation import translate as tr
     from nsl_groundstation.blueprint import blueprint
@@ -76,6 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     want = {"chosen": (tr.CHOSEN_RGB, 300), "runner-up": (tr.RUNNER_UP_RGB, 60)}
     with Browser(size=(w, h)) as browser:
         rgb, counts = wait_for_colours(browser, viewer_url(web_port, grpc_port), want, deadline_s=args.wait)
+        time.sleep(args.settle)
+        from .webview import decode_png
+
+        rgb = decode_png(browser.screenshot())
     print(f"colour pixels: {counts}", file=sys.stderr)
     img = Image.fromarray(rgb).quantize(colors=args.colours, method=Image.Quantize.MEDIANCUT)
     buf = io.BytesIO()

@@ -56,6 +56,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=float, default=20.0, help="seconds between probes")
     ap.add_argument("--scenario", default="sil:12")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--save", type=Path, default=None, help="no browser: record to this .rrd and report what a "
+                    "viewer would have to ingest (rows and bytes a second)")
+    ap.add_argument("--shots", type=Path, default=None, help="also save a screenshot per probe here (the viewer's "
+                    "top bar shows its own latency estimate)")
     args = ap.parse_args(argv)
 
     from nsl_groundstation.app import GroundConfig
@@ -77,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     grpc_port, web_port = free_port(), free_port()
     max_rate = None if args.unbounded else args.max_rate
     thumb = None if args.unbounded or not args.thumbnail else args.thumbnail
-    cfg = GroundConfig(vehicle="uav0", raw=True, outputs=Outputs(serve=True, grpc_port=grpc_port, web_port=web_port),
+    outputs = Outputs(save=args.save) if args.save else Outputs(serve=True, grpc_port=grpc_port, web_port=web_port)
+    cfg = GroundConfig(vehicle="uav0", raw=True, outputs=outputs,
                        max_rate_hz=max_rate, why_period_s=None, translate=TranslateConfig(thumbnail_width=thumb))
     stop, ready = threading.Event(), threading.Event()
     out: dict = {}
@@ -104,6 +109,25 @@ def main(argv: list[str] | None = None) -> int:
     pub = threading.Thread(target=publish, daemon=True)
     probes = []
     t0 = time.monotonic()
+    if args.save is not None:
+        pub.start()
+        time.sleep(args.minutes * 60.0)
+        stop.set()
+        pub.join(10)
+        vehicle.close()
+        ground.join(30)
+        _, rows = newest_row_ns(args.save.read_bytes())
+        secs = args.minutes * 60.0
+        stats = out.get("stats")
+        doc = {"config": {"fps": args.fps, "max_rate_hz": max_rate, "thumbnail_px": thumb, "seconds": secs},
+               "published_frames": published[0], "rows": rows, "rows_per_s": round(rows / secs, 1),
+               "bytes": args.save.stat().st_size, "kB_per_s": round(args.save.stat().st_size / secs / 1024, 1),
+               "MB_per_10_min": round(args.save.stat().st_size / secs * 600 / 2**20, 1),
+               "thinned": dict(stats.thinned) if stats else None, "inbox_dropped": stats.dropped if stats else None}
+        print(json.dumps(doc))
+        if args.json is not None:
+            args.json.write_text(json.dumps(doc, indent=1))
+        return 0
     try:
         with Browser(size=(1600, 1000)) as browser:
             browser.goto(viewer_url(web_port, grpc_port))
@@ -113,8 +137,18 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(args.every)
                 r = browser.page("Runtime.evaluate", {"expression": _SAVE_JS, "returnByValue": True}, timeout=120.0)
                 probe_ns = time.time_ns()
-                data = base64.b64decode(r.get("result", {}).get("value") or "")
-                newest, rows = newest_row_ns(data) if data else (0, 0)
+                if args.shots is not None:
+                    args.shots.mkdir(parents=True, exist_ok=True)
+                    wall = time.strftime("%H%M%S", time.gmtime(probe_ns / 1e9))
+                    browser.screenshot(args.shots / f"t{time.monotonic() - t0:06.1f}_utc{wall}.png")
+                text = r.get("result", {}).get("value") or ""
+                try:
+                    data = base64.b64decode(text + "=" * (-len(text) % 4))
+                    newest, rows = newest_row_ns(data) if data else (0, 0)
+                except (ValueError, RuntimeError) as exc:  # a store caught mid-write: say so, probe again
+                    print(json.dumps({"t_s": round(time.monotonic() - t0, 1), "error": str(exc)[:200],
+                                      "chars": len(text)}), flush=True)
+                    continue
                 lat = (probe_ns - newest) / 1e9 if newest else None
                 p = {"t_s": round(time.monotonic() - t0, 1), "latency_s": None if lat is None else round(lat, 2),
                      "viewer_rrd_mb": round(len(data) / 2**20, 1), "rows": rows, "published_frames": published[0]}
