@@ -35,6 +35,9 @@ def test_demo_switches_missions_answers_why_not_and_hot_swaps_rules(tmp_path: Pa
     assert re.search(r"reasoner of uav0: REFUSED \(fixtures\): .*still running landing-min-area-20\.scl@", out)
     # The proposals themselves changed: the summary reads them, frame by frame.
     summary = out[out.index("demo: missions and rule sets by frame"):]
-    assert "mission emergency" in summary and "rules landing-min-area-20.scl@" in summary, summary
+    runs = re.findall(r"^  frames \d+-\d+: mission (\w+), rules (\S+)$", summary, re.M)
+    assert runs[0][0] == "safe" and {"emergency", "rescue"} <= {m for m, _ in runs}, summary
+    # the refused set changed nothing: the run ends on the taken one, back on the safe mission
+    assert runs[-1][0] == "safe" and runs[-1][1].startswith("landing-min-area-20.scl@"), summary
     assert "not reached" not in summary and "operator script stopped" not in summary, summary
     assert save.is_file() and save.stat().st_size > 0

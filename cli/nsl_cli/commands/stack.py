@@ -58,7 +58,7 @@ def up(
 @stack_app.command("demo")
 def demo(
     source: Annotated[str, typer.Option(help="camera source; default a simulated SIL scenario")] = "sim://sil/12",
-    frames: Annotated[int, typer.Option(min=1, help="frames to run")] = 24,
+    frames: Annotated[int, typer.Option(min=1, help="frames to run (with the script: at least, until its steps show in the proposals)")] = 24,
     save: Annotated[Path, typer.Option(help="Rerun recording the ground station writes")] = Path("out/demo.rrd"),
     log_level: Annotated[str, typer.Option(help="log level of the stages")] = "warning",
     script: Annotated[bool, typer.Option(help="while it runs, act as the operator: switch missions, ask why-not, hot-swap rules")] = True,
@@ -67,7 +67,9 @@ def demo(
     """Start every stage (profile `all`), feed FRAMES frames, record the ground station's view; on the
     way, as an operator would: switch to an emergency mission, ask why not the runner-up, deploy a
     changed rule set (taken) and a broken one (refused, the old set keeps running), pick a rescue
-    target, switch back to safe. Each step prints the command it stands for and the answer."""
+    target, switch back to safe. Each step prints the command it stands for and the answer; the
+    run then goes on until its last change shows in the proposals (the camera's sequence is made
+    long enough), and the operator ends it."""
     from nsl_runtime.profiles import ProfileError, load_profile
     from nsl_runtime.stage import stop_on_signals
     from nsl_runtime.supervisor import Supervisor
@@ -82,18 +84,22 @@ def demo(
         prof.port_offset = port_offset
     except ProfileError as exc:
         raise fail(str(exc)) from None
+    # With the script the operator ends the run once its steps show (they take wall time, frames go
+    # on meanwhile); the camera's sequence leaves it room.
+    length = frames * 3 if script else frames
     if source.startswith("sim://") and "frames=" not in source:
-        source += ("&" if "?" in source else "?") + f"frames={frames}"  # one scenario sequence of that length
+        source += ("&" if "?" in source else "?") + f"frames={length}"  # one scenario sequence of that length
     from nsl_schemas.dataflow import pipeline
 
     # The camera waits for every other stage of the dataflow that the profile starts.
     in_profile = {s.name for s in prof.stages}
     stages = [s for s in pipeline().stage_names if s != "camera" and s in in_profile]
     extra = {
-        "camera": ["--source", source, "--lockstep", "--max-frames", str(frames), "--no-loop",
+        "camera": ["--source", source, "--lockstep", "--max-frames", str(length), "--no-loop",
                    *[a for s in stages for a in ("--wait-for", s)], "--log-level", log_level],
         # --duration is the safety net should a source end early or a stage never come up.
-        "ground": ["--save", str(save), "--headless", "--max-frames", str(frames), "--duration", str(120 + 30 * frames)],
+        "ground": ["--save", str(save), "--headless", "--duration", str(120 + 30 * length),
+                   *([] if script else ["--max-frames", str(frames)])],
     }
     for s in stages:
         extra[s] = ["--log-level", log_level]
@@ -110,7 +116,7 @@ def demo(
     if script:
         endpoints = [prof.endpoint(s.listen) for s in prof.stages if s.listen]
         steps = demo_steps(frames, save.parent / "demo-rules", prof.vehicle, endpoints)
-        operator = DemoOperator(prof.vehicle, endpoints, steps, sup.stop)
+        operator = DemoOperator(prof.vehicle, endpoints, steps, sup.stop, min_frames=frames)
         operator.start()
     with stop_on_signals() as stop:
         stop_thread_bridge(stop, sup)
@@ -192,7 +198,7 @@ def _mission(session, vehicle: str, mode: str, proposal=None) -> list[str]:
         px = (float(proposal.touchdown_px[0]), float(proposal.touchdown_px[1]))
         said = [f"(X,Y = {px[0]:.0f},{px[1]:.0f}: the touchdown point of frame {proposal.frame_id}, picked as the target)"]
     try:
-        return said + describe_status(set_mission(session, vehicle, mode, target_px=px, timeout_s=5.0))
+        return said + describe_status(set_mission(session, vehicle, mode, target_px=px, timeout_s=10.0))
     except RankerClientError as exc:
         return [f"error: {exc}"]
 
@@ -206,7 +212,7 @@ def _why_not(session, vehicle: str, proposal) -> list[str]:
     if not others:
         return [f"frame {proposal.frame_id}: no runner-up candidate to ask about"]
     try:
-        answer = ask_why(session, vehicle, others[0], "why_not", timeout_s=5.0)
+        answer = ask_why(session, vehicle, others[0], "why_not", timeout_s=10.0)
     except RankerClientError as exc:
         return [f"error: {exc}"]
     return [f"(RUNNER_UP = region {others[0]}, frame {proposal.frame_id})", *answer.lines]
@@ -214,7 +220,7 @@ def _why_not(session, vehicle: str, proposal) -> list[str]:
 
 def _deploy(endpoints: list[str], vehicle: str, path: Path, vet: bool) -> list[str]:
     try:
-        from nsl_reasoner.hotswap import RulesRefused, vet_rules
+        from nsl_reasoner.hotswap import RulesRefused, vet_isolated
         from nsl_rulebench.deploy import send_rules
         from nsl_runtime import ZenohOptions
     except ImportError as exc:
@@ -223,12 +229,13 @@ def _deploy(endpoints: list[str], vehicle: str, path: Path, vet: bool) -> list[s
     lines = []
     if vet:  # what `nsl rules deploy` checks before anything is sent
         try:
-            v = vet_rules(path.name, text)
+            v = vet_isolated(path.name, text)  # as `nsl rules deploy`: what the reasoner runs, with its limits
         except RulesRefused as exc:
             return [f"not sent: {path.name} would be refused ({exc.kind}): {exc}"]
         lines.append(f"{v.identity}: compiles, lint clean, {v.cases}/{v.cases} fixture cases pass")
     try:
-        res = send_rules(ZenohOptions(mode="peer", connect=endpoints), vehicle, path.name, text, timeout_s=10.0)
+        # The reasoner vets the set in a child process of its own before it answers: give it time.
+        res = send_rules(ZenohOptions(mode="peer", connect=endpoints), vehicle, path.name, text, timeout_s=60.0)
     except ConnectionError as exc:
         return [f"error: {exc}"]
     for r in res.replies:
@@ -239,11 +246,15 @@ def _deploy(endpoints: list[str], vehicle: str, path: Path, vet: bool) -> list[s
 
 class DemoOperator(threading.Thread):
     """Plays the demo's operator over its own Zenoh peer session: runs each step once its frame
-    has been ranked, and notes every proposal's mission and rule set for the closing summary."""
+    has been ranked, notes every proposal's mission and rule set for the closing summary, and ends
+    the run (`run_stop`) once `min_frames` are ranked and `tail` more after its last step, or when
+    no proposal came for `stall_s`. A step waits for its frame and for `tail` frames after the one before."""
 
-    def __init__(self, vehicle: str, endpoints: list[str], steps: list[DemoStep], run_stop: threading.Event) -> None:
+    def __init__(self, vehicle: str, endpoints: list[str], steps: list[DemoStep], run_stop: threading.Event,
+                 min_frames: int = 1, tail: int = 3, stall_s: float = 60.0) -> None:
         super().__init__(name="demo-operator", daemon=True)
         self.vehicle, self.endpoints, self.steps, self.run_stop = vehicle, endpoints, steps, run_stop
+        self.min_frames, self.tail, self.stall_s = min_frames, tail, stall_s
         self.latest = None
         self.seen: dict[int, tuple[str, str, str]] = {}  # frame -> (mission, status, rules)
         self.done: list[DemoStep] = []
@@ -278,22 +289,44 @@ class DemoOperator(threading.Thread):
         try:
             with open_session(zenoh_config(ZenohOptions(mode="peer", connect=self.endpoints))) as session:
                 sub = session.declare_subscriber(Keys(self.vehicle).proposal, on_proposal)
+                after = -self.tail
                 for step in self.steps:
-                    with self._cond:
-                        while not self._quit.is_set() and (self.latest is None or self.latest.frame_id < step.at_frame):
-                            self._cond.wait(0.2)
-                        if self._quit.is_set():
-                            break
-                        latest = self.latest
+                    # Its frame, and room after the last step, so that each change shows on its own.
+                    latest = self._wait_for_frame(max(step.at_frame, after + self.tail))
+                    if latest is None:
+                        break
                     lines = step.act(session, latest)
                     typer.echo(f"[demo] frame {latest.frame_id}: $ {step.command}")
                     for line in lines:
                         typer.echo(f"[demo]   {line}")
                     self.done.append(step)
-                self._quit.wait()  # keep noting proposals until the run ends
+                    after = self.latest.frame_id
+                # Every change must show in proposals ranked after it: a few more frames, then the end.
+                last = self.latest.frame_id if self.latest is not None else 0
+                if self._wait_for_frame(max(self.min_frames - 1, last + self.tail)) is not None:
+                    self.run_stop.set()
+                self._quit.wait()  # keep noting proposals until the run has ended
                 sub.undeclare()
         except Exception as exc:  # the demo's run goes on without its operator; the summary says why
             self.failure = f"{type(exc).__name__}: {exc}"
+
+    def _wait_for_frame(self, frame_id: int):
+        """The latest proposal once one for `frame_id` or later is in; None if the run ends or stalls."""
+        import time
+
+        with self._cond:
+            since, seen = time.monotonic(), len(self.seen)
+            while self.latest is None or self.latest.frame_id < frame_id:
+                if self._quit.is_set() or self.run_stop.is_set():
+                    return None
+                if len(self.seen) != seen:
+                    since, seen = time.monotonic(), len(self.seen)
+                elif time.monotonic() - since > self.stall_s:
+                    self.failure = f"no proposal for {self.stall_s:.0f} s while waiting for frame {frame_id}"
+                    self.run_stop.set()
+                    return None
+                self._cond.wait(0.2)
+            return self.latest
 
     def finish(self) -> None:
         self._quit.set()
