@@ -180,3 +180,21 @@ def test_track_plot_draws_a_flight_over_the_scene(view, tmp_path: Path) -> None:
 
     img = cv2.imread(str(out))
     assert img is not None and img.shape[0] > 300 and img.shape[1] > 600
+
+
+def test_open_loop_verdict_from_a_sil_document(tmp_path: Path) -> None:
+    import json
+
+    from nsl_eval.sitl.flight import FlightConfig, _open_loop_safe
+    from nsl_eval.sitl.process import SitlError
+
+    doc = {"suite": "sil", "perception": "model", "size": [480, 640],
+           "per_scenario": [{"index": 7, "runs": {"neurosymland": [{"run": 0, "safe": False}, {"run": 1, "safe": True}]}}]}
+    p = tmp_path / "sil.json"
+    p.write_text(json.dumps(doc))
+    assert _open_loop_safe(FlightConfig(index=7, run=1, open_loop_doc=str(p))) is True
+    assert _open_loop_safe(FlightConfig(index=7, run=0, open_loop_doc=str(p))) is False
+    with pytest.raises(SitlError, match="no neurosymland run 0 of scenario 8"):
+        _open_loop_safe(FlightConfig(index=8, open_loop_doc=str(p)))
+    with pytest.raises(SitlError, match="perception"):
+        _open_loop_safe(FlightConfig(index=7, perception="gt", open_loop_doc=str(p)))

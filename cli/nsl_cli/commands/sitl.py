@@ -24,10 +24,14 @@ Rate = Annotated[float, typer.Option("--rate", help="Gateway LANDING_TARGET rate
 Settle = Annotated[float, typer.Option("--settle", help="Hover over the approach point this long before LAND, s")]
 Timeout = Annotated[float, typer.Option("--timeout", help="Longest descent from LAND to touchdown, s")]
 NoOpenLoop = Annotated[bool, typer.Option("--no-open-loop", help="Skip the open-loop SIL verdict of the same scenario")]
+OpenLoopDoc = Annotated[Path | None, typer.Option("--open-loop", help="Read the open-loop verdicts from this `nsl eval "
+                                                                    "sil` result (same suite, perception, size) "
+                                                                    "instead of evaluating each scenario again")]
 
 
 def _configs(scenario: str, run: int, binary: str | None, perception: str, size: str, validity: float, lag: float,
-             speedup: float, rate: float, settle: float, timeout: float, no_open_loop: bool, *, single: bool):
+             speedup: float, rate: float, settle: float, timeout: float, no_open_loop: bool, *, single: bool,
+             open_loop_doc: Path | None = None):
     from nsl_eval.sitl import FlightConfig, SitlError, find_binary
 
     sel = parse_scenarios(scenario, single=single)
@@ -46,7 +50,10 @@ def _configs(scenario: str, run: int, binary: str | None, perception: str, size:
         raise fail(str(exc)) from None
     configs = [FlightConfig(suite=sel.suite, index=i, run=run, binary=str(path), perception=perception, size=hw,
                             validity_s=validity, lag_s=lag, speedup=speedup, target_rate_hz=rate, settle_s=settle,
-                            timeout_s=timeout, open_loop=not no_open_loop) for i in indices]
+                            timeout_s=timeout, open_loop=not no_open_loop,
+                            open_loop_doc=str(open_loop_doc.resolve()) if open_loop_doc else None) for i in indices]
+    if open_loop_doc is not None and not open_loop_doc.is_file():
+        raise fail(f"--open-loop {open_loop_doc}: no such file")
     for c in configs[:1]:
         try:
             c.validate()
@@ -102,6 +109,7 @@ def register(app: typer.Typer) -> None:
                   run: Run = 0, sitl_binary: Binary = None, perception: Perception = "model", size: Size = "480x640",
                   validity: Validity = 1.0, lag: Lag = 0.03, speedup: Speedup = 1.0, rate: Rate = 10.0,
                   settle: Settle = 3.0, timeout: Timeout = 300.0, no_open_loop: NoOpenLoop = False,
+                  open_loop: OpenLoopDoc = None,
                   plots: Annotated[Path | None, typer.Option("--plots", help="Write each flight's track plot into "
                                                                              "this folder")] = None,
                   workers: Annotated[int, typer.Option("--workers", help="Flights at a time (each has its own SITL "
@@ -114,7 +122,7 @@ def register(app: typer.Typer) -> None:
         if plots is not None and not plots.is_dir():
             raise fail(f"--plots {plots}: not a folder")
         configs = _configs(scenario, run, sitl_binary, perception, size, validity, lag, speedup, rate, settle, timeout,
-                           no_open_loop, single=False)
+                           no_open_loop, single=False, open_loop_doc=open_loop)
         import dataclasses
 
         from nsl_eval.sitl import fly_suite

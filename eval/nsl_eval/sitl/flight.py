@@ -86,6 +86,7 @@ class FlightConfig:
     keep_dir: str | None = None
     plot: str | None = None
     open_loop: bool = True
+    open_loop_doc: str | None = None  # an `nsl eval sil` result to read the open-loop verdict from
 
     def validate(self) -> None:
         if self.perception not in ("model", "gt"):
@@ -371,8 +372,25 @@ def _wait(vehicle: Vehicle, cond: Callable[[_State], bool], timeout_s: float, wh
 
 
 def _open_loop_safe(cfg: FlightConfig) -> bool | None:
-    """The open-loop SIL's verdict on the same (scenario, run): is the pipeline's touchdown safe?"""
+    """The open-loop SIL's verdict on the same (scenario, run): is the pipeline's touchdown safe?
+
+    From `cfg.open_loop_doc` (an `nsl eval sil` document of the same suite, perception and size)
+    when given, else evaluated here. SitlError when the document lacks the run or does not match.
+    """
     from ..sil import Evaluator, SilConfig
+
+    if cfg.open_loop_doc:
+        doc = json.loads(Path(cfg.open_loop_doc).read_text())
+        what = (doc.get("suite"), doc.get("perception"), tuple(doc.get("size") or ()))
+        if what != (cfg.suite, cfg.perception, tuple(cfg.size)):
+            raise SitlError(f"{cfg.open_loop_doc} is suite / perception / size {what}, the flight "
+                            f"{(cfg.suite, cfg.perception, tuple(cfg.size))}")
+        for e in doc.get("per_scenario", []):
+            if e.get("index") == cfg.index:
+                for r in e.get("runs", {}).get("neurosymland", []):
+                    if r.get("run") == cfg.run:
+                        return bool(r["safe"])
+        raise SitlError(f"{cfg.open_loop_doc} has no neurosymland run {cfg.run} of scenario {cfg.index}")
 
     sil = SilConfig(suite=cfg.suite, methods=("neurosymland",), scenarios=(cfg.index,), runs=1,
                     perception=cfg.perception, size=tuple(cfg.size), workers=1)
