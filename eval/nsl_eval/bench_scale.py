@@ -37,12 +37,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from nsl_schemas.dataflow import pipeline
 
 from .machine import busy_warning, describe, load_1min, load_record
 
 __all__ = ["CONFIGS", "distributed", "inprocess_fps", "main", "table", "write_folder"]
 
-PIPE = ("segmenter", "pssg", "reasoner", "ranker")
+PIPE = pipeline().inprocess  # the stages between the camera and the gateway, segmenter first
 # name -> (segmenter ORT threads, cores of each segmenter replica; None = one unpinned segmenter)
 CONFIGS: dict[str, tuple[int, tuple[int, ...] | None]] = {
     "seg1": (1, None),
