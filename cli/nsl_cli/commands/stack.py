@@ -86,7 +86,7 @@ def demo(
         raise fail(str(exc)) from None
     # With the script the operator ends the run once its steps show (they take wall time, frames go
     # on meanwhile); the camera's sequence leaves it room.
-    length = frames * 3 if script else frames
+    length = max(3 * frames, frames + 60) if script else frames
     if source.startswith("sim://") and "frames=" not in source:
         source += ("&" if "?" in source else "?") + f"frames={length}"  # one scenario sequence of that length
     from nsl_schemas.dataflow import pipeline
@@ -116,7 +116,8 @@ def demo(
     if script:
         endpoints = [prof.endpoint(s.listen) for s in prof.stages if s.listen]
         steps = demo_steps(frames, save.parent / "demo-rules", prof.vehicle, endpoints)
-        operator = DemoOperator(prof.vehicle, endpoints, steps, sup.stop, min_frames=frames)
+        operator = DemoOperator(prof.vehicle, endpoints, steps, sup.stop, min_frames=frames,
+                                source_done=lambda: sup.health().get("camera") == "finished")
         operator.start()
     with stop_on_signals() as stop:
         stop_thread_bridge(stop, sup)
@@ -251,10 +252,11 @@ class DemoOperator(threading.Thread):
     no proposal came for `stall_s`. A step waits for its frame and for `tail` frames after the one before."""
 
     def __init__(self, vehicle: str, endpoints: list[str], steps: list[DemoStep], run_stop: threading.Event,
-                 min_frames: int = 1, tail: int = 3, stall_s: float = 60.0) -> None:
+                 min_frames: int = 1, tail: int = 3, stall_s: float = 60.0,
+                 source_done: Callable[[], bool] = lambda: False) -> None:
         super().__init__(name="demo-operator", daemon=True)
         self.vehicle, self.endpoints, self.steps, self.run_stop = vehicle, endpoints, steps, run_stop
-        self.min_frames, self.tail, self.stall_s = min_frames, tail, stall_s
+        self.min_frames, self.tail, self.stall_s, self.source_done = min_frames, tail, stall_s, source_done
         self.latest = None
         self.seen: dict[int, tuple[str, str, str]] = {}  # frame -> (mission, status, rules)
         self.done: list[DemoStep] = []
@@ -321,8 +323,9 @@ class DemoOperator(threading.Thread):
                     return None
                 if len(self.seen) != seen:
                     since, seen = time.monotonic(), len(self.seen)
-                elif time.monotonic() - since > self.stall_s:
-                    self.failure = f"no proposal for {self.stall_s:.0f} s while waiting for frame {frame_id}"
+                elif time.monotonic() - since > (5.0 if self.source_done() else self.stall_s):
+                    why = "the camera's sequence ended" if self.source_done() else f"no proposal for {self.stall_s:.0f} s"
+                    self.failure = f"{why} while waiting for frame {frame_id}"
                     self.run_stop.set()
                     return None
                 self._cond.wait(0.2)

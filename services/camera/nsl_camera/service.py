@@ -115,7 +115,9 @@ def camera_stage(cfg: CameraConfig) -> Stage:
             state["frames"] = iter(paced(frames(), 0.0 if cfg.lockstep else cfg.fps))
         if cfg.max_frames is not None and state["sent"] >= cfg.max_frames:
             return False
-        if cfg.lockstep and not answered.wait(cfg.lockstep_timeout_s or None):
+        if cfg.lockstep and not _await_answer(answered, ctx.stop, cfg.lockstep_timeout_s):
+            if ctx.stop.is_set():
+                return False
             log.warning("camera: no proposal for frame %d within %.0f s; sending the next one", state["sent"] - 1, cfg.lockstep_timeout_s)
         frame: SourceFrame | None = next(state["frames"], None)
         if frame is None:
@@ -141,6 +143,16 @@ def camera_stage(cfg: CameraConfig) -> Stage:
 
     return Stage(name="camera", input_key=None, output_key=None, accepts=(), process=lambda m, c: None,
                  setup=setup, tick=tick)
+
+
+def _await_answer(answered: threading.Event, stop: threading.Event, timeout_s: float) -> bool:
+    """Waits for the ranker's answer to the last frame (False after `timeout_s`, 0 = never) in short
+    slices, so a stop (SIGTERM from the supervisor) is not held up by the wait."""
+    deadline = time.monotonic() + timeout_s if timeout_s else None
+    while not answered.wait(0.1):
+        if stop.is_set() or (deadline is not None and time.monotonic() >= deadline):
+            return False
+    return True
 
 
 def _to_message(frame: SourceFrame, vehicle: str, frame_id: int, telemetry: VehicleTelemetry | None) -> CameraFrame:
