@@ -55,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--unbounded", action="store_true", help="no rate bound, full-size images (the old view)")
     ap.add_argument("--every", type=float, default=20.0, help="seconds between probes")
     ap.add_argument("--scenario", default="sil:12")
+    ap.add_argument("--size", default="1600x1000", help="browser window W x H (CSS px)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--save", type=Path, default=None, help="no browser: record to this .rrd and report what a "
                     "viewer would have to ingest (rows and bytes a second)")
@@ -129,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             args.json.write_text(json.dumps(doc, indent=1))
         return 0
     try:
-        with Browser(size=(1600, 1000)) as browser:
+        with Browser(size=tuple(int(x) for x in args.size.split("x"))) as browser:
             browser.goto(viewer_url(web_port, grpc_port))
             pub.start()
             end = t0 + args.minutes * 60.0
