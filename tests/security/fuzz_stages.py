@@ -81,13 +81,35 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
     key_of = {"nsl.camera.frame": keys.frame, "nsl.segmenter.labels": keys.labels, "nsl.pssg.graph": keys.graph,
               "nsl.reasoner.assessment": keys.assessment, "nsl.ranker.proposal": keys.proposal,
               "nsl.gateway.status": keys.gateway_status, "nsl.vehicle.telemetry": keys.telemetry,
-              "nsl.mission": keys.mission, "nsl.health": keys.health("ranker"), "nsl.ranker.why": keys.why}
+              "nsl.mission": keys.mission, "nsl.health": keys.health("ranker"), "nsl.ranker.why": keys.why,
+              "nsl.ranker.digest": keys.digest, "nsl.camera.thumbnail": keys.thumbnail}
     assert all(expected_type(k) is not None for k in key_of.values())
     # Read by the ground's ranker client (`nsl mission`, the console), not drawn by the ground station.
     from nsl_cli.commands.mission import describe_status
     from nsl_groundstation.mission import status_lines
+    from nsl_reasoner.hotswap import RulesRefused, vet_rules
+    from nsl_runtime.downlink import assessment_of
+    from nsl_schemas import AssessmentDigest, RuleSet, RuleSetReply
 
-    client_only = {"nsl.ranker.mission": lambda msg: (describe_status(msg), status_lines(msg))}
+    def vet(msg) -> None:
+        # the reasoner's checks on an offered rule set, in this process (the service runs them in a child);
+        # the service refuses any other schema on that key before vetting
+        if not isinstance(msg, RuleSet):
+            return
+        try:
+            vet_rules(msg.name, msg.text)
+        except RulesRefused:
+            pass
+
+    def reply_doc(msg) -> str:
+        # what `nsl rules deploy` makes of a reasoner's answer (its --json entry; another schema is an error there)
+        if not isinstance(msg, RuleSetReply):
+            return ""
+        return json.dumps({"vehicle": msg.vehicle, "accepted": msg.accepted, "rules": msg.rules,
+                           "offered": msg.offered, "kind": msg.kind, "reason": msg.reason})
+
+    client_only = {"nsl.ranker.mission": lambda msg: (describe_status(msg), status_lines(msg)),
+                   "nsl.rules.set": vet, "nsl.rules.reply": reply_doc}
     stages = {"segmenter": segmenter_stage("uav0"), "pssg": pssg_stage("uav0"), "reasoner": reasoner_stage("uav0"),
               "ranker": ranker_stage("uav0")}
     consumer = {"nsl.camera.frame": "segmenter", "nsl.segmenter.labels": "pssg", "nsl.pssg.graph": "reasoner",
@@ -129,7 +151,8 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
             worker.view.console.file.seek(0)
             worker.view.console.file.truncate()
             if msg.vehicle == "uav0":
-                translator.translate(msg)
+                # as the ground station's worker draws it: a digest is shown as the assessment it stands for
+                translator.translate(assessment_of(msg) if isinstance(msg, AssessmentDigest) else msg)
             name = consumer.get(schema)
             if name is not None and (name != "segmenter" or stage_runs[name] < heavy):
                 stage_runs[name] += 1
