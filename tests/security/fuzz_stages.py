@@ -89,22 +89,17 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
     from nsl_groundstation.mission import status_lines
     from nsl_reasoner.hotswap import RulesRefused, vet_rules
     from nsl_runtime.downlink import assessment_of
-    from nsl_schemas import AssessmentDigest, RuleSet, RuleSetReply
+    from nsl_schemas import AssessmentDigest
 
     def vet(msg) -> None:
         # the reasoner's checks on an offered rule set, in this process (the service runs them in a child);
-        # the service refuses any other schema on that key before vetting
-        if not isinstance(msg, RuleSet):
-            return
         try:
             vet_rules(msg.name, msg.text)
         except RulesRefused:
             pass
 
     def reply_doc(msg) -> str:
-        # what `nsl rules deploy` makes of a reasoner's answer (its --json entry; another schema is an error there)
-        if not isinstance(msg, RuleSetReply):
-            return ""
+        # what `nsl rules deploy` makes of a reasoner's answer (its --json entry)
         return json.dumps({"vehicle": msg.vehicle, "accepted": msg.accepted, "rules": msg.rules,
                            "offered": msg.offered, "kind": msg.kind, "reason": msg.reason})
 
@@ -144,6 +139,8 @@ def run(n: int, *, seed: int = 0, heavy: int = 200, json_path: str | None = None
 
         def on_decoded(schema: str, data: bytes, msg: Any) -> None:
             if schema in client_only:
+                if msg.SCHEMA != schema:
+                    return  # each client refuses a reply of another schema before reading it (ranker_client)
                 client_only[schema](msg)
                 stage_runs["client"] += 1
                 return

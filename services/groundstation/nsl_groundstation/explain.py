@@ -179,6 +179,11 @@ def discharged_any(answer: WhyAnswer) -> bool:
     return any(c.status == "discharged" for c in answer.hazard_proofs)
 
 
+def _p(x: float | None) -> str:
+    # each probability of an answer is optional on the wire: one missing is said, not a crash
+    return "?" if x is None else f"{x:.2f}"
+
+
 def why_markdown(answer: WhyAnswer) -> list[str]:
     """The ranker's why / why-not answer as markdown lines: its verdict, the gate, and every proof
     with what became of it (a discharged proximity proof with the measured clearance in metres)."""
@@ -190,8 +195,8 @@ def why_markdown(answer: WhyAnswer) -> list[str]:
     out.append(f"- {md_escape(head)}")
     if a.hazard is not None:
         own = f", **{a.own_hazard:.2f} its own** after discharging" if a.own_hazard is not None and discharged_any(a) else ""
-        out.append(f"- reasoner: P(hazard) {a.hazard:.2f} as a region{own}; P(safe) {a.safe:.2f}; "
-                   f"P(landable) {a.landable:.2f}")
+        out.append(f"- reasoner: P(hazard) {a.hazard:.2f} as a region{own}; P(safe) {_p(a.safe)}; "
+                   f"P(landable) {_p(a.landable)}")
     gate = "passed" if a.gate_passed else "failed"
     out.append(f"- gate: seen in {a.frames_present} of {a.frames_window} frames, {gate}")
     out += [f"- failed: {md_escape(t)}" for t in a.failures]
