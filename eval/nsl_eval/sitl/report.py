@@ -114,18 +114,18 @@ def plot_flight(result: dict[str, Any], view: Any, world: Any, track: list[tuple
     a.set_xticks([])
     a.set_yticks([])
     if track:
-        t = np.array([r[0] for r in track])
-        b.plot(t - t[0], -np.array([r[3] for r in track]), color="tab:blue", label="height (m)")
+        t = np.array([r[0] for r in track])  # s since the harness's link opened, as `times_s` counts
+        b.plot(t, -np.array([r[3] for r in track]), color="tab:blue", label="height (m)")
         if len(tr) and last:
             lx, ly = last["point_world_m"]
-            b.plot(t - t[0], np.hypot(tr[:, 0] - lx, tr[:, 1] - ly), color="tab:orange",
+            b.plot(t, np.hypot(tr[:, 0] - lx, tr[:, 1] - ly), color="tab:orange",
                    label="horizontal distance to last proposal (m)")
         land = result.get("times_s", {}).get("land_s")
         if land is not None:
             b.axvline(land, color="k", ls=":", label="LAND")
     err = result.get("error_to_proposal_m")
     b.set_title(f"error to proposal {err if err is not None else '-'} m, time to land {result['time_to_land_s']} s")
-    b.set_xlabel("s since SITL start")
+    b.set_xlabel("s since the harness connected to SITL")
     b.legend(fontsize=7)
     b.grid(alpha=0.3)
     fig.tight_layout()
