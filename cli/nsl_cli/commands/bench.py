@@ -25,7 +25,7 @@ def register(app: typer.Typer) -> None:
         threads: Annotated[int, typer.Option("--threads", help="Segmenter ONNX Runtime threads")] = 1,
         regions: Annotated[str, typer.Option("--regions", help="Region counts for the PSSG / reasoning sweep; '' skips it")] = "10,30,100,300,1000",
         zenoh: Annotated[bool, typer.Option("--zenoh/--no-zenoh", help="Also measure the Zenoh stage processes")] = True,
-        areas: Annotated[str, typer.Option("--areas", help="Also run per-area benches: segmenter, pssg, reasoner, ranker, sim (comma-separated)")] = "",
+        areas: Annotated[str, typer.Option("--areas", help="Also run per-area benches, comma-separated (segmenter, pssg, reasoner, ranker, sim, relief, scale, fleet, ...: a name it does not know lists the known ones)")] = "",
         area_args: Annotated[list[str] | None, typer.Option("--area-args", help="AREA=ARGS: arguments for that area's bench, e.g. 'segmenter=--threads 1 2' (repeatable)")] = None,
         model: Annotated[Path | None, typer.Option("--model", help="Segmenter ONNX model (default: the shipped INT8 one)")] = None,
         json_out: JsonOut = None,
