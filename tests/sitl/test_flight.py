@@ -33,8 +33,9 @@ def test_short_closed_loop_flight_lands_on_the_proposal(tmp_path) -> None:
     assert r["safe"], r["touchdown_world_m"]
     assert r["error_to_proposal_m"] is not None and r["error_to_proposal_m"] < 1.0
     log = r["log"]
-    # every 10 Hz repeat is a new measurement: spacing ~100 ms, many more than the proposals
+    # every 10 Hz repeat is a new measurement: spacing ~100 ms, one per LANDING_TARGET sent (not one per
+    # proposal: a pipeline slower than the target rate would show its own, longer spacing)
     assert log["interval_ms"]["median"] == pytest.approx(100, abs=25), log
-    assert log["measurements"] > 2 * r["pipeline"]["ok"], (log, r["pipeline"])
+    assert log["measurements"] >= 0.9 * r["gateway"]["targets_sent"], (log, r["gateway"]["targets_sent"])
     assert log["acquired_fraction_in_land"] > 0.8, log
     assert (tmp_path / "track.png").stat().st_size > 10_000
