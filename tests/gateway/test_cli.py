@@ -47,8 +47,6 @@ def test_run_gateway_is_the_same_command() -> None:
         (["--mavlink", "udpout:127.0.0.1:14550", "--require", "camera,lidar"], "unknown required stages"),
         (["--mavlink", "udpout:127.0.0.1:14550", "--ttl", "0"], "ttl_s must be positive"),
         (["--mavlink", "udpout:127.0.0.1:14550", "--sysid", "0"], "system / component ids must be 1..255"),
-        (["--mavlink", "/dev/nonexistent-serial-port,57600", "--insecure-no-signing"],
-         "--mavlink /dev/nonexistent-serial-port,57600: cannot open"),
         (["--mavlink", "/dev/ttyACM0,57600"], "leaves this machine and no --signing-key was given"),
         (["--mavlink", "udpout:10.0.0.9:14550"], "leaves this machine and no --signing-key was given"),
         (["--mavlink", "udpout:127.0.0.1:14550", "--mode", "mesh"], "--mode must be"),
@@ -58,6 +56,15 @@ def test_user_errors_exit_2_with_a_message(args: list[str], message: str) -> Non
     res = runner.invoke(app, ["stage", "run", "gateway", *args])
     assert res.exit_code == 2, res.output
     assert message in res.output
+    assert "Traceback" not in res.output
+
+
+def test_a_missing_autopilot_port_is_waited_for_not_a_user_error() -> None:
+    # exit 75 (EX_TEMPFAIL): the supervisor retries with back-off until the autopilot's port appears
+    res = runner.invoke(app, ["stage", "run", "gateway", "--mavlink", "/dev/nonexistent-serial-port,57600",
+                              "--insecure-no-signing"])
+    assert res.exit_code == 75, res.output
+    assert "--mavlink /dev/nonexistent-serial-port,57600: cannot open" in res.output
     assert "Traceback" not in res.output
 
 
