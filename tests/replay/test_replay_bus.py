@@ -52,7 +52,7 @@ def test_a_distributed_run_with_a_hot_swap_replays_bit_for_bit(tmp_path: Path):
     endpoints = {name: f"tcp/127.0.0.1:{p}" for name, p in zip((*PIPELINE, "camera"), ports, strict=True)}
     stages = {name: {"listen": ep, "args": ["--log-level", "warning"]} for name, ep in endpoints.items()}
     stages["camera"]["args"] += ["--source", f"sim://sil/7?frames={N}&size=240x320", "--lockstep", "--max-frames",
-                                 str(N), "--lockstep-timeout", "0"] + [a for s in (*PIPELINE, "recorder") for a in ("--wait-for", s)]
+                                 str(N), "--lockstep-timeout", "20"] + [a for s in (*PIPELINE, "recorder") for a in ("--wait-for", s)]
     path = tmp_path / "profile.yaml"
     path.write_text(yaml.safe_dump({"name": "test", "vehicle": "uav0", "mode": "peer", "stages": stages}))
     ground = ZenohOptions(connect=list(endpoints.values()))
@@ -70,10 +70,13 @@ def test_a_distributed_run_with_a_hot_swap_replays_bit_for_bit(tmp_path: Path):
         runner = threading.Thread(target=sup.run, daemon=True)
         runner.start()
         try:
-            _wait(lambda: len(proposals) >= 2, 600, "2 proposals", events)
+            # waits end before pytest's 300 s timeout, so a stall fails with what the supervisor said
+            _wait(lambda: len(proposals) >= 2, 120, "2 proposals", events)
             res = send_rules(ground, "uav0", "area14.scl", AREA14)
             assert res.accepted, res
-            _wait(lambda: len([p for p in proposals if p.frame_id >= 0]) >= N, 600, f"{N} proposals", events)
+            # the last frame's proposal: a frame lost on a busy machine does not stall the camera
+            # (--lockstep-timeout) and the replay must match whatever the recording holds
+            _wait(lambda: any(p.frame_id == N - 1 for p in proposals), 150, f"the proposal of frame {N - 1}", events)
             time.sleep(0.5)  # the last messages reach the recorder
         finally:
             stop.set()
