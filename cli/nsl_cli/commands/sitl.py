@@ -11,8 +11,9 @@ from ..options import JsonOut, check_json_out, fail, parse_scenarios, parse_size
 
 __all__ = ["register"]
 
+# the last default lives in nsl_eval.sitl.process.DEFAULT_BINARY only (importing it would load the harness)
 Binary = Annotated[str | None, typer.Option("--sitl-binary", help="ArduCopter SITL binary (default: $NSL_SITL_BINARY, "
-                                                                     "else /work/sitl/ardupilot/build/sitl/bin/arducopter)")]
+                                                                     "else the harness's build path, see docs/AUTOPILOTS.md)")]
 Run = Annotated[int, typer.Option("--run", help="Scenario run (lighting, noise and moving agents variant)")]
 Perception = Annotated[str, typer.Option("--perception", help="model: the INT8 segmenter; gt: the simulator's labels")]
 Size = Annotated[str, typer.Option("--size", help="Rendered camera frame size HxW in px")]
