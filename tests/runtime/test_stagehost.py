@@ -135,10 +135,11 @@ def test_a_profile_group_starts_as_one_stage_host_process(tmp_path):
     assert host_listen in seg  # the others connect to the host's one endpoint
     grouped = {prof.endpoint(e.listen) for e in prof.stages if e.name in ("pssg", "reasoner", "ranker")} - {host_listen}
     assert not grouped & set(seg)  # and not to the endpoints its members would have listened on alone
-    secured = load_profile("edge")
-    secured.hosts = [["pssg", "reasoner"]]
-    with pytest.raises(ProfileError, match="hosts are not supported with secrets"):
-        secured.children()
+    secured = load_profile("edge", environ={})
+    secured.hosts, secured.secrets = [["reasoner", "pssg"]], str(tmp_path / "none")
+    # Secured, a host runs with its own identity (tests/security/test_bus_hosts.py), not a stage's.
+    with pytest.raises(ProfileError, match=r"none/host-pssg-reasoner\.json5; run `nsl secure provision` first"):
+        secured.children(only={"pssg"})
     only_one = [s.name for s in prof.children(only={"pssg"})]
     assert only_one == ["pssg+reasoner+ranker"]  # asking for one member starts its host
     bad = tmp_path / "bad.yaml"

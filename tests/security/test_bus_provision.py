@@ -9,8 +9,16 @@ import stat
 import subprocess
 import sys
 
+import pytest
 from nsl_gateway.link import read_signing_key
-from nsl_runtime.provision import VEHICLE_IDENTITIES, access_control, common_name
+from nsl_runtime.provision import (
+    VEHICLE_IDENTITIES,
+    access_control,
+    common_name,
+    default_hosts,
+    host_identity,
+    host_stages,
+)
 
 
 def _nsl(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -65,7 +73,9 @@ def test_provision_refuses_to_overwrite_and_every_interface(tmp_path):
 
 
 def test_acl_gives_each_key_one_writer():
-    acl = access_control("uav3")
+    """One identity per key, and beside it only the stage hosts that run that very stage."""
+    hosts = [host_identity(g) for g in default_hosts()]
+    acl = access_control("uav3", hosts)
     rules = {r["id"]: r for r in acl["rules"]}
     writers = {}
     for pol in acl["policies"]:
@@ -74,6 +84,61 @@ def test_acl_gives_each_key_one_writer():
             if r["permission"] == "allow" and "put" in r["messages"] and "ingress" in r["flows"]:
                 for k in r["key_exprs"]:
                     writers.setdefault(k, set()).update(pol["subjects"])
-    assert writers["nsl/uav3/ranker/**"] == {"uav3_ranker"}
+    host_subjects = {f"uav3_{h.replace('-', '_')}": host_stages(h) for h in hosts}
     assert writers["nsl/uav3/mission/**"] == {"uav3_ground"}
-    assert all(len(w) == 1 for w in writers.values()), writers
+    assert writers["nsl/uav3/ranker/**"] == {"uav3_ranker"} | {s for s, st in host_subjects.items() if "ranker" in st}
+    assert writers["nsl/uav3/camera/**"] == {"uav3_camera"} and writers["nsl/uav3/gateway/**"] == {"uav3_gateway"}
+    for key, subjects in writers.items():
+        alone = subjects - set(host_subjects)
+        assert len(alone) == 1, (key, subjects)
+        stage = next(iter(alone)).removeprefix("uav3_")
+        assert all(stage in host_subjects[s] for s in subjects & set(host_subjects)), (key, subjects)
+
+
+def test_a_host_identity_holds_exactly_the_union_of_its_stages_rules():
+    acl = access_control("uav0", ["host-pssg-reasoner-ranker", "host-segmenter-pssg"])
+    policy = {p["id"]: p["rules"] for p in acl["policies"]}
+    subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    assert subjects["uav0_host_pssg_reasoner_ranker"] == ["nsl-uav0-host-pssg-reasoner-ranker"]
+    for host, stages in (("host_pssg_reasoner_ranker", ("pssg", "reasoner", "ranker")),
+                         ("host_segmenter_pssg", ("segmenter", "pssg"))):
+        assert set(policy[f"uav0_{host}"]) == set().union(*(policy[f"uav0_{s}"] for s in stages))
+    # Refused: a name that is no host of stages a host can hold.
+    for bad in ("host-camera-pssg", "host-pssg", "host-pssg-pssg", "pssg"):
+        with pytest.raises(ValueError, match="not a host identity"):
+            access_control("uav0", [bad])
+    # A replica's token sits under its stage's own; only the segmenter (the one replicable stage) has one.
+    alive = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["id"].endswith("_alive")}
+    assert alive["uav0_segmenter_alive"] == ["nsl/uav0/alive/segmenter", "nsl/uav0/alive/segmenter/*"]
+    assert alive["uav0_pssg_alive"] == ["nsl/uav0/alive/pssg"]
+
+
+def test_host_identities_are_provisioned_and_added_later_from_the_ca(tmp_path):
+    out = tmp_path / "s"
+    res = _nsl("secure", "provision", "--out", str(out), "--host", "segmenter,ranker")
+    assert res.returncode == 0, res.stderr
+    held = {p.stem for p in (out / "vehicle").glob("host-*.json5")}
+    assert held == {host_identity(g) for g in default_hosts()} | {"host-segmenter-ranker"}
+    assert "one process for pssg+reasoner+ranker (their rights, no more)" in res.stdout
+    cert = subprocess.run(["openssl", "x509", "-in", str(out / "vehicle" / "host-pssg-reasoner-ranker.pem"), "-noout",
+                           "-subject"], capture_output=True, text=True, check=True).stdout
+    assert "CN = nsl-uav0-host-pssg-reasoner-ranker" in cert
+    conf = json.loads((out / "vehicle" / "host-pssg-reasoner-ranker.json5").read_text())
+    assert conf["transport"]["link"]["tls"]["connect_certificate"] == "host-pssg-reasoner-ranker.pem"
+    # Later, from the CA: a new host identity, and both routers' rules now know it.
+    res = _nsl("secure", "host", "ranker+segmenter+reasoner", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "restart the router" in res.stdout
+    assert (out / "vehicle" / "host-segmenter-reasoner-ranker.key").stat().st_mode & 0o077 == 0
+    for part in ("vehicle", "ground"):
+        acl = json.loads((out / part / "router.json5").read_text())["access_control"]
+        cns = {cn for s in acl["subjects"] for cn in s["cert_common_names"]}
+        assert "nsl-uav0-host-segmenter-reasoner-ranker" in cns and "nsl-uav0-host-segmenter-ranker" in cns
+    ok = subprocess.run(["openssl", "verify", "-CAfile", str(out / "vehicle" / "ca.pem"),
+                         str(out / "vehicle" / "host-segmenter-reasoner-ranker.pem")], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    # Refusals, one line each: a stage no host holds, a folder without a provisioning.
+    bad = _nsl("secure", "host", "camera,pssg", "--out", str(out))
+    assert bad.returncode == 2 and "'camera' cannot run in a stage host" in bad.stderr and "Traceback" not in bad.stderr
+    none = _nsl("secure", "host", "pssg,reasoner", "--out", str(tmp_path / "none"))
+    assert none.returncode == 2 and "no ca/ca.pem" in none.stderr

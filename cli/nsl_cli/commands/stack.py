@@ -389,7 +389,7 @@ def recorder_spec(specs: list, vehicle: str, folder: Path):
     from nsl_runtime.supervisor import ChildSpec
 
     argv = specs[0].argv
-    head = argv[:argv.index("nsl_cli.main") + 1]
+    head = argv[argv.index("nsl_cli.main") - 2:argv.index("nsl_cli.main") + 1]  # python -m nsl_cli.main, not a taskset
     zopts = ("--mode", "--connect", "--zenoh-config", "--cfg")
     flags = [f for i in range(1, len(argv)) if argv[i - 1] in zopts for f in (argv[i - 1], argv[i])]
     return ChildSpec("recorder", [*head, "replay", "record", str(folder), "--force", "--vehicle", vehicle, *flags],
@@ -404,10 +404,16 @@ def describe(prof, only: list[str] | None = None) -> list[str]:
              + (f", ports +{prof.port_offset}" if prof.port_offset else "")]
     for v in prof.variables:
         how = "default" if v.origin == "default" else f"from {v.origin}"
-        lines.append(f"  var {v.name} = {v.value}  ({how}; --set {v.name}=... or {v.env})")
+        value = v.value or '""'  # an empty value (the edge profile's hosts) still shows
+        lines.append(f"  var {v.name} = {value}  ({how}; --set {v.name}=... or {v.env})")
     lines.append(f"  security: {prof.security()}")
+    from nsl_runtime.provision import host_identity
+    from nsl_runtime.replica import numbered_replica_id
+
+    hosted = {n: g for g in prof.hosts for n in g}
     for s in prof.stages:
-        if only and s.name not in only:
+        group = hosted.get(s.name)
+        if only and s.name not in only and not (group and set(group) & set(only)):
             continue
         if s.name == "router":
             where = "listens on " + ", ".join(prof.router_endpoints())
@@ -415,6 +421,15 @@ def describe(prof, only: list[str] | None = None) -> list[str]:
             where = f"listens on {prof.endpoint(s.listen)}"
         else:
             where = f"client of {prof.endpoint(prof.router)}" if prof.mode == "client" else "peer"
+        if group is not None:
+            where += (f"; one process with {'+'.join(n for n in group if n != s.name)} (nsl stage host"
+                      + (f", identity {host_identity(group)})" if prof.secrets is not None else ")"))
+        if s.replicas is not None:
+            cores = [f" on core {'+'.join(map(str, c))}" for c in s.cpus] if s.cpus else [""] * s.replicas
+            where += f"; {s.replicas} replica{'s' if s.replicas > 1 else ''}, each frame to one: " + ", ".join(
+                numbered_replica_id(i) + cores[i] for i in range(s.replicas))
+        elif s.cpus:
+            where += f"; on core {'+'.join(map(str, s.cpus[0]))}"
         lines.append(f"  {s.name:<10} {where}")
     return lines
 

@@ -10,12 +10,21 @@ What differs between machines is a profile variable (`vars:`): a name with a def
 `${name}` in any endpoint or argument. `--set name=VALUE` (`nsl stack up`) sets one, else the
 environment variable `NSL_NAME` (upper case), else the default applies; so the shipped files run
 unedited, and two machines differ by one address.
+
+Two fields say how processes map to stages (docs/DESIGN.md#deployment). `hosts:` groups stages
+that share one process (`nsl stage host`, nsl_runtime.stagehost): a list of groups, or a string
+such as `pssg+reasoner+ranker` (groups apart by spaces), so that a variable can choose the layout;
+a secured profile runs each host with its host identity (nsl_runtime.provision.host_identity). A
+stage's `replicas: N` starts N `nsl stage run STAGE --replica` processes (nsl_runtime.replica)
+with ids `{host}-r0 ..`, and `cpus:` pins each process of a stage to cores (one core or list of
+cores per replica, e.g. `cpus: [0, 1]`, started under `taskset`).
 """
 
 from __future__ import annotations
 
 import os
 import re
+import shutil
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +32,7 @@ from pathlib import Path
 import yaml
 from nsl_schemas.dataflow import Dataflow, pipeline
 
+from .replica import NOT_REPLICABLE, REPLICABLE, numbered_replica_id
 from .supervisor import ChildSpec
 
 __all__ = ["Profile", "ProfileError", "Variable", "load_profile", "parse_sets", "PROFILE_DIR", "VAR_ENV_PREFIX"]
@@ -33,6 +43,8 @@ PROFILE_DIR = Path(__file__).resolve().parent / "profile_files"
 VAR_ENV_PREFIX = "NSL_"
 _NAME = re.compile(r"[a-z][a-z0-9_]*\Z")
 _REF = re.compile(r"\$\{([^}]*)\}")
+_STAGE_FIELDS = ("listen", "args", "replicas", "cpus")
+MAX_REPLICAS = 64
 
 
 class ProfileError(ValueError):
@@ -44,6 +56,14 @@ class StageEntry:
     name: str
     listen: str | None = None
     args: list[str] = field(default_factory=list)
+    # `replicas: N`: N processes of `nsl stage run NAME --replica`; None: one plain process.
+    replicas: int | None = None
+    # The cores of each of the stage's processes (one entry per replica); None: not pinned.
+    cpus: list[tuple[int, ...]] | None = None
+
+    @property
+    def processes(self) -> int:
+        return self.replicas or 1
 
 
 @dataclass(frozen=True)
@@ -95,6 +115,13 @@ class Profile:
         if d is None:
             return []
         f = d / f"{name}.json5"
+        if not f.is_file() and d.is_dir() and name.startswith("host-"):
+            from .provision import host_stages
+
+            group = ",".join(host_stages(name) or ())
+            raise ProfileError(f"profile {self.name}: no credentials {f} for the stage host {group.replace(',', '+')}; "
+                               f"run `nsl secure host {group}` to issue them from the CA, then restart the router "
+                               "(docs/SECURITY.md)")
         if not f.is_file():
             # A directory without the file: provisioned by an older release (no router files on the vehicle).
             how = ("`nsl secure provision --force` to provision again (then copy every part anew and set the new "
@@ -132,7 +159,10 @@ class Profile:
         return "PLAIN Zenoh on loopback: no encryption, authentication or access control (local use only)"
 
     def children(self, extra: dict[str, list[str]] | None = None, only: set[str] | None = None) -> list[ChildSpec]:
-        """One ChildSpec per stage; `extra[stage]` appends arguments (e.g. the demo's frame budget)."""
+        """One ChildSpec per process: a stage, each replica of a replicated stage (`segmenter-r0`,
+        ...), one per host group (`pssg+reasoner+ranker`); `extra[stage]` appends arguments (e.g. the
+        demo's frame budget). Raises ProfileError for what cannot start here (missing credentials,
+        cores this machine lacks)."""
         extra = extra or {}
         flow = self.dataflow or pipeline()
         listens = {s.name: self.endpoint(s.listen) for s in self.stages if s.listen}
@@ -154,29 +184,65 @@ class Profile:
                                  *self._credential("router"), *s.args, *extra.get(s.name, []))
                 # The stages after it connect to it: start them once it listens, not into a refusal.
                 ready = tuple(sorted({p for ep in listen if (p := _port(ep)) is not None}))
-            else:
-                net: list[str] = []
-                if self.mode == "client":
-                    if not router:
-                        raise ProfileError(f"profile {self.name}: client mode needs a 'router' endpoint")
-                    net += ["--mode", "client", "--connect", router]
-                else:
-                    net += ["--mode", "peer"]
-                    if listens.get(s.name):
-                        net += ["--listen", listens[s.name]]
-                    for other, ep in listens.items():
-                        if other != s.name:
-                            net += ["--connect", ep]
-                net += self._credential(s.name)
-                args = [*s.args, *extra.get(s.name, [])]
-                if s.name == "gateway":
-                    args += self._signing(args)
-                argv = flow.argv(s.name, "--vehicle", self.vehicle, *net, *args)
+                specs.append(ChildSpec(name=s.name, argv=self._pinned(s, 0, argv), ready_ports=ready))
+                continue
+            if router is None and self.mode == "client":
+                raise ProfileError(f"profile {self.name}: client mode needs a 'router' endpoint")
+            identity = s.name
+            if group is not None:
+                from .provision import host_identity
+
+                identity = host_identity(group[1:])
+            args = [*s.args, *extra.get(s.name, [])]
+            if s.name == "gateway":
+                args += self._signing(args)
+            for i in range(s.processes):
+                # Peers: replica 0 listens where the stage would; the others connect to every listener.
+                net = self._net(s.name, listens, router, listen=i == 0) + self._credential(identity)
                 if group is not None:  # one process: `stage host A,B,...` instead of `stage run A`
                     launcher = flow.argv(s.name)[:-len(flow.entry(s.name).run)]
                     argv = [*launcher, "stage", "host", ",".join(group[1:]), "--vehicle", self.vehicle, *net]
-            specs.append(ChildSpec(name="+".join(group[1:]) if group else s.name, argv=argv, ready_ports=ready))
+                    name = "+".join(group[1:])
+                elif s.replicas is not None:
+                    argv = flow.argv(s.name, "--vehicle", self.vehicle, *net, *args,
+                                     "--replica", "--replica-id", numbered_replica_id(i))
+                    name = f"{s.name}-r{i}"
+                else:
+                    argv = flow.argv(s.name, "--vehicle", self.vehicle, *net, *args)
+                    name = s.name
+                specs.append(ChildSpec(name=name, argv=self._pinned(s, i, argv)))
         return specs
+
+    def _net(self, name: str, listens: dict[str, str | None], router: str | None, listen: bool) -> list[str]:
+        """A stage's Zenoh arguments: the router's client, or a peer of every other listener."""
+        if self.mode == "client":
+            return ["--mode", "client", "--connect", str(router)]
+        net = ["--mode", "peer"]
+        own = listens.get(name)
+        if own and listen:
+            net += ["--listen", own]
+        for other, ep in listens.items():
+            if ep and (other != name or not listen):
+                net += ["--connect", ep]
+        return net
+
+    def _pinned(self, s: StageEntry, index: int, argv: list[str]) -> list[str]:
+        """`argv` under `taskset -c CORES` when the profile pins the stage's process `index`."""
+        if s.cpus is None:
+            return argv
+        cores = s.cpus[index]
+        try:
+            usable = os.sched_getaffinity(0)
+        except (AttributeError, OSError):  # not Linux: taskset is not there either
+            usable = set(range(os.cpu_count() or 1))
+        bad = [c for c in cores if c not in usable]
+        if bad:
+            raise ProfileError(f"profile {self.name}: stages.{s.name}.cpus: core {bad[0]} is not one this machine "
+                               f"lets it run on ({', '.join(map(str, sorted(usable)))})")
+        if shutil.which("taskset") is None:
+            raise ProfileError(f"profile {self.name}: stages.{s.name}.cpus needs the taskset command (util-linux), "
+                               "which is not on PATH")
+        return ["taskset", "-c", ",".join(map(str, cores)), *argv]
 
     def _hosted(self, extra: dict[str, list[str]], listens: dict[str, str | None]) -> dict[str, list[str]]:
         """stage -> [the member that starts the group, *the group]; keeps one listen endpoint per
@@ -184,12 +250,14 @@ class Profile:
         out: dict[str, list[str]] = {}
         flow = self.dataflow or pipeline()
         for group in self.hosts:
-            if self.secrets is not None:
-                raise ProfileError(f"profile {self.name}: hosts are not supported with secrets (one credential per stage)")
             for n in group:
                 entry = next(e for e in self.stages if e.name == n)
                 if entry.args or extra.get(n):
                     raise ProfileError(f"profile {self.name}: stage {n} runs in a host and cannot take arguments")
+                if entry.replicas is not None or entry.cpus is not None:
+                    field_ = "replicas" if entry.replicas is not None else "cpus"
+                    raise ProfileError(f"profile {self.name}: stages.{n}.{field_}: stage {n} runs in the host "
+                                       f"{'+'.join(group)}, which is one process")
             first = min(group, key=flow.start_order.index)
             ep = next((listens[n] for n in sorted(group, key=flow.start_order.index) if listens.get(n)), None)
             for n in group:
@@ -260,6 +328,62 @@ def _substitute(value: object, where: str, path: Path, values: Mapping[str, str]
     return _REF.sub(one, value)
 
 
+def _replicas(path: Path, stage: str, value: object) -> int | None:
+    """`replicas:` of a stage: a whole number 1..MAX_REPLICAS (or its text, from a variable); None if absent."""
+    if value is None:
+        return None
+    where = f"{path}: stages.{stage}.replicas"
+    if stage not in REPLICABLE:
+        why = NOT_REPLICABLE.get(stage, "it has no --replica mode")
+        raise ProfileError(f"{where}: only {', '.join(REPLICABLE)} can run as replicas, not {stage} ({why})")
+    if isinstance(value, str) and value.strip().isdigit():
+        value = int(value)
+    if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= MAX_REPLICAS:
+        raise ProfileError(f"{where} must be a whole number from 1 to {MAX_REPLICAS}, got {value!r}")
+    return value
+
+
+def _cpus(path: Path, stage: str, value: object, replicas: int | None) -> list[tuple[int, ...]] | None:
+    """`cpus:` of a stage: one entry per process (per replica), each a core or a list of cores;
+    as text (from a variable) entries apart by commas, cores of one entry joined by `+` ("0,1", "0+1")."""
+    if value is None:
+        return None
+    where = f"{path}: stages.{stage}.cpus"
+    n = replicas or 1
+    example = "[0, 1] (replica 0 on core 0, replica 1 on core 1)" if replicas else "[1], or [[0, 1]] for two cores"
+    if isinstance(value, str):
+        value = [[w.strip() for w in item.split("+")] for item in value.split(",") if item.strip()]
+        value = [[int(c) if c.isdigit() else c for c in item] for item in value]
+    if not isinstance(value, list) or not value:
+        raise ProfileError(f"{where} must be a list with one core or list of cores per process, e.g. {example}")
+    out = []
+    for i, item in enumerate(value):
+        cores = item if isinstance(item, list) else [item]
+        if not cores or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cores):
+            raise ProfileError(f"{where}[{i}] must be a core number (0, 1, ...) or a list of them, got {item!r}")
+        out.append(tuple(dict.fromkeys(cores)))
+    if len(out) != n:
+        what = f"{n} replica{'s' if n > 1 else ''}" if replicas else "1 process"
+        raise ProfileError(f"{where}: {len(out)} entries for {what}; one core or list of cores per "
+                           f"{'replica' if replicas else 'process'}, e.g. {example}")
+    return out
+
+
+def _hosts(path: Path, value: object) -> list[list[str]]:
+    """`hosts:` as a list of groups: a list of name lists or `a+b` strings, or one string of
+    `a+b` groups apart by spaces ("" = none: a process per stage)."""
+    if value is None:
+        return []
+    if isinstance(value, str):
+        value = value.split()
+    if isinstance(value, list):
+        groups = [g.split("+") if isinstance(g, str) else g for g in value]
+        if all(isinstance(g, list) and g and all(isinstance(n, str) and n for n in g) for g in groups):
+            return [[n.strip() for n in g] for g in groups]
+    raise ProfileError(f"{path}: hosts must be a list of stage-name lists, e.g. [[pssg, reasoner, ranker]], "
+                       f"or a string such as \"pssg+reasoner+ranker\", got {value!r}")
+
+
 def load_profile(name_or_path: str, dataflow: Dataflow | None = None, sets: Mapping[str, str] | None = None,
                  environ: Mapping[str, str] | None = None) -> Profile:
     """A profile by name (`all`, `edge`, `ground`) or by path to a YAML file; its stage names are
@@ -289,11 +413,18 @@ def load_profile(name_or_path: str, dataflow: Dataflow | None = None, sets: Mapp
         if name not in flow.start_order:
             raise ProfileError(f"{path}: unknown stage {name!r}; known: {', '.join(flow.start_order)}")
         entry = entry or {}
+        if not isinstance(entry, dict):
+            raise ProfileError(f"{path}: stages.{name} must be a mapping of {', '.join(_STAGE_FIELDS)}")
+        unknown = [k for k in entry if k not in _STAGE_FIELDS]
+        if unknown:
+            raise ProfileError(f"{path}: stages.{name}: unknown field {unknown[0]!r}; a stage takes {', '.join(_STAGE_FIELDS)}")
         args = entry.get("args", [])
         if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
             raise ProfileError(f"{path}: stages.{name}.args must be a list of strings")
+        replicas = _replicas(path, name, sub(entry.get("replicas"), f"stages.{name}.replicas"))
+        cpus = _cpus(path, name, sub(entry.get("cpus"), f"stages.{name}.cpus"), replicas)
         stages.append(StageEntry(name=name, listen=sub(entry.get("listen"), f"stages.{name}.listen"),
-                                 args=sub(list(args), f"stages.{name}.args")))
+                                 args=sub(list(args), f"stages.{name}.args"), replicas=replicas, cpus=cpus))
     mode = data.get("mode", "peer")
     if mode not in ("peer", "client"):
         raise ProfileError(f"{path}: mode must be 'peer' or 'client', got {mode!r}")
@@ -311,14 +442,14 @@ def load_profile(name_or_path: str, dataflow: Dataflow | None = None, sets: Mapp
     router = data.get("router")
     if router is not None and not isinstance(router, str):
         raise ProfileError(f"{path}: router must be an endpoint, got {router!r}")
-    hosts = data.get("hosts") or []
+    hosts = _hosts(path, sub(data.get("hosts"), "hosts"))
     names = [e.name for e in stages]
-    if not isinstance(hosts, list) or not all(isinstance(g, list) and g and all(isinstance(n, str) for n in g) for g in hosts):
-        raise ProfileError(f"{path}: hosts must be a list of stage-name lists, e.g. [[pssg, reasoner, ranker]]")
     for i, group in enumerate(hosts):
         for n in group:
             if n not in names:
                 raise ProfileError(f"{path}: hosts[{i}]: {n!r} is not a stage of this profile; stages: {', '.join(names)}")
+            if n not in flow.inprocess:
+                raise ProfileError(f"{path}: hosts[{i}]: {n} cannot run in a stage host; it holds {', '.join(flow.inprocess)}")
             if sum(n in g for g in hosts) > 1 or group.count(n) > 1:
                 raise ProfileError(f"{path}: hosts[{i}]: stage {n!r} is in more than one place")
     return Profile(name=data.get("name", path.stem), vehicle=sub(data.get("vehicle", "uav0"), "vehicle"), mode=mode,

@@ -42,12 +42,25 @@ from .latest import LatestQueue
 if TYPE_CHECKING:  # the stage loop imports FrameOrder from here
     from .stage import Stage, StageContext
 
-__all__ = ["FrameOrder", "ReplicaSet", "replicate", "default_replica_id", "peek_frame_id", "REPLICA_ID_RE"]
+__all__ = ["FrameOrder", "ReplicaSet", "replicate", "default_replica_id", "numbered_replica_id", "peek_frame_id",
+           "REPLICA_ID_RE", "REPLICABLE", "NOT_REPLICABLE"]
 
 log = logging.getLogger("nsl.replica")
 
 # A replica id is one chunk of a key expression.
 REPLICA_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+# The stages `nsl stage run STAGE --replica` starts: stateless, one queued input.
+REPLICABLE = ("segmenter",)
+# Why each other process of the pipeline definition runs once (what a profile's `replicas:` says).
+NOT_REPLICABLE = {
+    "camera": "it is the source of the stream, not a consumer of it",
+    "pssg": "its tracker keeps regions across frames",
+    "reasoner": "the rule set is hot-swapped by one query answer per vehicle",
+    "ranker": "its window spans frames",
+    "gateway": "one MAVLink link to the autopilot",
+    "router": "it is not a stage",
+    "ground": "it is not a stage",
+}
 
 
 class FrameOrder:
@@ -115,8 +128,17 @@ class ReplicaSet:
 
 def default_replica_id() -> str:
     """`{host}-{pid}`, reduced to a key chunk: unique across the boards and processes of one vehicle."""
-    host = re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())[:40] or "host"
-    return f"{host}-{os.getpid()}"
+    return f"{_host_chunk()}-{os.getpid()}"
+
+
+def numbered_replica_id(index: int) -> str:
+    """`{host}-r{index}`: the id of a profile's replica `index` (`replicas:`, nsl_runtime.profiles),
+    the same across its restarts and apart from another board's replicas of the same profile."""
+    return f"{_host_chunk()}-r{index}"
+
+
+def _host_chunk() -> str:
+    return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())[:40] or "host"
 
 
 def peek_frame_id(raw: bytes) -> int | None:

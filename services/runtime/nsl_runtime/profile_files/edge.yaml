@@ -10,6 +10,9 @@
 # Each `vars` entry is set by `--set NAME=VALUE` or the environment variable NSL_NAME. Real hardware:
 #   nsl stack up --profile edge --set camera=0 --set mavlink=/dev/ttyACM0,57600
 # A missing camera or serial device is waited for (retried with back-off), not a crash loop.
+# The hosted layout, pssg, reasoner and ranker in one process over one session (less resident
+# memory, docs/RESULTS.md; its host identity has exactly those three stages' rights):
+#   nsl stack up --profile edge --set hosts=pssg+reasoner+ranker
 name: edge
 vehicle: uav0
 mode: client
@@ -19,11 +22,14 @@ vars:
   camera: sim://sil/0               # a camera index (0), a video / image file or folder, or sim://SUITE/N
   fps: 5
   mavlink: udpout:127.0.0.1:14550   # the autopilot: /dev/ttyACM0,57600 (serial), tcp:HOST:PORT, udpout:HOST:PORT
+  hosts: ""                         # stages sharing a process, e.g. pssg+reasoner+ranker ("": one process each)
 # What the on-board stages connect to: the router on this machine, over loopback.
 router: "tls/127.0.0.1:${port}"
 # What the router listens on: loopback for the stages, the radio address for the ground station.
 router_listen: ["tls/127.0.0.1:${port}", "tls/${vehicle_addr}:${port}"]
 secrets: vehicle
+# Groups of stages that run in one process (`nsl stage host`), from the variable above.
+hosts: "${hosts}"
 stages:
   router: {}
   segmenter: {}
