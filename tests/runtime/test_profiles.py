@@ -179,3 +179,25 @@ def test_stack_up_refuses_a_bad_replica_count_in_one_line(tmp_path):
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert res.stderr.strip().splitlines() == [
         f"error: {path}: stages.segmenter.replicas must be a whole number from 1 to 64, got 'many'"]
+
+
+def test_a_secured_host_runs_with_its_host_identity_and_says_how_to_issue_a_missing_one(tmp_path):
+    from nsl_runtime.provision import provision
+
+    provision(tmp_path / "s")
+    prof = load_profile("edge", sets={"hosts": "reasoner+pssg"}, environ={})
+    prof.secrets = str(tmp_path / "s" / "vehicle")
+    (host,) = prof.children(only={"pssg"})
+    assert host.name == "pssg+reasoner" and host.argv[host.argv.index("host") + 1] == "pssg,reasoner"
+    assert _flag(host.argv, "--zenoh-config") == [str(tmp_path / "s" / "vehicle" / "host-pssg-reasoner.json5")]
+    # Replicas of a secured profile all run with the segmenter's identity.
+    prof = load_profile("edge", sets={"replicas": "2"}, environ={})
+    prof.secrets = str(tmp_path / "s" / "vehicle")
+    reps = prof.children(only={"segmenter"})
+    assert [_flag(r.argv, "--zenoh-config") for r in reps] == [[str(tmp_path / "s" / "vehicle" / "segmenter.json5")]] * 2
+    # A group nobody provisioned: the message names the command that issues it.
+    prof = load_profile("edge", sets={"hosts": "segmenter+ranker"}, environ={})
+    prof.secrets = str(tmp_path / "s" / "vehicle")
+    with pytest.raises(ProfileError, match=r"host-segmenter-ranker.json5 for the stage host segmenter\+ranker; "
+                                           r"run `nsl secure host segmenter,ranker`"):
+        prof.children(only={"ranker"})

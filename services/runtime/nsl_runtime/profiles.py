@@ -264,8 +264,9 @@ class Profile:
                 listens.pop(n, None)
             if ep is not None:  # the group's session listens on the endpoint of the member that starts it
                 listens[first] = ep
+            ordered = sorted(group, key=flow.stage_names.index)  # as its identity names them: dataflow order
             for n in group:
-                out[n] = [first, *group]
+                out[n] = [first, *ordered]
         return out
 
 
@@ -329,8 +330,9 @@ def _substitute(value: object, where: str, path: Path, values: Mapping[str, str]
 
 
 def _replicas(path: Path, stage: str, value: object) -> int | None:
-    """`replicas:` of a stage: a whole number 1..MAX_REPLICAS (or its text, from a variable); None if absent."""
-    if value is None:
+    """`replicas:` of a stage: a whole number 1..MAX_REPLICAS (or its text, from a variable); None if
+    absent or empty (a variable left at "")."""
+    if value is None or value == "":
         return None
     where = f"{path}: stages.{stage}.replicas"
     if stage not in REPLICABLE:
@@ -345,8 +347,9 @@ def _replicas(path: Path, stage: str, value: object) -> int | None:
 
 def _cpus(path: Path, stage: str, value: object, replicas: int | None) -> list[tuple[int, ...]] | None:
     """`cpus:` of a stage: one entry per process (per replica), each a core or a list of cores;
-    as text (from a variable) entries apart by commas, cores of one entry joined by `+` ("0,1", "0+1")."""
-    if value is None:
+    as text (from a variable) entries apart by commas, cores of one entry joined by `+` ("0,1", "0+1");
+    None if absent or empty."""
+    if value is None or value == "":
         return None
     where = f"{path}: stages.{stage}.cpus"
     n = replicas or 1

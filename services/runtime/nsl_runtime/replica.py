@@ -13,8 +13,9 @@ board that loses power: after the Zenoh lease) the others re-divide from the nex
 receive. At a change of membership one frame may be taken twice (the second copy arrives late
 downstream and is dropped) or not at all (like a frame the newest-only queue drops).
 
-Only a stage without state across frames may be replicated: the PSSG's tracker and the ranker's
-window must see one ordered stream, which `FrameOrder` gives them.
+Only a stage without state across frames may be replicated (`REPLICABLE`): the PSSG's tracker and
+the ranker's window must see one ordered stream, which `FrameOrder` gives them. A profile starts N
+replicas under the supervisor with `replicas: N` (nsl_runtime.profiles), ids `numbered_replica_id`.
 
 **Frame order.** Replicas finish out of order. `FrameOrder` (one per stage, checked by the stage
 loop after decoding) drops an input when neither its frame id nor its capture stamp is newer than

@@ -13,6 +13,9 @@
 # The hosted layout, pssg, reasoner and ranker in one process over one session (less resident
 # memory, docs/RESULTS.md; its host identity has exactly those three stages' rights):
 #   nsl stack up --profile edge --set hosts=pssg+reasoner+ranker
+# Segmenter replicas (each frame to one of them), e.g. two pinned to cores 0 and 1; with 1 the
+# segmenter here is a replica that a second board's `nsl stage run segmenter --replica` joins:
+#   nsl stack up --profile edge --set replicas=2 --set cpus=0,1
 name: edge
 vehicle: uav0
 mode: client
@@ -23,6 +26,8 @@ vars:
   fps: 5
   mavlink: udpout:127.0.0.1:14550   # the autopilot: /dev/ttyACM0,57600 (serial), tcp:HOST:PORT, udpout:HOST:PORT
   hosts: ""                         # stages sharing a process, e.g. pssg+reasoner+ranker ("": one process each)
+  replicas: ""                      # segmenter replicas, e.g. 2 ("": one plain segmenter)
+  cpus: ""                          # the segmenter's cores, one per replica, e.g. 0,1 ("": not pinned)
 # What the on-board stages connect to: the router on this machine, over loopback.
 router: "tls/127.0.0.1:${port}"
 # What the router listens on: loopback for the stages, the radio address for the ground station.
@@ -32,7 +37,7 @@ secrets: vehicle
 hosts: "${hosts}"
 stages:
   router: {}
-  segmenter: {}
+  segmenter: {replicas: "${replicas}", cpus: "${cpus}"}
   pssg: {}
   reasoner: {}
   ranker: {}
