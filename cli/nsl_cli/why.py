@@ -2,8 +2,11 @@
 
 The answer is the ranker's `WhyAnswer` for the latest frame it ranked, decoded (and so checked)
 by the codec: the region's verdict, its proofs and which were discharged and how, the gate over
-the window, the score terms and, for why-not, what it loses against the chosen region. Exit 2
-when no ranker answers or the region is not in the latest frame.
+the window, the score terms and, for why-not, what it loses against the chosen region. It is
+printed for a person (`nsl_groundstation.headless.why_lines`: wrapped to the terminal, one
+labelled row per test, every proof marked SAFE, KEPT or DISCHARGED with the clearance in metres);
+`--json PATH` writes the answer's fields for a program (`-`: stdout, the text then goes to
+stderr). Exit 2 when no ranker answers or the region is not in the latest frame.
 """
 
 from __future__ import annotations
@@ -49,8 +52,13 @@ def _ask(question: str, region: int, vehicle: str, timeout: float, zopts, json_o
             answer = ask_why(session, vehicle, region, question, timeout)
     except (ValueError, Unreachable, RankerClientError) as exc:
         raise fail(str(exc)) from None
-    for line in answer.lines:
-        out(line)
+    import shutil
+
+    from nsl_groundstation.headless import why_lines
+
+    width = min(120, max(60, shutil.get_terminal_size((100, 24)).columns))
+    for line in why_lines(answer, width):
+        out(line.plain.rstrip())
     doc = dataclasses.asdict(answer)
     doc["schema"] = answer.SCHEMA
     write_json(doc, json_out)

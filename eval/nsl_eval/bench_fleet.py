@@ -273,17 +273,18 @@ def bandwidth(recording: Recording, *, rate: float = 5.0, seconds: float = 10.0,
 
 
 # ------------------------------------------------------------------------------ fleet
-def _ground(endpoint: str, vehicles: int, stop, ready, out, save: str | None = None) -> dict[str, Any]:
-    """The ground station as `nsl ground view --headless` runs it, a client of the router; its counts as a dict."""
+def _ground(endpoint: str, vehicles: int, stop, ready, out, save: str | None = None, show: bool = False) -> dict[str, Any]:
+    """The ground station as `nsl ground view --headless` runs it, a client of the router; its counts as a dict.
+    `show`: its terminal view on this process's stdout (else its text goes nowhere)."""
     from nsl_groundstation.app import GroundConfig, main
     from nsl_groundstation.recorder import Outputs
     from rich.console import Console
 
     cfg = GroundConfig(vehicle="all", headless=True, health_period_s=1.0, table_period_s=30.0,
                        max_vehicles=max(16, vehicles), outputs=Outputs(save=Path(save) if save else None))
-    with open("/dev/null", "w") as sink:  # the terminal view's work is done, its text goes nowhere
-        stats = main(cfg, ZenohOptions(mode="client", connect=[endpoint]), stop, console=Console(file=sink, width=160),
-                     ready=ready)
+    with open("/dev/null", "w") as sink:  # the terminal view's work is done; its text goes nowhere unless shown
+        console = Console(highlight=False) if show else Console(file=sink, width=160)
+        stats = main(cfg, ZenohOptions(mode="client", connect=[endpoint]), stop, console=console, ready=ready)
     doc = {"fleet": stats.fleet.summary() if stats.fleet is not None else {},
            "received": dict(stats.received), "malformed": sum(stats.malformed.values()), "dropped": stats.dropped,
            "errors": sum(stats.errors.values()), "refused": dict(stats.refused), "proposals": stats.proposals,
@@ -296,19 +297,19 @@ def _ground(endpoint: str, vehicles: int, stop, ready, out, save: str | None = N
 
 def fleet(recording: Recording, *, vehicles: int = 10, rate: float = 2.0, duration_s: float = 600.0,
           endpoint: str | None = None, ground_process: bool = True, save: str | None = None,
-          log=print) -> dict[str, Any]:
+          show: bool = False, log=print) -> dict[str, Any]:
     """`vehicles` simulated vehicles at `rate` Hz each for `duration_s` into one ground station (see the module)."""
     load_before = load_1min()
     router = Router(endpoint)
     ctx = multiprocessing.get_context("spawn")
     if ground_process:
         stop, ready, out = ctx.Event(), ctx.Event(), ctx.Queue()
-        proc = ctx.Process(target=_ground, args=(router.endpoint, vehicles, stop, ready, out, save), daemon=True)
+        proc = ctx.Process(target=_ground, args=(router.endpoint, vehicles, stop, ready, out, save, show), daemon=True)
         proc.start()
     else:
         stop, ready, out, result = threading.Event(), threading.Event(), None, {}
-        proc = threading.Thread(target=lambda: result.update(_ground(router.endpoint, vehicles, stop, ready, None, save)),
-                                daemon=True)
+        proc = threading.Thread(target=lambda: result.update(_ground(router.endpoint, vehicles, stop, ready, None, save,
+                                                                     show)), daemon=True)
         proc.start()
     sims: list[SimVehicle] = []
     try:
@@ -342,8 +343,10 @@ def fleet(recording: Recording, *, vehicles: int = 10, rate: float = 2.0, durati
                 k: v for k, v in doc.get("fleet", {}).get("backlog", {}).items() if k != "series"},
             "backlog_series": doc.get("fleet", {}).get("backlog", {}).get("series", []),
             "per_vehicle": {v: {"sent": sent[v], "shown": shown.get(v, 0),
-                                **{k: doc["fleet"]["vehicles"].get(v, {}).get(k) for k in ("health", "decision")}}
+                                **{k: doc["fleet"]["vehicles"].get(v, {}).get(k)
+                                   for k in ("health", "decision", "status", "alive", "age_s", "quiet")}}
                             for v in sent},
+            "order": doc.get("fleet", {}).get("order", list(sent)),  # worst status first
             "ground": {k: v for k, v in doc.items() if k != "fleet"}, "load": load, "machine": describe()}
 
 

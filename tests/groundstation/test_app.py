@@ -184,7 +184,8 @@ def test_headless_prints_the_proposal_reasons_and_stage_health(endpoint):
     assert stats.proposals == 1
     assert "uav0 frame 7 [safe] LAND on r12 (grass)" in text
     assert f"- {SAFE_REASON}" in text
-    assert "proof: " + HAZARD_PROOF in text
+    assert "proof      " + HAZARD_PROOF in text  # on the screen printed at the end
+    assert text.count("LAND on r12 (grass)") == 2  # once as the decision changed, once on that screen
     assert "stage health" in text and "segmenter" in text  # the table, printed at the end
     assert "uav0/segmenter is alive" in text
 

@@ -8,7 +8,7 @@ import typer
 
 from ..options import JsonOut, check_json_out, fail, say, write_json
 
-__all__ = ["register"]
+__all__ = ["register", "vehicle_rows"]
 
 fleet_app = typer.Typer(help="Simulated vehicles through one Zenoh router: the fleet overview and the ground link.",
                         no_args_is_help=True)
@@ -39,11 +39,14 @@ def sim(
     minutes: Annotated[float, typer.Option("--minutes", min=0.01, help="Length of the run")] = 10.0,
     frames: Frames = 5, perception: Perception = "model", listen: Endpoint = None,
     save: Annotated[str | None, typer.Option("--save", help="Also record the ground station's Rerun view to this .rrd")] = None,
+    show: Annotated[bool, typer.Option("--show", help="Show the ground station's terminal view (the fleet overview, "
+                                       "worst vehicle first, and its details) while it runs")] = False,
     json_out: JsonOut = None,
 ) -> None:
     """N vehicles (each its own Zenoh client with every stage's liveliness and health) publish the light
     stream at RATE Hz through one router into one ground station (its own process, terminal view);
-    prints the fleet overview's proposal-to-display latency p50 / p95, the backlog and every vehicle's row."""
+    prints the fleet overview's proposal-to-display latency p50 / p95, the backlog and every vehicle's
+    row, the worst first (down, gone quiet, errors, no site, holding, ok)."""
     check_json_out(json_out)
     _check_endpoint(listen)
     if save is not None and not save.endswith(".rrd"):
@@ -54,13 +57,28 @@ def sim(
     rec = _recording(frames, perception, lambda m: typer.echo(m, err=True))
     try:
         doc = fleet(rec, vehicles=vehicles, rate=rate, duration_s=minutes * 60.0, endpoint=listen, save=save,
-                    log=lambda m: typer.echo(m, err=True))
+                    show=show, log=lambda m: typer.echo(m, err=True))
     except RuntimeError as exc:
         raise fail(f"nsl fleet sim: {exc}", 1) from None
     out(table({"fleet": doc}))
-    for v, row in doc["per_vehicle"].items():
-        out(f"  {v}: {row['shown']}/{row['sent']} proposals shown, health {row['health']}, latest {row['decision']}")
+    for line in vehicle_rows(doc):
+        out(line)
     write_json(doc, json_out)
+
+
+def vehicle_rows(doc: dict) -> list[str]:
+    """One line per vehicle of a `nsl fleet sim` document, worst status first, a problem flagged `!`."""
+    rows = doc["per_vehicle"]
+    order = [v for v in doc.get("order", []) if v in rows] + [v for v in rows if v not in doc.get("order", [])]
+    out = []
+    for v in order:
+        r = rows[v]
+        status = r.get("status") or r.get("health") or "?"
+        age = f" ({r['age_s']:.1f} s old at the end)" if r.get("age_s") is not None else ""
+        out.append(f"{'!' if status not in ('ok', '?') else ' '} {v}: {status}, {r['shown']}/{r['sent']} proposals "
+                   f"shown, stages {r.get('alive') or r.get('health')}, latest {r['decision']}{age}"
+                   + (" (GONE QUIET)" if r.get("quiet") else ""))
+    return out
 
 
 @fleet_app.command("bandwidth")

@@ -52,6 +52,7 @@ from rich.console import Console
 from . import translate as tr
 from .blueprint import blueprint
 from .bounds import BoundedCounter, DistinctRecent, KeyAdmission, RateGate
+from .explain import focus_of
 from .fleet import FleetOverview
 from .headless import HeadlessView
 from .inbox import Inbox, Item
@@ -210,7 +211,7 @@ class _Worker:
         self._gateway: dict[str, GatewayStatus] = {}
         self._blueprint_vehicles: list[str] = [] if cfg.vehicle == ALL else [cfg.vehicle]
         self.frames_done_at: float | None = None
-        self.fleet = FleetOverview()
+        self.fleet = view.fleet if view is not None else FleetOverview()  # the terminal view shows it
 
     # -- bookkeeping ------------------------------------------------------------------------------
 
@@ -306,6 +307,8 @@ class _Worker:
             self._assessments[key] = msg
             while len(self._assessments) > self.cfg.translate.assessments_kept * 4:
                 self._assessments.popitem(last=False)
+            if self.view is not None:
+                self.view.on_assessment(msg)
         if self.recorder is not None and self._live(msg):
             try:
                 self._log(self.translator.translate(msg))
@@ -320,6 +323,8 @@ class _Worker:
                 self.view.on_proposal(msg, self._assessments.get(key))
         elif isinstance(msg, Health) and self.view is not None:
             self.view.on_health(msg)
+        elif isinstance(msg, WhyAnswer) and self.view is not None:
+            self.view.on_why(msg)
         elif isinstance(msg, GatewayStatus):
             if self.view is not None:
                 self.view.on_gateway(msg, self._gateway.get(msg.vehicle))
@@ -342,13 +347,14 @@ class _Worker:
     def _maybe_ask_why(self, msg: Proposal) -> None:
         """Asks the ranker about the chosen site (why) and the runners-up (why not), at most every `why_period_s`."""
         period = self.cfg.why_period_s
-        if self.ask_why is None or self.recorder is None or period is None:
+        if self.ask_why is None or (self.recorder is None and self.view is None) or period is None or msg.frame_id < 0:
             return
         now = time.monotonic()
         if now - self._why_at.get(msg.vehicle, -1e9) < period:
             return
         self._why_at[msg.vehicle] = now
-        focus = self.translator.focus_for(msg.vehicle)
+        focus = (self.translator.focus_for(msg.vehicle) if self.recorder is not None
+                 else focus_of(msg, self._assessments.get((msg.vehicle, msg.frame_id))))
         asks = ([(focus.chosen, "why")] if focus.chosen is not None else [])
         asks += [(rid, "why_not") for rid in focus.runners_up + focus.rejected]
         for rid, question in asks:
@@ -368,11 +374,9 @@ class _Worker:
             self._log(self.translator.event(vehicle, tr.liveliness(vehicle, stage, alive), time.time_ns()))
 
     def show_fleet(self, terminal: bool) -> None:
-        """The fleet overview to Rerun (`fleet.FLEET_ENTITY`) and, with `terminal` and several vehicles, the terminal view."""
+        """The fleet overview to Rerun (`fleet.FLEET_ENTITY`); the terminal view shows it on its own screen."""
         if self.recorder is not None and self.fleet.rows:
             self.recorder.log(tr.Logged(frame_id=None, stamp_ns=time.time_ns(), entries=self.fleet.entries()))
-        if terminal and self.view is not None and len(self.fleet.rows) > 1:
-            self.view.console.print(self.fleet.table())
 
     def finish(self, elapsed_s: float, ended_by: str) -> GroundStats:
         s = self.stats
@@ -424,7 +428,8 @@ def main(
         recorder = Recorder.open(cfg.outputs, blueprint(initial), strict=cfg.strict, recording_id=cfg.recording_id)
         for line in recorder.info:
             console.print(line)
-    view = HeadlessView(console, top_reasons=cfg.top_reasons, table_period_s=cfg.table_period_s) if cfg.headless else None
+    view = (HeadlessView(console, top_reasons=cfg.top_reasons, table_period_s=cfg.table_period_s,
+                         max_vehicles=cfg.max_vehicles) if cfg.headless else None)
     sessions: list[zenoh.Session] = []  # the session, once open: why queries are sent on it
 
     def ask_why(vehicle: str, region_id: int, question: str) -> None:
@@ -510,6 +515,8 @@ def main(
                 if item is not None:
                     worker.handle(item)
                 worker.fleet.sample_backlog(len(inbox))
+                if view is not None:
+                    view.tick()  # redraws the terminal screen (rate-limited by the view)
                 if now >= next_fleet:  # the overview every second; in the terminal every table period
                     worker.show_fleet(terminal=now >= next_fleet_table)
                     next_fleet = now + 1.0
@@ -527,13 +534,12 @@ def main(
                     quiet_since = time.monotonic()
         inbox.close()
     finally:
+        if view is not None:
+            view.close()  # the last screen stays (piped: printed once more, with the stage health table)
         if recorder is not None:
             recorder.close()
     stats = worker.finish(time.monotonic() - t0, ended_by)
     stats.refused.update(admission.refused)
-    if view is not None:
-        view.print_table()
-        worker.show_fleet(terminal=True)
     for line in stats.summary():
         console.print(line)
     return stats

@@ -8,9 +8,14 @@ latency (the proposal's `produced_ns` to the moment the worker finished showing 
 of the ground; the vehicles' clocks must agree, as NTP / PTP or one machine give) and the
 backlog over time.
 
-Two renderings for the views to place: `table()` (a rich Table for the terminal view) and
-`entries()` (a Rerun `TextDocument` at `FLEET_ENTITY`, markdown). Memory is bounded: at most
-`max_vehicles` rows, `max_samples` latencies and backlog samples (the newest kept).
+Every row has a `status`, the worst thing known about the vehicle: `down` (a stage's liveliness
+token is gone), `quiet` (no proposal, or nothing at all, for `quiet_after_s`), `errors` (a stage's
+error count rose), `no site` / `holding` (the ranker found no safe site, or the gateway forwards
+nothing), `?` (nothing known) or `ok`. The rows are sorted by it, worst first, so a problem is at
+the top of every rendering: `table()` (a rich Table), `lines()` (fixed-width text rows for the
+terminal view's screen) and `entries()` (a Rerun `TextDocument` at `FLEET_ENTITY`, markdown).
+Memory is bounded: at most `max_vehicles` rows, `max_samples` latencies and backlog samples (the
+newest kept).
 """
 
 from __future__ import annotations
@@ -25,12 +30,20 @@ import rerun as rr
 from nsl_schemas.keys import STAGES
 from nsl_schemas.messages import GatewayStatus, Health, Message, Proposal
 from rich.table import Table
+from rich.text import Text
 
 from .explain import region_label
 
-__all__ = ["FLEET_ENTITY", "StageState", "VehicleRow", "FleetOverview"]
+__all__ = ["FLEET_ENTITY", "QUIET_AFTER_S", "STATUS_ORDER", "StageState", "VehicleRow", "FleetOverview"]
 
 FLEET_ENTITY: Final[str] = "fleet/overview"
+# A vehicle that proposed and then sent no proposal (or nothing at all) for this long is flagged
+# quiet: the ranker proposes for every frame, a mission on hold included.
+QUIET_AFTER_S: Final[float] = 5.0
+# Row status, worst first: the sort order of every rendering.
+STATUS_ORDER: Final[tuple[str, ...]] = ("down", "quiet", "errors", "no site", "holding", "?", "ok")
+STATUS_STYLE: Final[dict[str, str]] = {"down": "bold red", "quiet": "bold red", "errors": "yellow", "no site": "yellow",
+                                       "holding": "yellow", "?": "dim", "ok": "green"}
 
 
 @dataclass
@@ -56,6 +69,7 @@ class VehicleRow:
     decided_mono: float | None = None  # when the latest decision was shown (time.monotonic)
     proposals: int = 0
     gateway: str = ""  # the gateway's state, "forwarding" / "holding" / ...
+    forwarding: bool | None = None  # the gateway's own flag (None: no status seen)
     last_seen_mono: float = field(default_factory=time.monotonic)
 
     def decision_text(self) -> str:
@@ -64,27 +78,76 @@ class VehicleRow:
             return "-"
         if p.status == "ok" and p.region_id is not None:
             return f"LAND {region_label(p.region_id)} score {p.score:.2f}"
+        if p.status in ("hold", "aborted"):
+            return p.status.upper()
         return "NO SAFE SITE"
+
+    def _ordered(self) -> list[str]:
+        order = {s: i for i, s in enumerate(STAGES)}
+        return sorted(self.stages, key=lambda s: (order.get(s, 99), s))
 
     def health_text(self) -> str:
         """`camera ok, segmenter down, ...` in pipeline order, stages known from either source."""
-        order = {s: i for i, s in enumerate(STAGES)}
-        names = sorted(self.stages, key=lambda s: (order.get(s, 99), s))
-        return ", ".join(f"{s} {self.stages[s].state()}" for s in names) or "-"
+        return ", ".join(f"{s} {self.stages[s].state()}" for s in self._ordered()) or "-"
+
+    def stages_text(self) -> str:
+        """Compact: `6/6 alive`, `5/6 alive, lost pssg`, `6/6 alive, errors segmenter` (pipeline order)."""
+        if not self.stages:
+            return "-"
+        names = self._ordered()
+        lost = [s for s in names if self.stages[s].alive is False]
+        errors = [s for s in names if self.stages[s].state() == "errors"]
+        text = f"{len(names) - len(lost)}/{len(names)} alive"
+        if lost:
+            text += ", lost " + " ".join(lost)
+        if errors:
+            text += ", errors " + " ".join(errors)
+        return text
 
     def worst(self) -> str:
+        """The worst stage state: down, errors, ? or ok."""
         states = {st.state() for st in self.stages.values()}
         for s in ("down", "errors", "?", "ok"):
             if s in states:
                 return s
         return "?"
 
+    def age_s(self, now: float | None = None) -> float | None:
+        """Seconds since the latest decision was shown (None: none yet)."""
+        if self.decided_mono is None:
+            return None
+        return (time.monotonic() if now is None else now) - self.decided_mono
+
+    def quiet(self, now: float | None = None, after_s: float = QUIET_AFTER_S) -> bool:
+        """Gone quiet: it proposed, and no proposal came for `after_s`; or nothing at all came for `after_s`."""
+        now = time.monotonic() if now is None else now
+        return (self.decided_mono is not None and now - self.decided_mono > after_s) or now - self.last_seen_mono > after_s
+
+    def status(self, now: float | None = None, after_s: float = QUIET_AFTER_S) -> str:
+        """The worst thing known about the vehicle, one of `STATUS_ORDER`."""
+        worst = self.worst()
+        if worst == "down":
+            return "down"
+        if self.quiet(now, after_s):
+            return "quiet"
+        if worst == "errors":
+            return worst
+        if self.decision is not None and self.decision.status == "no_safe_site":
+            return "no site"
+        if self.forwarding is False:
+            return "holding"
+        if worst == "ok" or self.decision is not None:
+            return "ok"
+        return "?"
+
 
 class FleetOverview:
     """Worker-thread only (no locking): the ground station calls every hook from its one worker."""
 
-    def __init__(self, *, max_vehicles: int = 64, max_samples: int = 200_000, backlog_period_s: float = 0.5) -> None:
+    def __init__(self, *, max_vehicles: int = 64, max_samples: int = 200_000, backlog_period_s: float = 0.5,
+                 quiet_after_s: float = QUIET_AFTER_S) -> None:
         self.max_vehicles = max_vehicles
+        self.quiet_after_s = quiet_after_s
         self.rows: dict[str, VehicleRow] = {}
         self.latency_ms: collections.deque[float] = collections.deque(maxlen=max_samples)
         self.latencies = 0  # all proposals measured, also those past `max_samples`
@@ -127,7 +190,7 @@ class FleetOverview:
             st.errors_before = st.health.errors if st.health is not None else msg.errors
             st.health = msg
         elif isinstance(msg, GatewayStatus):
-            row.gateway = msg.state
+            row.gateway, row.forwarding = msg.state, msg.forwarding
 
     def on_alive(self, vehicle: str, stage: str, alive: bool) -> None:
         row = self._row(vehicle)
@@ -147,34 +210,69 @@ class FleetOverview:
 
     # -- views ------------------------------------------------------------------------------------
 
-    def table(self) -> Table:
-        t = Table(title=f"fleet: {len(self.rows)} vehicle(s)", show_lines=False)
-        for col in ("vehicle", "health", "stages", "gateway", "latest decision", "age s", "proposals"):
+    def order(self, now: float | None = None) -> list[VehicleRow]:
+        """The rows, worst status first (then by vehicle id)."""
+        now = time.monotonic() if now is None else now
+        rank = {s: i for i, s in enumerate(STATUS_ORDER)}
+        return sorted(self.rows.values(), key=lambda r: (rank[r.status(now, self.quiet_after_s)], r.vehicle))
+
+    def _cells(self, r: VehicleRow, now: float) -> tuple[str, str, str, str, str, str]:
+        """(status, stages, gateway, decision, age s, proposals) of one row, as text."""
+        age = r.age_s(now)
+        return (r.status(now, self.quiet_after_s), r.stages_text(), r.gateway or "-", r.decision_text(),
+                f"{age:.1f}" if age is not None else "-", str(r.proposals))
+
+    def problems(self, now: float | None = None) -> int:
+        """Vehicles whose status is not ok."""
+        now = time.monotonic() if now is None else now
+        return sum(r.status(now, self.quiet_after_s) != "ok" for r in self.rows.values())
+
+    def title(self, now: float | None = None) -> str:
+        n = self.problems(now)
+        return f"fleet: {len(self.rows)} vehicle(s), " + (f"{n} need attention" if n else "all ok")
+
+    def table(self, now: float | None = None) -> Table:
+        """A rich Table, one row per vehicle, worst first."""
+        now = time.monotonic() if now is None else now
+        t = Table(title=self.title(now), show_lines=False)
+        for col in ("vehicle", "status", "stages", "gateway", "latest decision", "age s", "proposals"):
             t.add_column(col, justify="right" if col in ("age s", "proposals") else "left",
                          no_wrap=col != "stages", overflow="fold")
-        now = time.monotonic()
-        style = {"ok": "green", "errors": "yellow", "down": "bold red", "?": "dim"}
-        for v in sorted(self.rows):
-            r = self.rows[v]
-            worst = r.worst()
-            age = f"{now - r.decided_mono:.1f}" if r.decided_mono is not None else "-"
-            t.add_row(v, f"[{style[worst]}]{worst}[/]", r.health_text(), r.gateway or "-", r.decision_text(), age,
-                      str(r.proposals))
+        for r in self.order(now):
+            status, *rest = self._cells(r, now)
+            t.add_row(r.vehicle, f"[{STATUS_STYLE[status]}]{status}[/]", *rest)
         return t
 
-    def markdown(self) -> str:
-        now = time.monotonic()
+    def lines(self, width: int = 100, now: float | None = None, limit: int | None = None) -> list[Text]:
+        """The overview as one-line rows of fixed-width columns (a header, then the vehicles worst
+        first; at most `limit` vehicle rows, the rest counted on a last line), none wider than `width`."""
+        now = time.monotonic() if now is None else now
+        cols = (("vehicle", 8), ("status", 7), ("stages", 26), ("gateway", 11), ("latest decision", 22), ("age s", 6))
+        def row(cells: tuple[str, ...]) -> str:
+            return " ".join(c[:w].ljust(w) for c, (_, w) in zip(cells, cols, strict=True)).rstrip()
+        out = [Text(self.title(now), style="bold"), Text(row(tuple(name for name, _ in cols)), style="dim")]
+        rows = self.order(now)
+        shown = rows if limit is None else rows[:limit]
+        for r in shown:
+            status, stages, gateway, decision, age, _ = self._cells(r, now)
+            line = Text(row((r.vehicle, status, stages, gateway, decision, age)))
+            line.stylize(STATUS_STYLE[status], 9, 9 + len(status))
+            line.truncate(width, overflow="ellipsis")
+            out.append(line)
+        if len(shown) < len(rows):
+            out.append(Text(f"... {len(rows) - len(shown)} more vehicle(s), all of them no worse", style="dim"))
+        return out
+
+    def markdown(self, now: float | None = None) -> str:
+        now = time.monotonic() if now is None else now
         lat = self.latency_summary()
-        head = (f"**fleet: {len(self.rows)} vehicle(s)**, proposal-to-display p50 {lat['p50_ms']} ms, "
+        head = (f"**{self.title(now)}**, proposal-to-display p50 {lat['p50_ms']} ms, "
                 f"p95 {lat['p95_ms']} ms over {lat['n']}; backlog now {self.backlog[-1][1] if self.backlog else 0}, "
                 f"peak {self.backlog_peak}")
-        lines = [head, "", "| vehicle | health | stages | gateway | latest decision | age s | proposals |",
+        lines = [head, "", "| vehicle | status | stages | gateway | latest decision | age s | proposals |",
                  "|---|---|---|---|---|---|---|"]
-        for v in sorted(self.rows):
-            r = self.rows[v]
-            age = f"{now - r.decided_mono:.1f}" if r.decided_mono is not None else "-"
-            lines.append(f"| {v} | {r.worst()} | {r.health_text()} | {r.gateway or '-'} | {r.decision_text()} | "
-                         f"{age} | {r.proposals} |")
+        for r in self.order(now):
+            lines.append(f"| {r.vehicle} | " + " | ".join(self._cells(r, now)) + " |")
         return "\n".join(lines)
 
     def entries(self) -> list[tuple[str, rr.AsComponents]]:
@@ -192,11 +290,21 @@ class FleetOverview:
                 "p95_ms": round(float(np.percentile(a, 95)), 2), "max_ms": round(float(a.max()), 2)}
 
     def summary(self) -> dict[str, Any]:
-        """JSON-ready: vehicles with their proposal counts and health, latency, backlog (samples, peak, p95)."""
+        """JSON-ready: vehicles with their proposal counts, health, status and the age of their latest
+        decision (s), `order` (worst status first), latency, backlog (samples, peak, p95)."""
         queued = [q for _, q in self.backlog]
+        now = time.monotonic()
+
+        def vehicle(r: VehicleRow) -> dict[str, Any]:
+            age = r.age_s(now)
+            return {"proposals": r.proposals, "health": r.worst(), "stages": r.health_text(),
+                    "alive": r.stages_text(), "status": r.status(now, self.quiet_after_s),
+                    "quiet": r.quiet(now, self.quiet_after_s), "age_s": None if age is None else round(age, 2),
+                    "gateway": r.gateway, "decision": r.decision_text()}
+
         return {
-            "vehicles": {v: {"proposals": r.proposals, "health": r.worst(), "stages": r.health_text(),
-                             "decision": r.decision_text()} for v, r in sorted(self.rows.items())},
+            "vehicles": {v: vehicle(r) for v, r in sorted(self.rows.items())},
+            "order": [r.vehicle for r in self.order(now)],
             "latency": self.latency_summary(),
             "backlog": {"samples": len(queued), "peak": self.backlog_peak,
                         "p95": int(np.percentile(queued, 95)) if queued else 0,
