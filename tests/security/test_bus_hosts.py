@@ -95,15 +95,18 @@ class Stack:
                                     consolidation=zenoh.ConsolidationMode.NONE)
         return [decode(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
 
-    def replica_pid(self, replica: str) -> int:
+    def replica_pid(self, replica: str) -> int | None:
+        """The pid of the process the supervisor runs for `replica` (None between a death and its restart)."""
         for p in psutil.Process(self.proc.pid).children(recursive=True):
             try:
                 cmd = p.cmdline()
+                if p.status() == psutil.STATUS_ZOMBIE:
+                    continue
             except psutil.Error:
                 continue
             if "--replica-id" in cmd and cmd[cmd.index("--replica-id") + 1] == replica:
                 return p.pid
-        raise AssertionError(f"no process of replica {replica}")
+        return None
 
     def run_frames(self, camera: zenoh.Publisher, n: int) -> list[int]:
         """Sends `n` frames one at a time, each once the last one's proposal came; their ids."""
@@ -197,6 +200,7 @@ def test_replicas_and_the_host_run_the_pipeline_under_the_access_control(stack: 
 
 def test_a_killed_replica_is_restarted_by_the_supervisor_and_takes_its_share_again(stack: Stack) -> None:
     old = stack.replica_pid(R1)
+    assert old is not None, stack.text()
     os.kill(old, signal.SIGKILL)
     wait_until(lambda: re.search(r"segmenter-r1 exited with -9; restarting", stack.text()) is not None, 60,
                "the supervisor's restart of the killed replica")
@@ -207,7 +211,7 @@ def test_a_killed_replica_is_restarted_by_the_supervisor_and_takes_its_share_aga
         wait_until(lambda: pub.matching_status.matching, 30, "a subscriber of the frames")
         ids = stack.run_frames(pub, 2)  # meanwhile the survivor takes every frame
         assert all(n >= 1 for n in stack.labels_per_frame(ids).values())
-        wait_until(lambda: stack.replica_pid(R1) != old and len(stack.tokens(f"{KEYS.alive('segmenter')}/*")) == 2,
+        wait_until(lambda: stack.replica_pid(R1) not in (None, old) and len(stack.tokens(f"{KEYS.alive('segmenter')}/*")) == 2,
                    180, "the restarted replica's token")
         both = f"2 alive ({', '.join(sorted([R0, R1]))})"
         wait_until(lambda: all(stack.text().count(f"segmenter replica {r}: {both}") >= 2 for r in (R0, R1)), 60,
