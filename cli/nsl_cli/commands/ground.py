@@ -31,7 +31,9 @@ def ground(
     save: Path | None = typer.Option(None, "--save", help="Record to this .rrd file."),
     spawn: bool = typer.Option(False, "--spawn", help="Spawn the native Rerun viewer."),
     serve: bool = typer.Option(False, "--serve", help="Serve the data over gRPC and the web viewer over HTTP."),
-    headless: bool = typer.Option(False, "--headless", help="Terminal view: proposals with their reasons, stage health."),
+    headless: bool = typer.Option(False, "--headless", help="Terminal view: one screen redrawn in place (mission, rules, "
+                                  "gateway, stages, the decision, why here and why not the runners-up, changes; "
+                                  "the fleet first, worst first); piped: one line per change."),
     raw: bool = typer.Option(False, "--raw", help="Subscribe to every stream (frames, labels, graphs, full assessments: "
                              "MB/s per vehicle) instead of the light downlink set (proposals, digests, thumbnails, status)."),
     mission: bool = typer.Option(False, "--mission", help="Mission console on stdin (set / hold / resume / abort / "
@@ -51,7 +53,8 @@ def ground(
     server_memory: str = typer.Option("256MiB", "--server-memory-limit", help="What the --serve gRPC server buffers for late viewers."),
     relation_floor: float = typer.Option(0.5, "--relation-floor", min=0.0, max=1.0, help="Draw PSSG relations with p >= this."),
     health_period: float = typer.Option(1.0, "--health-period", min=0.05, help="Seconds between health queries."),
-    top_reasons: int = typer.Option(4, "--top-reasons", min=0, help="Reasons printed per proposal in the terminal view."),
+    top_reasons: int = typer.Option(4, "--top-reasons", min=0, help="The proposal's reasons the terminal view shows "
+                                    "until the ranker's why answer came."),
     strict: bool = typer.Option(False, "--strict", hidden=True, help="Raise on Rerun errors (tests)."),
     verbose: bool = typer.Option(False, "--verbose", help="Log at INFO level."),
 ) -> None:

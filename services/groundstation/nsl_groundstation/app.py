@@ -202,7 +202,7 @@ class _Worker:
             cfg.translate, region_segmentation=cfg.translate.region_segmentation or not cfg.raw))
         self.gate = RateGate(cfg.max_rate_hz)
         self.ask_why = ask_why  # (vehicle, region id, "why" | "why_not"): a query whose reply comes back as an Item
-        self._why_at: dict[str, float] = {}
+        self._why_at: dict[str, tuple[float, list[tuple[int, str]]]] = {}  # per vehicle: when, what was asked
         self.stats = GroundStats(saved=cfg.outputs.save)
         self._frames = DistinctRecent()  # (vehicle, frame id)
         self._proposals = DistinctRecent()
@@ -345,18 +345,20 @@ class _Worker:
         return True  # health, missions, why answers: a few a second by construction
 
     def _maybe_ask_why(self, msg: Proposal) -> None:
-        """Asks the ranker about the chosen site (why) and the runners-up (why not), at most every `why_period_s`."""
+        """Asks the ranker about the chosen site (why) and the runners-up (why not), at most every
+        `why_period_s`, and at once when they changed (a new decision is explained without waiting)."""
         period = self.cfg.why_period_s
         if self.ask_why is None or (self.recorder is None and self.view is None) or period is None or msg.frame_id < 0:
             return
-        now = time.monotonic()
-        if now - self._why_at.get(msg.vehicle, -1e9) < period:
-            return
-        self._why_at[msg.vehicle] = now
         focus = (self.translator.focus_for(msg.vehicle) if self.recorder is not None
                  else focus_of(msg, self._assessments.get((msg.vehicle, msg.frame_id))))
         asks = ([(focus.chosen, "why")] if focus.chosen is not None else [])
         asks += [(rid, "why_not") for rid in focus.runners_up + focus.rejected]
+        now = time.monotonic()
+        last_at, last_asks = self._why_at.get(msg.vehicle, (-1e9, []))
+        if now - last_at < period and asks == last_asks:
+            return
+        self._why_at[msg.vehicle] = (now, asks)
         for rid, question in asks:
             self.ask_why(msg.vehicle, rid, question)
             self.stats.why_asked += 1

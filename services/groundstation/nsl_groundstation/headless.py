@@ -24,6 +24,7 @@ something changed, and at the end with the stage health table.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import re
 import textwrap
 import time
@@ -39,12 +40,12 @@ from rich.text import Text
 
 from .explain import Focus, chosen_site_proofs, class_name, focus_of, region_label
 from .fleet import FleetOverview
+from .translate import WHY_MAX_AGE_FRAMES  # an older answer is not shown next to a proposal
 
 __all__ = ["HeadlessView", "StageRow", "why_lines", "decision_line"]
 
 ASSESSMENTS_KEPT: Final[int] = 8  # per vehicle: the digest of a frame lands after its proposal
 ANSWERS_KEPT: Final[int] = 16  # why answers per vehicle, the latest per region
-ANSWER_MAX_AGE_FRAMES: Final[int] = 30  # an older answer is not shown next to a proposal
 EVENTS_KEPT: Final[int] = 8
 _STATUS_STYLE: Final[dict[str, str]] = {"safe": "green", "kept": "yellow", "discharged": "cyan"}
 _STATUS_WORD: Final[dict[str, str]] = {"safe": "SAFE", "kept": "KEPT", "discharged": "DISCHARGED"}
@@ -76,7 +77,7 @@ class _Vehicle:
 
     def answer(self, region_id: int) -> WhyAnswer | None:
         a = self.answers.get(region_id)
-        if a is None or self.proposal is None or self.proposal.frame_id - a.frame_id > ANSWER_MAX_AGE_FRAMES:
+        if a is None or self.proposal is None or self.proposal.frame_id - a.frame_id > WHY_MAX_AGE_FRAMES:
             return None
         return a
 
@@ -84,15 +85,26 @@ class _Vehicle:
 # -- text helpers -------------------------------------------------------------------------------------
 
 
-def _wrap(label: str, body: str, width: int, *, style: str = "", body_style: str = "", indent: int = 0) -> list[Text]:
-    """`label` + `body` wrapped to `width` with a hanging indent under the body (one Text per line)."""
-    pad = indent + len(label)
+# Spaces never wrapped at: between a number and its unit ("7.3 m"), a probability and its value ("P(safe) 0.99").
+_KEEP = re.compile(r"(?<=\d) (?=(?:m2|m|s|px|ms|Hz)\b)|(?<=\)) (?=\d)")
+
+
+def _wrap(label: str, body: str, width: int, *, style: str = "", body_style: str = "", indent: int = 0,
+          hang: int = 0) -> list[Text]:
+    """`label` + `body` wrapped to `width` with a hanging indent under the body (one Text per line;
+    `hang`: further columns in on the continuation lines)."""
+    pad = indent + len(label) + hang
+    # A number stays with its unit ("7.3 m" is never cut in two): a no-break space while wrapping.
+    body = _KEEP.sub("\xa0", body)
     chunks = textwrap.wrap(body, max(20, width - pad), break_on_hyphens=False) or [""]
+    if hang and len(chunks) > 1:  # the first line has the hang's columns to itself
+        first = textwrap.wrap(body, max(20, width - pad + hang), break_on_hyphens=False)
+        chunks = first[:1] + textwrap.wrap(" ".join(first[1:]), max(20, width - pad), break_on_hyphens=False)
     out = []
     for i, chunk in enumerate(chunks):
-        line = Text(" " * indent)
+        line = Text(" " * (indent + (hang if i else 0)))
         line.append(label if i == 0 else " " * len(label), style=style)
-        line.append(chunk, style=body_style)
+        line.append(chunk.replace("\xa0", " "), style=body_style)
         out.append(line)
     return out
 
@@ -123,13 +135,14 @@ def _terms(a: WhyAnswer) -> str:
     return f"{a.score:.2f} = {terms}" if terms else f"{a.score:.2f}"
 
 
-def _probs(a: WhyAnswer) -> str:
+def _probs(a: WhyAnswer, landable: bool = False) -> str:
     if a.hazard is None:
         return "no verdict from the reasoner"
     discharged = any(c.status == "discharged" for c in a.hazard_proofs)
     own = f", {a.own_hazard:.2f} its own after discharging" if a.own_hazard is not None and discharged else ""
     safe = f"; P(safe) {a.safe:.2f}" if a.safe is not None else ""
-    return f"P(hazard) {a.hazard:.2f} as a region{own}{safe}"
+    landable = f"; P(landable) {a.landable:.2f}" if landable and a.landable is not None else ""
+    return f"P(hazard) {a.hazard:.2f} as a region{own}{safe}{landable}"
 
 
 def _mission(mode: str, seq: int) -> str:
@@ -147,11 +160,11 @@ def _checked(c: ProofCheck, classes: dict[int, int]) -> str:
 
 
 def _proof_lines(a: WhyAnswer, width: int, indent: int, limit: int | None = None,
-                 classes: dict[int, int] | None = None) -> list[Text]:
-    """Every hazard proof as KEPT / DISCHARGED (with how), then the safe proofs (at most 2).
+                 classes: dict[int, int] | None = None, safe: bool = True) -> list[Text]:
+    """Every hazard proof as KEPT / DISCHARGED (with how), then (`safe`) the safe proofs (at most 2).
     `classes`: the frame's region classes, when known (ids written `r12`, neighbours with their class)."""
     classes = classes or {}
-    checks = list(a.hazard_proofs) + list(a.safe_proofs[:2])
+    checks = list(a.hazard_proofs) + (list(a.safe_proofs[:2]) if safe else [])
     shown = checks if limit is None else checks[:limit]
     out: list[Text] = []
     for c in shown:
@@ -187,10 +200,10 @@ def why_lines(a: WhyAnswer, width: int = 100, *, head: bool = True) -> list[Text
     out: list[Text] = []
     for text in (a.lines if head else ()):
         if not text.startswith(" "):  # the verdict lines; the indented rest is rebuilt below from the fields
-            out += _wrap("", text, width, style="bold")
+            out += _wrap("", text, width, style="bold", hang=4)
     # The ranker's own gate, clearance and score lines say more than the fields (the threshold, what
     # the disk test needs, weight * feature): used when present, else rebuilt from the fields.
-    rows = [("reasoner", _probs(a)),
+    rows = [("reasoner", _probs(a, landable=True)),
             ("gate", _said(a, "gate over the window:") or f"seen in {a.frames_present} of {a.frames_window} frames: "
              + ("passed" if a.gate_passed else "failed"))]
     rows += [("failed", t) for t in a.failures]
@@ -201,9 +214,14 @@ def why_lines(a: WhyAnswer, width: int = 100, *, head: bool = True) -> list[Text
         rows.append(("score", _said(a, "score") or _terms(a)))
     for label, body in rows:
         out += _wrap(f"{label:<10} ", body, width, style="dim", indent=2)
-    if a.hazard_proofs or a.safe_proofs:
-        out.append(Text("  proofs", style="dim"))
-        out += _proof_lines(a, width, indent=4)
+    if a.hazard_proofs:
+        out.append(Text("  hazard proofs", style="dim"))
+        out += _proof_lines(a, width, indent=4, safe=False)
+    if a.safe_proofs:
+        discharged = any(c.status == "discharged" for c in a.hazard_proofs)
+        out.append(Text("  safe proofs" + (" (the reasoner's P(safe) still counts the hazards discharged above)"
+                                           if discharged else ""), style="dim"))
+        out += _proof_lines(dataclasses.replace(a, hazard_proofs=[]), width, indent=4)
     return out
 
 
@@ -272,6 +290,7 @@ class HeadlessView:
         self.max_vehicles = max_vehicles
         self.stages: dict[tuple[str, str], StageRow] = {}
         self.vehicles: dict[str, _Vehicle] = {}
+        self.notes: collections.deque[Text] = collections.deque(maxlen=2)  # warnings about no vehicle
         self._live: Live | None = None
         self._last_table = time.monotonic()
         self._last_refresh = 0.0
@@ -293,6 +312,9 @@ class HeadlessView:
         """A change: kept for the screen's `changes` lines and, piped, printed at once."""
         if vehicle is not None and (v := self._vehicle(vehicle)) is not None:
             v.events.append((time.strftime("%H:%M:%S"), text, style))
+        elif vehicle is None:
+            self.notes.append(Text(f"{time.strftime('%H:%M:%S')}  {text}", style=style))
+            self._dirty = True
         if not self.live:
             self.console.print(Text((f"{vehicle} " if vehicle else "") + text, style=style))
 
@@ -389,9 +411,11 @@ class HeadlessView:
         v = self._vehicle(msg.vehicle)
         if v is not None:
             v.gateway = msg
-        if previous is not None and (previous.state, previous.reason) == (msg.state, msg.reason):
+        # A change of state, not of its reason (which names every frame it forwards).
+        if previous is not None and (previous.state, previous.forwarding) == (msg.state, msg.forwarding):
             return
-        self._event(msg.vehicle, f"gateway {msg.state}: {msg.reason}", "green" if msg.forwarding else "yellow")
+        why = msg.reason if msg.reason.startswith(msg.state) else f"{msg.state}: {msg.reason}"
+        self._event(msg.vehicle, f"gateway {why}", "green" if msg.forwarding else "yellow")
 
     def on_warning(self, text: str) -> None:
         self._event(None, "warning: " + text, "yellow")
@@ -447,11 +471,15 @@ class HeadlessView:
                 for label, body in rows:
                     out += _wrap(f"{label:<10} ", body, width, style="dim", indent=2)
                 extra = [r for r in p.reasons if r.startswith("also kept off")]
-                out += _proof_lines(a, width, indent=2, classes=classes)
+                # The safe proofs only where they mean something: the reasoner's P(safe) still counts
+                # the hazards discharged above (the gate reads its own P(hazard) instead).
+                discharged = any(c.status == "discharged" for c in a.hazard_proofs)
+                out += _proof_lines(a, width, indent=2, classes=classes, safe=not discharged)
                 for r in extra:  # the relief cue and the window's memory: what else stayed off the disk
                     out += _wrap("kept off   ", r.removeprefix("also kept off: "), width, style="dim", indent=2)
                 return out
-        out.append(Text("why here (the proposal's reasons; no answer from the ranker yet)", style="bold"))
+        out.append(Text("why here (the proposal's reasons; no answer from the ranker yet)" if focus.chosen is not None
+                        else "why no site (the proposal's reasons)", style="bold"))
         for r in p.reasons[: self.top_reasons]:
             out += _wrap("- ", r, width, indent=2)
         if len(p.reasons) > self.top_reasons:
@@ -522,17 +550,20 @@ class HeadlessView:
         width = width or self._width()
         now = time.monotonic() if now is None else now
         names = sorted(set(self.vehicles) | set(self.fleet.rows))
+        notes = list(self.notes) if self.live else []  # piped, they were printed as they came
         if not names:
-            return [Text("ground station: waiting for a vehicle ...", style="dim")]
+            return _fit([Text("ground station: waiting for a vehicle ...", style="dim"), *notes], width)
+        if height is not None:
+            height = max(6, height - len(notes))
         if len(names) == 1:
-            return _fit(self.vehicle_lines(names[0], width, height or 10**6, now), width)
+            return _fit(self.vehicle_lines(names[0], width, height or 10**6, now) + notes, width)
         detail = 14 if height is not None else 10**6
         limit = None if height is None else max(1, height - detail - 3)
         out = self.fleet.lines(width, now, limit=limit)
         top = self.fleet.order(now)[0].vehicle if self.fleet.rows else names[0]
         out.append(Text(""))
         out += self.vehicle_lines(top, width, detail if height is None else height - len(out), now)
-        return _fit(_crop(out, height), width)
+        return _fit(_crop(out, height) + notes, width)
 
     def render(self, width: int | None = None, height: int | None = None) -> Group:
         """The screen as one renderable: `lines`, one terminal line each."""
@@ -617,7 +648,3 @@ class HeadlessView:
                       f"{h.latency_ms_p95:.1f}" if h.latency_ms_p95 is not None else "-",
                       Text(h.last_error[:60]))
         return t
-
-    # Kept for callers of the earlier view: the table, printed.
-    def print_table(self) -> None:
-        self.print_screen()
