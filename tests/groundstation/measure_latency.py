@@ -7,7 +7,7 @@ A "vehicle" publishes one real pipeline frame (a simulated scenario through the 
 pipeline: camera frame, labels, graph, assessment, proposal, at 480 x 640 px) over loopback Zenoh at
 `--fps`, each time as a new frame (new id, stamps of now); the ground station (`--raw`: every
 stream) logs it to Rerun and serves the web viewer. The probe asks the page for the recording it
-has ingested (`WebHandle.save_recording()`), and the latency is the wall time of the probe minus
+has ingested (`WebHandle.save_recording()`), and the latency is the wall time at the probe's start minus
 the newest row in it (a row id's first 8 bytes are its creation time, ns). Prints one line per
 probe and a JSON summary (`--json`).
 """
@@ -136,8 +136,12 @@ def main(argv: list[str] | None = None) -> int:
             end = t0 + args.minutes * 60.0
             while time.monotonic() < end:
                 time.sleep(args.every)
-                r = browser.page("Runtime.evaluate", {"expression": _SAVE_JS, "returnByValue": True}, timeout=120.0)
+                # The page's store is read as the call starts (its one JS thread then saves it, ingesting
+                # nothing meanwhile): latency counts to the start, and the stall it causes shows up in
+                # the next probe.
                 probe_ns = time.time_ns()
+                r = browser.page("Runtime.evaluate", {"expression": _SAVE_JS, "returnByValue": True}, timeout=120.0)
+                probe_s = (time.time_ns() - probe_ns) / 1e9
                 if args.shots is not None:
                     args.shots.mkdir(parents=True, exist_ok=True)
                     wall = time.strftime("%H%M%S", time.gmtime(probe_ns / 1e9))
@@ -152,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 lat = (probe_ns - newest) / 1e9 if newest else None
                 p = {"t_s": round(time.monotonic() - t0, 1), "latency_s": None if lat is None else round(lat, 2),
-                     "viewer_rrd_mb": round(len(data) / 2**20, 1), "rows": rows, "published_frames": published[0]}
+                     "viewer_rrd_mb": round(len(data) / 2**20, 1), "rows": rows, "published_frames": published[0],
+                     "probe_s": round(probe_s, 2)}
                 probes.append(p)
                 print(json.dumps(p), flush=True)
     finally:

@@ -21,6 +21,15 @@ __all__ = ["vehicle_layout", "blueprint"]
 
 # The proofs are long: give the body the room the entity path column would take.
 _BODY_COLUMNS = rrb.TextLogColumns(text_log_columns=["LogLevel", "Body"])
+# Plots show the last PLOT_FRAMES frames around the time cursor, not the whole flight: a viewer
+# redraws every plot on each new row, and over the whole history that cost grows without bound.
+PLOT_FRAMES = 300
+_RECENT = rrb.VisibleTimeRange("frame", start=rrb.TimeRangeBoundary.cursor_relative(seq=-PLOT_FRAMES),
+                               end=rrb.TimeRangeBoundary.cursor_relative(seq=0))
+
+
+def _plot(name: str, origin: str, contents: list[str]) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(name=name, origin=origin, contents=contents, time_ranges=_RECENT)
 
 
 def vehicle_layout(vehicle: str, stages: Sequence[str] = STAGES) -> rrb.Container:
@@ -40,21 +49,17 @@ def vehicle_layout(vehicle: str, stages: Sequence[str] = STAGES) -> rrb.Containe
                                                                 y_range=[-25.0, 40.0 * rows + 5.0]))
     proofs = rrb.TextLogView(name=f"{vehicle} decisions and proofs (log)", origin=p.proposal,
                              contents=[p.reasons, p.proofs], columns=_BODY_COLUMNS)
-    since_capture = rrb.TimeSeriesView(name="since capture (ms)", origin=p.root,
-                                       contents=[p.since_capture(s) for s in stages])
-    compute = rrb.TimeSeriesView(name="stage compute (ms)", origin=p.root, contents=[p.compute(s) for s in stages])
-    health = rrb.TimeSeriesView(name="stage latency p50 / p95 (ms, health)", origin=p.root,
-                                contents=[p.stage_latency(s) for s in stages])
-    counts = rrb.TimeSeriesView(name="dropped / errors (health)", origin=p.root,
-                                contents=[p.stage_counts(s) for s in stages])
-    verdicts = rrb.TimeSeriesView(name="P(hazard) / P(safe): chosen site and runners-up", origin=p.verdicts,
-                                  contents=["$origin/**", f"- {p.verdict_table}"])
+    since_capture = _plot("since capture (ms)", p.root, [p.since_capture(s) for s in stages])
+    compute = _plot("stage compute (ms)", p.root, [p.compute(s) for s in stages])
+    health = _plot("stage latency p50 / p95 (ms, health)", p.root, [p.stage_latency(s) for s in stages])
+    counts = _plot("dropped / errors (health)", p.root, [p.stage_counts(s) for s in stages])
+    verdicts = _plot("P(hazard) / P(safe): chosen site and runners-up", p.verdicts,
+                     ["$origin/**", f"- {p.verdict_table}"])
     table = rrb.TextDocumentView(name="verdicts", origin=p.verdict_table)
     events = rrb.TextLogView(name="mission and rule-set changes", origin=p.events, columns=_BODY_COLUMNS)
     logs = rrb.TextLogView(name="gateway, health, warnings", origin=p.root,
                            contents=[p.gateway_status, p.health_log, p.warnings, p.mission])
-    vehicle_state = rrb.TimeSeriesView(name="altitude (m) / attitude (deg) / score", origin=p.root,
-                                       contents=[p.altitude, p.attitude, p.score])
+    vehicle_state = _plot("altitude (m) / attitude (deg) / score", p.root, [p.altitude, p.attitude, p.score])
     return rrb.Horizontal(
         rrb.Vertical(camera, why, row_shares=[3, 3]),
         rrb.Vertical(graph, legend, proofs, row_shares=[4, 1, 2]),
