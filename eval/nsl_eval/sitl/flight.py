@@ -87,6 +87,7 @@ class FlightConfig:
     plot: str | None = None
     open_loop: bool = True
     open_loop_doc: str | None = None  # an `nsl eval sil` result to read the open-loop verdict from
+    missions: str | None = None  # a ranker config merged over the shipped missions.yaml (`RankerConfig.load`)
 
     def validate(self) -> None:
         if self.perception not in ("model", "gt"):
@@ -102,6 +103,10 @@ class FlightConfig:
         if self.min_proposals < 0 or self.settle_s < 0:
             raise ValueError("settle time and proposal count must be >= 0")
         sitl_params(lag_s=self.lag_s)
+        if self.missions is not None:
+            from nsl_ranker import RankerConfig
+
+            RankerConfig.load(self.missions)  # ConfigError (a ValueError) names the file and key
 
 
 # ------------------------------------------------------------------------------ the vehicle link
@@ -402,7 +407,7 @@ def _pipeline(cfg: FlightConfig) -> Any:
     from nsl_pipeline import Pipeline
     from nsl_ranker import RankerConfig
 
-    rc = RankerConfig.default()
+    rc = RankerConfig.load(cfg.missions)
     rc = dataclasses.replace(rc, proposal=dataclasses.replace(rc.proposal, validity_s=float(cfg.validity_s)))
     seg = None
     if cfg.perception == "model":
