@@ -375,7 +375,7 @@ class _Worker:
         if self.recorder is not None:
             self._log(self.translator.event(vehicle, tr.liveliness(vehicle, stage, alive), time.time_ns()))
 
-    def show_fleet(self, terminal: bool) -> None:
+    def show_fleet(self) -> None:
         """The fleet overview to Rerun (`fleet.FLEET_ENTITY`); the terminal view shows it on its own screen."""
         if self.recorder is not None and self.fleet.rows:
             self.recorder.log(tr.Logged(frame_id=None, stamp_ns=time.time_ns(), entries=self.fleet.entries()))
@@ -498,7 +498,6 @@ def main(
             if ready is not None:
                 ready.set()
             next_poll = next_fleet = time.monotonic()
-            next_fleet_table = next_poll + cfg.table_period_s
             while True:
                 now = time.monotonic()
                 if stop.is_set():
@@ -519,11 +518,9 @@ def main(
                 worker.fleet.sample_backlog(len(inbox))
                 if view is not None:
                     view.tick()  # redraws the terminal screen (rate-limited by the view)
-                if now >= next_fleet:  # the overview every second; in the terminal every table period
-                    worker.show_fleet(terminal=now >= next_fleet_table)
+                if now >= next_fleet:  # the overview to Rerun every second
+                    worker.show_fleet()
                     next_fleet = now + 1.0
-                    if now >= next_fleet_table:
-                        next_fleet_table = now + cfg.table_period_s
             # What already arrived, or is still arriving (a large frame sent before the last proposal
             # can land after it), is shown before leaving, so a recording ends complete: drain until
             # the inbox has stayed empty for a moment, 2 s at most.
