@@ -70,3 +70,17 @@ def test_a_binary_that_dies_is_reported_as_a_failed_flight(tmp_path: Path) -> No
         pytest.skip(f"no unprivileged network namespace here: {r.stderr.strip()}")
     assert r.returncode == 1, (r.stdout, r.stderr)
     assert "exited with code 7" in r.stderr and "bad things happened" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_missions_file_is_checked_before_the_flight(tmp_path: Path) -> None:
+    fake = tmp_path / "arducopter"
+    fake.write_text("#!/bin/sh\nexit 1\n")
+    fake.chmod(0o755)
+    missing = tmp_path / "none.yaml"
+    line = _one_error_line(_nsl("sitl", "fly", "--missions", str(missing), "--sitl-binary", str(fake)))
+    assert "--missions" in line and "no such file" in line
+    bad = tmp_path / "m.yaml"
+    bad.write_text("proposal:\n  hold_fraction: 2\n")
+    line = _one_error_line(_nsl("sitl", "suite", "--scenario", "sil:0-1", "--missions", str(bad), "--sitl-binary",
+                                str(fake)))
+    assert "proposal.hold_fraction" in line and str(bad) in line
