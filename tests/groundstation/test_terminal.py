@@ -147,9 +147,10 @@ def test_the_fleet_puts_a_problem_at_the_top_and_flags_a_vehicle_gone_quiet():
     assert f.rows["uav2"].stages_text() == "1/2 alive, lost ranker"
     lines = [line.plain for line in f.lines(WIDTH, now)]
     assert lines[0] == "fleet: 4 vehicle(s), 3 need attention"
-    assert lines[2].startswith("uav2     down    1/2 alive, lost ranker")
-    assert lines[3].startswith("uav3     quiet") and lines[3].rstrip().endswith("60.0")
-    assert lines[5].startswith("uav0     ok      2/2 alive") and "LAND r4 score 0.70" in lines[5]
+    assert lines[1].split() == ["vehicle", "status", "age", "s", "latest", "decision", "gateway", "stages"]
+    assert lines[2].startswith("uav2    down      0.0 LAND r4 score 0.70") and lines[2].endswith("1/2 alive, lost ranker")
+    assert lines[3].startswith("uav3    quiet    60.0 LAND r4 score 0.70")
+    assert lines[5].startswith("uav0    ok        0.0 LAND r4 score 0.70     forwarding  2/2 alive")
     assert max(len(line) for line in lines) <= WIDTH
     short = [line.plain for line in f.lines(WIDTH, now, limit=2)]
     assert short[-1] == "... 2 more vehicle(s), all of them no worse"

@@ -116,7 +116,7 @@ class VehicleRow:
         """Seconds since the latest decision was shown (None: none yet)."""
         if self.decided_mono is None:
             return None
-        return (time.monotonic() if now is None else now) - self.decided_mono
+        return max(0.0, (time.monotonic() if now is None else now) - self.decided_mono)
 
     def quiet(self, now: float | None = None, after_s: float = QUIET_AFTER_S) -> bool:
         """Gone quiet: it proposed, and no proposal came for `after_s`; or nothing at all came for `after_s`."""
@@ -244,19 +244,25 @@ class FleetOverview:
         return t
 
     def lines(self, width: int = 100, now: float | None = None, limit: int | None = None) -> list[Text]:
-        """The overview as one-line rows of fixed-width columns (a header, then the vehicles worst
-        first; at most `limit` vehicle rows, the rest counted on a last line), none wider than `width`."""
+        """The overview as one-line rows of aligned columns (a header, then the vehicles worst first; at
+        most `limit` vehicle rows, the rest counted on a last line), none wider than `width`: the
+        stages come last and take what is left of the width."""
         now = time.monotonic() if now is None else now
-        cols = (("vehicle", 8), ("status", 7), ("stages", 26), ("gateway", 11), ("latest decision", 22), ("age s", 6))
-        def row(cells: tuple[str, ...]) -> str:
-            return " ".join(c[:w].ljust(w) for c, (_, w) in zip(cells, cols, strict=True)).rstrip()
-        out = [Text(self.title(now), style="bold"), Text(row(tuple(name for name, _ in cols)), style="dim")]
         rows = self.order(now)
         shown = rows if limit is None else rows[:limit]
+        idw = max([7] + [len(r.vehicle) for r in shown])
+        cols = (("vehicle", idw), ("status", 7), ("age s", 5), ("latest decision", 22), ("gateway", 11))
+
+        def row(cells: tuple[str, ...], stages: str) -> str:
+            return " ".join(c.ljust(w) for c, (_, w) in zip(cells, cols, strict=True)) + " " + stages
+
+        out = [Text(self.title(now), style="bold"), Text(row(tuple(name for name, _ in cols), "stages"), style="dim")]
         for r in shown:
             status, stages, gateway, decision, age, _ = self._cells(r, now)
-            line = Text(row((r.vehicle, status, stages, gateway, decision, age)))
-            line.stylize(STATUS_STYLE[status], 9, 9 + len(status))
+            line = Text(row((r.vehicle, status, age.rjust(5), decision[:22], gateway[:11]), stages))
+            line.stylize(STATUS_STYLE[status], idw + 1, idw + 1 + len(status))
+            if r.worst() == "down":
+                line.stylize("bold red", len(line) - len(stages), len(line))
             line.truncate(width, overflow="ellipsis")
             out.append(line)
         if len(shown) < len(rows):
