@@ -159,24 +159,19 @@ def _checked(c: ProofCheck, classes: dict[int, int]) -> str:
     return c.how
 
 
-def _proof_lines(a: WhyAnswer, width: int, indent: int, limit: int | None = None,
-                 classes: dict[int, int] | None = None, safe: bool = True) -> list[Text]:
+def _proof_lines(a: WhyAnswer, width: int, indent: int, classes: dict[int, int] | None = None,
+                 safe: bool = True) -> list[Text]:
     """Every hazard proof as KEPT / DISCHARGED (with how), then (`safe`) the safe proofs (at most 2).
     `classes`: the frame's region classes, when known (ids written `r12`, neighbours with their class)."""
     classes = classes or {}
-    checks = list(a.hazard_proofs) + (list(a.safe_proofs[:2]) if safe else [])
-    shown = checks if limit is None else checks[:limit]
     out: list[Text] = []
-    for c in shown:
+    for c in list(a.hazard_proofs) + (list(a.safe_proofs[:2]) if safe else []):
         word = _STATUS_WORD[c.status]
         kind = "safe" if c.status == "safe" else "hazard"
         out += _wrap(f"{word:<10} ", f"{kind} {_region_ids(c.text, classes)}", width, style=_STATUS_STYLE[c.status],
                      indent=indent)
         if c.status == "discharged":
             out += _wrap(" " * 11, _checked(c, classes), width, body_style="cyan", indent=indent)
-    if len(shown) < len(checks):
-        out.append(Text(" " * indent + f"... {len(checks) - len(shown)} more proof(s): nsl site why {a.region_id}",
-                        style="dim"))
     return out
 
 
