@@ -280,7 +280,8 @@ def _ground(endpoint: str, vehicles: int, stop, ready, out, save: str | None = N
     from nsl_groundstation.recorder import Outputs
     from rich.console import Console
 
-    cfg = GroundConfig(vehicle="all", headless=True, health_period_s=1.0, table_period_s=30.0,
+    # why_period_s=None: the simulated vehicles have no ranker to answer why (and the bench's load stays as it was).
+    cfg = GroundConfig(vehicle="all", headless=True, health_period_s=1.0, table_period_s=30.0, why_period_s=None,
                        max_vehicles=max(16, vehicles), outputs=Outputs(save=Path(save) if save else None))
     with open("/dev/null", "w") as sink:  # the terminal view's work is done; its text goes nowhere unless shown
         console = Console(highlight=False) if show else Console(file=sink, width=160)
