@@ -15,8 +15,11 @@ SchemaError naming the field, before anything of its size is built.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import itertools
 import math
+import operator
 import sys
 import types
 import typing
@@ -70,6 +73,9 @@ class Bound:
         uint8 / uint16 steps of 1/255 / 1/65535 (`encode` rounds and clips, `decode` gives float32
         back: error at most half a step plus float32 rounding); float arrays sent as they are still
         decode. For fields of a message itself, not of nested structs.
+    columns: a ``list[SomeDataclass]`` that travels as a column table (one list per field, see
+        `_Table`) instead of one map per item; lists of dataclasses inside it travel the same way.
+        `decode` builds the same objects.
     Applies to the outermost container; its items keep their own (default) bounds.
     """
 
@@ -78,6 +84,7 @@ class Bound:
     finite: bool | None = None
     max_abs: float | None = None
     unit_wire: str | None = None
+    columns: bool = False
 
 
 class SchemaError(ValueError):
@@ -135,10 +142,11 @@ def _pack_value(value: Any) -> Any:
     if names is None and dataclasses.is_dataclass(value) and not isinstance(value, type):
         names = _FIELD_NAMES[tp] = tuple(f.name for f in dataclasses.fields(value))
     if names is not None:
+        tables = _column_fields(tp)
         out = {}
         for n in names:
             v = getattr(value, n)
-            out[n] = v if type(v) in _PLAIN else _pack_value(v)
+            out[n] = v if type(v) in _PLAIN else tables[n].pack(v) if n in tables else _pack_value(v)
         return out
     if isinstance(value, np.ndarray):
         return _pack_array(value)
@@ -200,6 +208,31 @@ def _unit_fields(cls: type) -> dict[str, str]:
     return got
 
 
+def _column_fields(cls: type) -> dict[str, _Table]:
+    """field name -> its column table, for the fields of dataclass `cls` declared `Bound(columns=True)`."""
+    got = cls.__dict__.get("_nsl_columns")
+    if got is None:
+        got = {}
+        try:
+            hints = _hints(cls)
+        except (NameError, TypeError):  # a dataclass from elsewhere, packed field by field, never with columns
+            hints = {}
+        for n, tp in hints.items():
+            inner, bound = _bound_of(tp)
+            if bound.columns:
+                got[n] = _table(_column_item(inner, f"{cls.__name__}.{n}"))
+        cls._nsl_columns = got  # type: ignore[attr-defined]
+    return got
+
+
+def _column_item(tp: Any, where: str) -> type:
+    """The dataclass S of a ``list[S]`` declared `Bound(columns=True)` (TypeError for anything else)."""
+    args = get_args(tp)
+    if get_origin(tp) is list and len(args) == 1 and dataclasses.is_dataclass(args[0]):
+        return args[0]
+    raise TypeError(f"{where}: Bound(columns=True) needs list[SomeDataclass], got {tp!r}")
+
+
 def _to_unit(arr: np.ndarray, wire: str) -> np.ndarray:
     """Values in [0, 1] -> unsigned round(v * steps); outside [0, 1] (or NaN) clipped to the ends."""
     dtype, steps = _UNIT_WIRE[wire]
@@ -240,6 +273,7 @@ def encode(message: Any) -> bytes:
         names = _FIELD_NAMES[cls] = tuple(f.name for f in dataclasses.fields(message))
     embedded = _embedded()
     unit = _unit_fields(cls)
+    tables = _column_fields(cls)
     wire: dict[str, Any] = {"schema": cls.SCHEMA, "v": cls.VERSION}
     spliced: dict[str, bytes] = {}
     for n in names:
@@ -249,6 +283,9 @@ def encode(message: Any) -> bytes:
             continue
         if n in unit and isinstance(v, np.ndarray) and v.dtype.kind == "f":
             wire[n] = _pack_array(_to_unit(v, unit[n]))
+            continue
+        if n in tables:
+            wire[n] = tables[n].pack(v)
             continue
         if type(v) in embedded:
             cached = vars(v).get(_WIRE)
@@ -298,13 +335,18 @@ def _hints(cls: type) -> dict[str, Any]:
 
 
 class _Fail(Exception):
-    """Raised inside the compiled decoders; `segments` is the path, innermost first."""
+    """Raised inside the compiled decoders; `segments` is the path, innermost first.
 
-    __slots__ = ("segments", "expected", "got")
+    `row`: inside a column table (`_Table`), the row (or a column's item) the failure is in, which
+    the enclosing column turns into a path segment; None everywhere else.
+    """
+
+    __slots__ = ("segments", "expected", "got", "row")
 
     def __init__(self, expected: str, got: str | None = None, segment: str = "") -> None:
         self.segments = [segment] if segment else []
         self.expected, self.got = expected, got
+        self.row: int | None = None
 
 
 def _located(exc: _Fail, segment: str) -> _Fail:
@@ -413,6 +455,8 @@ def _build_decoder(tp: Any) -> Callable[[Any], Any]:
 
 
 def _build_bounded(tp: Any, bound: Bound) -> Callable[[Any], Any]:
+    if bound.columns:
+        return _columns_decoder(tp, bound)
     origin = get_origin(tp)
     if origin in (Union, types.UnionType):
         options = get_args(tp)
@@ -614,6 +658,575 @@ def _struct_decoder(cls: type) -> Callable[[Any], Any]:
             raise _Fail(f"valid {name}", str(exc)[:300]) from None
 
     return struct
+
+
+# -- column tables --------------------------------------------------------------------------------
+#
+# A field declared ``Annotated[list[S], Bound(columns=True)]`` (S a dataclass) travels as
+#     {"rows": N, "cols": {field of S: its column}}
+# with one column per field of S, by the field's declared type:
+#     list[S2] / tuple[S2, ...]    {"len": [N counts], "items": a table of S2, "index": [...]}
+#                                  "index" (optional): the items row of each item, so an object
+#                                  several rows share (the reasoner shares its facts) travels once
+#     other list[X] / tuple[X, ...]  {"len": [N counts], "values": [the rows' items, concatenated]}
+#     tuple[X1, ..., Xk]           {"values": [N * k items, row after row]}
+#     dict[K, V]                   {"len": [N counts], "names": [distinct keys], "key": [index into
+#                                  names, per entry], "values": [per entry]}
+#     anything else                [N values], each in the field's own wire form
+# msgpack then unpacks a few long lists instead of a map per object, a column's values are checked
+# in one C-level pass over their types (`_bulk_ok`; the per-item decoders word any error) and the
+# objects are built without a decoder call per value. A value that fails a check is named by its
+# place among the objects (``regions[3].posterior[2]``), a malformed table by its wire path
+# (``regions.cols.posterior.len``).
+
+_TABLES: dict[type, _Table] = {}
+
+
+def _table(cls: type) -> _Table:
+    got = _TABLES.get(cls)
+    if got is None:
+        got = _TABLES[cls] = _Table(cls)  # registered before its columns: a struct may nest itself
+        got.build_columns()
+    return got
+
+
+def _columns_decoder(tp: Any, bound: Bound) -> Callable[[Any], Any]:
+    table = _table(_column_item(tp, repr(tp)))
+    most = bound.max_len or DEFAULT_MAX_LEN
+
+    def columns(value: Any) -> list:
+        try:
+            return table.unpack(value, most)
+        except _Fail as exc:
+            if exc.row is not None:
+                exc.segments.append(f"[{exc.row}]")
+                exc.row = None
+            raise
+
+    return columns
+
+
+def _plain_list(values: list) -> list:
+    """`values` as msgpack takes them (plain values pass as they are)."""
+    if set(map(type, values)) <= _PLAIN:
+        return values
+    return [_pack_value(v) for v in values]
+
+
+def _bulk_checker(tp: Any) -> Callable[[list], bool] | None:
+    """A check that every item of a list already is a valid, final `tp` (True), or None where items
+    of `tp` must go through their decoder. False, like `_bulk_ok`, means "decode them one by one"."""
+    inner, bound = _bound_of(tp)
+    if inner is float:
+        finite, most = bound.finite is not False, bound.max_abs
+        if not finite:
+            return lambda vs: set(map(type, vs)) <= {float} and (most is None or not vs or max(map(abs, vs)) <= most)
+        if most is None:
+            return lambda vs: _bulk_ok(vs, float)
+        return lambda vs: _bulk_ok(vs, float) and (not vs or max(map(abs, vs)) <= most)
+    if inner is int:
+        return lambda vs: _bulk_ok(vs, int)
+    if inner is bool:
+        return lambda vs: set(map(type, vs)) <= {bool}
+    if inner is str:
+        most_len = bound.max_len or DEFAULT_MAX_LEN
+        return lambda vs: set(map(type, vs)) <= {str} and (not vs or max(map(len, vs)) <= most_len)
+    if get_origin(inner) in (Union, types.UnionType):
+        # Values of a plain type that the union's decoder returns as they are (the first option
+        # taking that type is that type: `int | float` keeps an int, `float | int` would convert it).
+        checks: dict[type, Callable[[list], bool]] = {}
+        options = [o for o in get_args(inner) if o is not type(None)]
+        for t, takers in ((bool, (bool,)), (int, (int, float)), (float, (float,)), (str, (str,))):
+            first = next((o for o in options if _bound_of(o)[0] in takers), None)
+            if first is t:
+                check = _bulk_checker(Annotated[t, bound])
+                if check is not None:
+                    checks[t] = check
+        if type(None) in get_args(inner):
+            checks[type(None)] = lambda vs: True
+        if not checks:
+            return None
+
+        def union(vs: list) -> bool:
+            present = set(map(type, vs))
+            if not present <= checks.keys():
+                return False
+            if len(present) == 1:
+                return checks[present.pop()](vs)
+            return all(checks[t]([v for v in vs if type(v) is t]) for t in present)
+
+        return union
+    return None
+
+
+def _checked(values: list, dec: Callable[[Any], Any], bulk: Callable[[list], bool] | None) -> list:
+    """`values` decoded item by item, unless `bulk` passes them as they are; a failure's `row` is
+    the index of the failing item in `values`."""
+    if bulk is not None and bulk(values):
+        return values
+    try:
+        return [dec(v) for v in values]
+    except _Fail:  # find which item failed only on the error path
+        for i, v in enumerate(values):
+            try:
+                dec(v)
+            except _Fail as exc:
+                exc.row = i
+                raise
+        raise
+
+
+def _as_list(value: Any, n: int | None, what: str, segment: str) -> list:
+    if not isinstance(value, list):
+        raise _Fail(f"list of {what}", _describe(value), segment)
+    if n is not None and len(value) != n:
+        raise _Fail(f"{n} {what}", f"{len(value)}", segment)
+    return value
+
+
+# Numbers in a column travel as one little-endian array when every value has the declared Python
+# type (one buffer for numpy to check, one tolist() to build), else as a plain list that the
+# per-item decoders check and convert (an int where a float is declared becomes a float).
+_VECTOR_DTYPES = {float: np.dtype("<f8"), int: np.dtype("<i8"), bool: np.dtype("?")}
+
+
+def _vector_kind(tp: Any) -> tuple[type, bool, float | None] | None:
+    """(float, int or bool; must be finite; largest magnitude) when values of declared type `tp`
+    may travel as an array, else None."""
+    inner, bound = _bound_of(tp)
+    return (inner, bound.finite is not False, bound.max_abs) if inner in (float, int, bool) else None
+
+
+def _pack_vector(values: list, kind: tuple[type, bool, float | None] | type | None) -> Any:
+    if isinstance(kind, tuple):
+        kind = kind[0]
+    if kind is not None and set(map(type, values)) <= {kind}:
+        try:
+            arr = np.array(values, dtype=_VECTOR_DTYPES[kind])
+        except OverflowError:  # an int past int64 goes as a list, and the decoder refuses it by name
+            return _plain_list(values)
+        return {"dtype": arr.dtype.str, "shape": [len(values)], "data": arr.tobytes()}
+    return _plain_list(values)
+
+
+def _vector_array(raw: dict, n: int, kind: type, segment: str) -> np.ndarray:
+    """The (n,) array of a column's array map (structural failures named by `segment`)."""
+    dtype = _VECTOR_DTYPES[kind]
+    if len(raw) != 3 or "dtype" not in raw or "shape" not in raw or "data" not in raw:
+        raise _Fail("array map {dtype, shape, data} or a list", _describe(raw), segment)
+    if raw["dtype"] != dtype.str:
+        raise _Fail(f"dtype {dtype.str!r}", _describe(raw["dtype"]), f"{segment}.dtype")
+    shape = raw["shape"]
+    if type(shape) is not list or len(shape) != 1 or type(shape[0]) is not int or shape[0] != n:
+        raise _Fail(f"shape [{n}]", _describe(shape), f"{segment}.shape")
+    data = raw["data"]
+    if type(data) is not bytes or len(data) != n * dtype.itemsize:
+        raise _Fail(f"{n * dtype.itemsize} bytes for shape [{n}] of {dtype.str}",
+                    f"{len(data)} bytes" if type(data) is bytes else _describe(data), f"{segment}.data")
+    return np.frombuffer(data, dtype)
+
+
+def _vector(raw: Any, n: int, what: str, segment: str, vec: tuple[type, bool, float | None] | None,
+            dec: Callable[[Any], Any], bulk: Callable[[list], bool] | None) -> list:
+    """A column's `n` values as Python objects, from an array map (`vec`: `_vector_kind`) or a list;
+    a value that fails its check sets `row` to its index (worded by `dec`, the per-item decoder)."""
+    if vec is None or not isinstance(raw, dict):
+        return _checked(_as_list(raw, n, what, segment), dec, bulk)
+    kind, finite, max_abs = vec
+    arr = _vector_array(raw, n, kind, segment)
+    if kind is bool:
+        bad = np.flatnonzero(arr.view(np.uint8) > 1)
+        if bad.size:
+            exc = _Fail("bool", f"byte {int(arr.view(np.uint8)[bad[0]])}")
+            exc.row = int(bad[0])
+            raise exc
+    values = arr.tolist()
+    if kind is float and n and ((finite and not np.isfinite(arr).all())
+                                or (max_abs is not None and not float(np.abs(arr).max()) <= max_abs)):
+        _checked(values, dec, None)  # names the first value out of its bounds
+    return values
+
+
+def _int_vector(raw: Any, n: int | None, what: str, segment: str, lo: int = 0, hi: int | None = None) -> list[int]:
+    """`n` ints in [lo, hi] (counts, indices), from an array map or a list; the first bad one is named."""
+    if isinstance(raw, dict):
+        if n is None:
+            raise _Fail(f"list of {what}", _describe(raw), segment)
+        arr = _vector_array(raw, n, int, segment)
+        if not n or (int(arr.min()) >= lo and (hi is None or int(arr.max()) <= hi)):
+            return arr.tolist()
+        value = arr.tolist()
+    else:
+        value = _as_list(raw, n, what, segment)
+        if _bulk_ok(value, int) and (not value or (min(value) >= lo and (hi is None or max(value) <= hi))):
+            return value
+    for i, v in enumerate(value):
+        if type(v) is not int:
+            raise _Fail("int", _describe(v), f"{segment}[{i}]")
+        if v < lo or (hi is not None and v > hi):
+            raise _Fail(f"int in [{lo}, {hi}]" if hi is not None else f"int of at least {lo}", repr(v), f"{segment}[{i}]")
+    raise AssertionError("unreachable")
+
+
+def _row_of(offsets: list[int], item: int) -> int:
+    """The row whose items (offsets[row] <= i < offsets[row + 1]) hold item i."""
+    return bisect.bisect_right(offsets, item) - 1
+
+
+class _Column:
+    """One field of a table: `pack` turns the field's values (one per row) into the column's wire
+    form, `unpack` checks that form and gives the values back. A failure in one row's value sets
+    `_Fail.row` (its path segments relative to that row's field); a malformed column leaves it None
+    (segments relative to the column)."""
+
+    def __init__(self, name: str, tp: Any, default: Callable[[], Any] | None) -> None:
+        self.name, self.tp, self.default = name, tp, default
+        self.tname = _type_name(tp)
+
+    def defaults(self, rows: int) -> list:
+        return [self.default() for _ in range(rows)]
+
+
+class _ValueColumn(_Column):
+    def __init__(self, name: str, tp: Any, default: Callable[[], Any] | None) -> None:
+        super().__init__(name, tp, default)
+        self.dec, self.bulk, self.kind = _decoder(tp), _bulk_checker(tp), _vector_kind(tp)
+
+    def pack(self, values: list) -> Any:
+        return _pack_vector(values, self.kind)
+
+    def unpack(self, raw: Any, rows: int) -> list:
+        return _vector(raw, rows, f"{self.tname} values (one per row)", "", self.kind, self.dec, self.bulk)
+
+
+class _FixedColumn(_Column):
+    """tuple[X1, ..., Xk]: the rows' items, row after row."""
+
+    def __init__(self, name: str, tp: Any, default: Callable[[], Any] | None) -> None:
+        super().__init__(name, tp, default)
+        args = get_args(tp)
+        self.k = len(args)
+        self.decs = [_decoder(a) for a in args]
+        same = len(set(args)) == 1
+        self.bulk = _bulk_checker(args[0]) if same else None
+        self.kind = _vector_kind(args[0]) if same else None
+
+    def pack(self, values: list) -> Any:
+        k = self.k
+        if not (set(map(type, values)) <= {tuple, list} and set(map(len, values)) <= {k}):
+            bad = next(v for v in values if type(v) not in (tuple, list) or len(v) != k)
+            raise ValueError(f"{self.name}: expected a {k}-tuple, got {_describe(bad)}")
+        return {"values": _pack_vector(list(itertools.chain.from_iterable(values)), self.kind)}
+
+    def unpack(self, raw: Any, rows: int) -> list:
+        if not isinstance(raw, dict):
+            raise _Fail("map {values}", _describe(raw))
+        k = self.k
+        decs = self.decs
+        try:
+            if self.kind is not None:
+                flat = _vector(raw.get("values"), rows * k, f"items ({rows} rows of {k})", ".values", self.kind,
+                               decs[0], self.bulk)
+            else:  # mixed types: each position its own decoder
+                flat = _as_list(raw.get("values"), rows * k, f"items ({rows} rows of {k})", ".values")
+                out = []
+                for j, v in enumerate(flat):
+                    try:
+                        out.append(decs[j % k](v))
+                    except _Fail as exc:
+                        exc.row = j
+                        raise
+                flat = out
+        except _Fail as exc:
+            if exc.row is None:
+                raise
+            exc.segments.append(f"[{exc.row % k}]")
+            exc.row //= k
+            raise
+        if not k:
+            return [() for _ in range(rows)]
+        return list(zip(*[iter(flat)] * k, strict=True))
+
+
+def _counts(raw: Any, rows: int, most: int, noun: str = "items") -> list[int]:
+    """The offsets (rows + 1) of the rows' items from the column's "len" counts (each <= most)."""
+    lens = _int_vector(raw.get("len"), rows, f"{noun} counts (one per row)", ".len")
+    if lens and max(lens) > most:
+        row = next(i for i, n in enumerate(lens) if n > most)
+        exc = _Fail(f"at most {most} {noun}", f"{lens[row]} {noun}")
+        exc.row = row
+        raise exc
+    return list(itertools.accumulate(lens, initial=0))
+
+
+class _ListColumn(_Column):
+    """list[X] / tuple[X, ...] of plain items: counts, and every row's items concatenated."""
+
+    def __init__(self, name: str, tp: Any, default: Callable[[], Any] | None, most: int) -> None:
+        super().__init__(name, tp, default)
+        args = get_args(tp)
+        item = args[0] if args else Any
+        self.as_tuple = get_origin(tp) is tuple
+        self.most = most
+        self.dec, self.bulk, self.kind = _decoder(item), _bulk_checker(item), _vector_kind(item)
+
+    def pack(self, values: list) -> Any:
+        return {"len": _pack_vector(list(map(len, values)), int),
+                "values": _pack_vector(list(itertools.chain.from_iterable(values)), self.kind)}
+
+    def unpack(self, raw: Any, rows: int) -> list:
+        if not isinstance(raw, dict):
+            raise _Fail("map {len, values}", _describe(raw))
+        offs = _counts(raw, rows, self.most)
+        try:
+            flat = _vector(raw.get("values"), offs[-1], "items (the counts' sum)", ".values", self.kind, self.dec,
+                           self.bulk)
+        except _Fail as exc:
+            if exc.row is None:
+                raise
+            row = _row_of(offs, exc.row)
+            exc.segments.append(f"[{exc.row - offs[row]}]")
+            exc.row = row
+            raise
+        out = [flat[a:b] for a, b in itertools.pairwise(offs)]
+        return list(map(tuple, out)) if self.as_tuple else out
+
+
+class _DictColumn(_Column):
+    """dict[K, V]. Where every row has the same keys in the same order: {"names": those keys,
+    "values": row after row}; else also counts and, per entry, an index into the distinct keys."""
+
+    def __init__(self, name: str, tp: Any, default: Callable[[], Any] | None, most: int) -> None:
+        super().__init__(name, tp, default)
+        kt, vt = get_args(tp) or (Any, Any)
+        self.most = most
+        self.kdec, self.kbulk = _decoder(kt), _bulk_checker(kt)
+        self.vdec, self.vbulk, self.vkind = _decoder(vt), _bulk_checker(vt), _vector_kind(vt)
+
+    def pack(self, values: list) -> Any:
+        flat = _pack_vector(list(itertools.chain.from_iterable(map(dict.values, values))), self.vkind)
+        first = list(values[0]) if values else []
+        if all(map(first.__eq__, map(list, values))):
+            return {"names": _plain_list(first), "values": flat}
+        names: dict[Any, int] = {}
+        key = [names.setdefault(k, len(names)) for d in values for k in d]
+        return {"len": _pack_vector(list(map(len, values)), int), "names": _plain_list(list(names)),
+                "key": _pack_vector(key, int), "values": flat}
+
+    def unpack(self, raw: Any, rows: int) -> list:
+        if not isinstance(raw, dict):
+            raise _Fail("map {names, values} or {len, names, key, values}", _describe(raw))
+        names = _as_list(raw.get("names"), None, "keys", ".names")
+        uniform = "key" not in raw and "len" not in raw
+        if uniform:
+            width = len(names)
+            if width > self.most:
+                exc = _Fail(f"at most {self.most} entries", f"{width} entries")
+                if not rows:
+                    raise _Fail(f"at most {self.most} keys", f"{width}", ".names")
+                exc.row = 0
+                raise exc
+            total = rows * width
+            key = list(range(width)) * rows
+            offs = list(range(0, total + 1, width)) if width else [0] * (rows + 1)
+        else:
+            offs = _counts(raw, rows, self.most, "entries")
+            total = offs[-1]
+            if len(names) > total:
+                raise _Fail(f"at most {total} distinct keys (the entries)", f"{len(names)}", ".names")
+            key = _int_vector(raw.get("key"), total, "key indices (one per entry)", ".key", 0, len(names) - 1)
+        try:
+            names = _checked(names, self.kdec, self.kbulk)
+        except _Fail as exc:
+            entry = exc.row if uniform and rows else key.index(exc.row) if exc.row in key else None
+            if entry is None:  # a key no entry uses
+                exc.segments.append(f".names[{exc.row}]")
+                exc.row = None
+                raise exc from None
+            exc.segments.append(".<key>")
+            exc.row = _row_of(offs, entry)
+            raise
+        try:
+            values = _vector(raw.get("values"), total, "values (one per entry)", ".values", self.vkind, self.vdec,
+                             self.vbulk)
+        except _Fail as exc:
+            if exc.row is None:
+                raise
+            exc.segments.append(f".{_short(names[key[exc.row]])}")
+            exc.row = _row_of(offs, exc.row)
+            raise
+        if uniform:
+            if len(set(names)) != len(names):
+                raise _Fail("distinct keys", f"{len(names) - len(set(names))} repeated", ".names")
+            if not width:
+                return [{} for _ in range(rows)]
+            return list(map(dict, map(zip, itertools.repeat(names, rows), zip(*[iter(values)] * width, strict=True))))
+        keys = list(map(names.__getitem__, key))
+        out = [dict(zip(keys[a:b], values[a:b], strict=True)) for a, b in itertools.pairwise(offs)]
+        if sum(map(len, out)) != total:
+            row = next(i for i, d in enumerate(out) if len(d) != offs[i + 1] - offs[i])
+            exc = _Fail("distinct keys", f"{offs[row + 1] - offs[row] - len(out[row])} repeated")
+            exc.row = row
+            raise exc
+        return out
+
+
+class _ItemsColumn(_Column):
+    """list[S2] / tuple[S2, ...] of dataclasses: counts and a table of the items (each once)."""
+
+    def __init__(self, name: str, tp: Any, default: Callable[[], Any] | None, most: int) -> None:
+        super().__init__(name, tp, default)
+        self.as_tuple = get_origin(tp) is tuple
+        self.most = most
+        self.sub = _table(get_args(tp)[0])
+
+    def pack(self, values: list) -> Any:
+        flat = list(itertools.chain.from_iterable(values))
+        seen: dict[int, int] = {}
+        index = [seen.setdefault(id(o), len(seen)) for o in flat]
+        out = {"len": _pack_vector(list(map(len, values)), int)}
+        if len(seen) < len(flat):
+            out["items"] = self.sub.pack(list({id(o): o for o in flat}.values()))
+            out["index"] = _pack_vector(index, int)
+        else:
+            out["items"] = self.sub.pack(flat)
+        return out
+
+    def unpack(self, raw: Any, rows: int) -> list:
+        if not isinstance(raw, dict):
+            raise _Fail("map {len, items}", _describe(raw))
+        offs = _counts(raw, rows, self.most)
+        total = offs[-1]
+        index = raw.get("index", _MISSING)
+        if index is not _MISSING:
+            index = _int_vector(index, total, "item indices (one per item)", ".index")
+        try:
+            items = self.sub.unpack(raw.get("items"), total, None if index is not _MISSING else total)
+        except _Fail as exc:
+            if exc.row is None:
+                exc.segments.append(".items")
+                raise
+            entry = exc.row
+            if index is not _MISSING:
+                try:
+                    entry = index.index(exc.row)
+                except ValueError:  # an item no row uses
+                    exc.segments.append(f".items[{exc.row}]")
+                    exc.row = None
+                    raise exc from None
+            row = _row_of(offs, entry)
+            exc.segments.append(f"[{entry - offs[row]}]")
+            exc.row = row
+            raise
+        if index is not _MISSING:
+            if index and max(index) >= len(items):
+                j = next(i for i, v in enumerate(index) if v >= len(items))
+                raise _Fail(f"an item index below {len(items)}", repr(index[j]), f".index[{j}]")
+            items = list(map(items.__getitem__, index))
+        out = [items[a:b] for a, b in itertools.pairwise(offs)]
+        return list(map(tuple, out)) if self.as_tuple else out
+
+
+class _Table:
+    """The column table of dataclass `cls`: `pack(objects)` -> wire map, `unpack(map)` -> objects."""
+
+    def __init__(self, cls: type) -> None:
+        self.cls = cls
+        self.columns: list[_Column] = []
+
+    def build_columns(self) -> None:
+        cls = self.cls
+        hints = _hints(cls)
+        for f in dataclasses.fields(cls):
+            if not f.init:
+                raise TypeError(f"{cls.__name__}.{f.name}: a column table needs every field in __init__")
+            tp = hints[f.name]
+            default = (f.default_factory if f.default_factory is not dataclasses.MISSING
+                       else (lambda d=f.default: d) if f.default is not dataclasses.MISSING else None)
+            inner, bound = _bound_of(tp)
+            origin, args = get_origin(inner), get_args(inner)
+            most = bound.max_len or DEFAULT_MAX_LEN
+            if origin in (list, tuple) and (origin is list or (len(args) == 2 and args[1] is Ellipsis)) and args:
+                if dataclasses.is_dataclass(args[0]):
+                    col: _Column = _ItemsColumn(f.name, inner, default, most)
+                else:
+                    col = _ListColumn(f.name, inner, default, most)
+            elif origin is tuple and args and args[-1] is not Ellipsis:
+                col = _FixedColumn(f.name, inner, default)
+            elif origin is dict:
+                col = _DictColumn(f.name, inner, default, most)
+            else:
+                col = _ValueColumn(f.name, tp, default)
+            self.columns.append(col)
+        self.names = tuple(c.name for c in self.columns)
+        self.make = _row_builder(cls, self.names)
+
+    def pack(self, objects: list) -> dict[str, Any]:
+        cls = self.cls
+        if not set(map(type, objects)) <= {cls}:
+            bad = next(o for o in objects if type(o) is not cls)
+            if not isinstance(bad, cls):
+                raise TypeError(f"column table of {cls.__name__}: got {_describe(bad)}")
+        return {"rows": len(objects),
+                "cols": {c.name: c.pack(list(map(operator.attrgetter(c.name), objects))) for c in self.columns}}
+
+    def unpack(self, value: Any, most: int, exact: int | None = None) -> list:
+        """The objects of table map `value`: at most `most` rows (exactly `exact`, if given)."""
+        name = self.cls.__name__
+        if not isinstance(value, dict):
+            raise _Fail(f"column table {{rows, cols}} of {name}", _describe(value))
+        rows = value.get("rows")
+        if type(rows) is not int:
+            raise _Fail("int row count", _describe(rows), ".rows")
+        if exact is not None and rows != exact:
+            raise _Fail(f"{exact} rows (the items counted)", f"{rows} rows", ".rows")
+        if not 0 <= rows <= most:
+            raise _Fail(f"at most {most} items", f"{rows} items", ".rows")
+        cols = value.get("cols")
+        if not isinstance(cols, dict):
+            raise _Fail(f"map of {name} columns", _describe(cols), ".cols")
+        values = []
+        for col in self.columns:
+            raw = cols.get(col.name, _MISSING)
+            if raw is _MISSING:
+                if col.default is None:
+                    raise _Fail(f"{col.tname} column (field is missing)", None, f".cols.{col.name}")
+                values.append(col.defaults(rows))
+                continue
+            try:
+                values.append(col.unpack(raw, rows))
+            except _Fail as exc:
+                exc.segments.append(f".{col.name}" if exc.row is not None else f".cols.{col.name}")
+                raise
+        return self.build(rows, values)
+
+    def build(self, rows: int, values: list[list]) -> list:
+        cls = self.cls
+        if not values:
+            return [cls() for _ in range(rows)]
+        try:
+            return self.make(*values)
+        except (TypeError, ValueError, ArithmeticError, IndexError):  # __post_init__ invariants
+            for row, vals in enumerate(zip(*values, strict=True)):  # find which row failed only on the error path
+                try:
+                    cls(**dict(zip(self.names, vals, strict=True)))
+                except (TypeError, ValueError, ArithmeticError, IndexError) as exc:
+                    failed = _Fail(f"valid {cls.__name__}", str(exc)[:300])
+                    failed.row = row
+                    raise failed from None
+            raise
+
+
+def _row_builder(cls: type, names: tuple[str, ...]) -> Callable[..., list]:
+    """``make(column_0, column_1, ...)`` -> [cls(name_0=column_0[i], ...) for every row i]: one
+    keyword call per object (a dataclass __init__, __post_init__ included), no dict per object."""
+    cols = ", ".join(f"c{i}" for i in range(len(names)))
+    row = "".join(f"v{i}, " for i in range(len(names)))  # a trailing comma: one field is a 1-tuple target too
+    call = ", ".join(f"{n}=v{i}" for i, n in enumerate(names))
+    source = f"def make({cols}):\n    return [cls({call}) for {row} in zip({cols}, strict=True)]\n"
+    scope: dict[str, Any] = {"cls": cls}
+    exec(source, scope)  # noqa: S102 - the source is built from a dataclass's field names only
+    return scope["make"]
 
 
 def _array_decoder(bound: Bound) -> Callable[[Any], Any]:

@@ -296,6 +296,18 @@ def seed_messages() -> dict[str, list[bytes]]:
                                                         m.Fact(pred="near_to", args=[1, 2.5, "x", True], p=0.7, negated=True)])
     verdicts = [m.RegionVerdict(id=r.id, hazard=0.1, safe=0.8, landable=0.9, hazard_proofs=[proof], safe_proofs=[proof])
                 for r in regions]
+    # Column tables (regions, verdicts): rows with other keys or none, empty lists, facts that
+    # several proofs share (as the reasoner shares them), so each travels once.
+    ragged = [dataclasses.replace(regions[0], attributes={"is_water": 0.2, "is_flat_surface": 0.4}),
+              dataclasses.replace(regions[1], attributes={}, descriptors={}),
+              dataclasses.replace(regions[2], attributes={"is_paved": 1.0})]
+    graph2 = dataclasses.replace(graph, frame_id=6, regions=ragged, relations=graph.relations[:1])
+    near = m.Fact(pred="near_to", args=[1, 3], p=0.6)
+    shared = [m.Proof(prob=0.6, rules=["r_hazard_near", "r_x"], facts=[near]),
+              m.Proof(prob=0.3, rules=[], facts=[near, m.Fact(pred="person", args=[3], p=0.5)])]
+    verdicts2 = [m.RegionVerdict(id=1, hazard=0.6, safe=0.0, landable=0.2, hazard_proofs=shared),
+                 m.RegionVerdict(id=2, hazard=0.0, safe=0.0, landable=0.0),
+                 m.RegionVerdict(id=3, hazard=0.3, safe=0.7, landable=0.9, hazard_proofs=shared[1:], safe_proofs=[proof])]
     rng = np.random.default_rng(0)
     posteriors = rng.random((NUM_CLASSES, h // 4, w // 4), dtype=np.float32)
     msgs: list[m.Message] = [
@@ -307,6 +319,8 @@ def seed_messages() -> dict[str, list[bytes]]:
                           relief=np.zeros((h // 4, w // 4), np.float16)),
         graph,
         m.Assessment(frame_id=5, stamp_ns=10**18, verdicts=verdicts, graph=graph, rules="landing.scl@0", reason_ms=1.0),
+        graph2,
+        m.Assessment(frame_id=6, stamp_ns=10**18, verdicts=verdicts2, graph=graph2, rules="landing.scl@0"),
         m.Proposal(frame_id=5, stamp_ns=10**18, status="ok", mission="safe", region_id=2, touchdown_px=(12.0, 10.0),
                    angle_x=0.05, angle_y=-0.02, offset_m=(1.0, 0.5), distance_m=20.1, size_rad=(0.1, 0.1), clearance_m=2.5,
                    score=0.8, valid_until_ns=10**18 + 10**9, reasons=["chosen"],

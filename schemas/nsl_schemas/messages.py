@@ -238,9 +238,11 @@ class Region:
     age: int = 1  # frames this track has existed
 
     def __post_init__(self) -> None:
-        _require(len(self.posterior) == NUM_CLASSES,
-                 f"region {self.id} posterior must have {NUM_CLASSES} entries, got {len(self.posterior)}")
-        _require(0 <= self.cls < NUM_CLASSES, f"region {self.id} class id must be in [0, {NUM_CLASSES - 1}], got {self.cls}")
+        # The texts are only formatted on failure: a graph builds (and a receiver decodes) ~100 a frame.
+        if len(self.posterior) != NUM_CLASSES:
+            raise ValueError(f"region {self.id} posterior must have {NUM_CLASSES} entries, got {len(self.posterior)}")
+        if not 0 <= self.cls < NUM_CLASSES:
+            raise ValueError(f"region {self.id} class id must be in [0, {NUM_CLASSES - 1}], got {self.cls}")
 
 
 @dataclass(kw_only=True)
@@ -338,9 +340,10 @@ class RelationTable:
 @dataclass(kw_only=True)
 class PssgGraph(Message):
     SCHEMA: ClassVar[str] = "nsl.pssg.graph"
-    VERSION: ClassVar[int] = 2  # 2: relations as columns (RelationTable), was a list of maps
+    # 2: relations as columns (RelationTable), was a list of maps; 3: regions as a column table
+    VERSION: ClassVar[int] = 3
 
-    regions: Annotated[list[Region], Bound(max_len=MAX_REGIONS)]
+    regions: Annotated[list[Region], Bound(max_len=MAX_REGIONS, columns=True)]
     relations: RelationTable  # a list of Relation is accepted and converted
     # (h, w) uint16: 0 = no region, else index into `regions` + 1. The image grid or an integer
     # fraction of it (the PSSG's work grid: h = height / s); scale = w / intrinsics.width.
@@ -397,9 +400,10 @@ class RegionVerdict:
 @dataclass(kw_only=True)
 class Assessment(Message):
     SCHEMA: ClassVar[str] = "nsl.reasoner.assessment"
-    VERSION: ClassVar[int] = 2  # 2: its graph's relations as columns
+    # 2: its graph's relations as columns; 3: verdicts (their proofs and facts) and the graph's regions as column tables
+    VERSION: ClassVar[int] = 3
 
-    verdicts: Annotated[list[RegionVerdict], Bound(max_len=MAX_REGIONS)]
+    verdicts: Annotated[list[RegionVerdict], Bound(max_len=MAX_REGIONS, columns=True)]
     graph: PssgGraph  # the graph it was computed from, so the ranker needs one subscription
     provenance: _ShortText = "topkproofs"
     k: int = 3

@@ -24,6 +24,8 @@ from nsl_schemas import (
 from nsl_schemas.messages import NUM_CLASSES, POSTERIOR_ATOL
 from nsl_schemas.vocab import ATTRIBUTES
 
+from .wire import wire_set
+
 _K = Intrinsics(fx=100.0, fy=100.0, cx=3.5, cy=2.5, width=8, height=6)
 
 
@@ -49,30 +51,32 @@ def _assessment(graph: PssgGraph) -> Assessment:
 
 def _with(msg, path: tuple, value) -> bytes:
     wire = msgpack.unpackb(encode(msg), raw=False)
-    node = wire
-    for key in path[:-1]:
-        node = node[key]
-    node[path[-1]] = value
+    wire_set(wire, path, value)
     return msgpack.packb(wire, use_bin_type=True)
 
 
+# Lists of structs travel as column tables (`Bound(columns=True)`): a value's wire path is its
+# column, but the error names its place among the objects, as the per-item decoder worded it.
+_R = ("regions", "cols")
+_FACTS = ("verdicts", "cols", "hazard_proofs", "items", "cols", "facts", "items", "cols")
+
 BAD = [
-    # (id, message, path, value, the exact error)
-    ("NaN in a float list", "graph", ("regions", 0, "posterior", 2), float("nan"),
+    # (id, message, wire path, value, the exact error)
+    ("NaN in a float list", "graph", (*_R, "posterior", "values", 2), float("nan"),
      "nsl.pssg.graph: field 'regions[0].posterior[2]': expected finite float, got nan"),
-    ("str in a float list", "graph", ("regions", 1, "posterior", 0), "a",
+    ("str in a float list", "graph", (*_R, "posterior", "values", NUM_CLASSES), "a",
      "nsl.pssg.graph: field 'regions[1].posterior[0]': expected finite float, got str 'a'"),
-    ("inf in a float map", "graph", ("regions", 0, "attributes", ATTRIBUTES[0]), float("inf"),
+    ("inf in a float map", "graph", (*_R, "attributes", "values", 0), float("inf"),
      f"nsl.pssg.graph: field 'regions[0].attributes.{ATTRIBUTES[0]}': expected finite float, got inf"),
-    ("key past its bound", "graph", ("regions", 0, "descriptors", "k" * 5000), 1.0,
+    ("key past its bound", "graph", (*_R, "descriptors", "names", 0), "k" * 5000,
      "nsl.pssg.graph: field 'regions[0].descriptors.<key>': expected str of at most 4096, got length 5000"),
-    ("float in an int tuple", "graph", ("regions", 0, "bbox_px", 1), 1.5,
+    ("float in an int tuple", "graph", (*_R, "bbox_px", "values", 1), 1.5,
      "nsl.pssg.graph: field 'regions[0].bbox_px[1]': expected int, got float 1.5"),
-    ("NaN in a float tuple", "graph", ("regions", 0, "centroid_px", 1), float("nan"),
+    ("NaN in a float tuple", "graph", (*_R, "centroid_px", "values", 1), float("nan"),
      "nsl.pssg.graph: field 'regions[0].centroid_px[1]': expected finite float, got nan"),
-    ("NaN in a union list", "assessment", ("verdicts", 0, "hazard_proofs", 0, "facts", 0, "args", 0), float("nan"),
+    ("NaN in a union list", "assessment", (*_FACTS, "args", "values", 0), float("nan"),
      "nsl.reasoner.assessment: field 'verdicts[0].hazard_proofs[0].facts[0].args[0]': expected finite float, got nan"),
-    ("nil inside the embedded graph", "assessment", ("graph", "regions", 0, "posterior", 5), None,
+    ("nil inside the embedded graph", "assessment", ("graph", *_R, "posterior", "values", 5), None,
      "nsl.reasoner.assessment: field 'graph.regions[0].posterior[5]': expected finite float, got NoneType None"),
     ("embedded graph breaks its invariant", "assessment", ("graph", "gsd_m"), -1.0,
      "nsl.reasoner.assessment: field 'graph': expected valid PssgGraph, got gsd_m must be positive, got -1.0"),
@@ -89,15 +93,16 @@ def test_bulk_checks_refuse_what_the_item_checks_refused(which, path, value, tex
     assert not err.value.internal
 
 
-@pytest.mark.parametrize("path,value,field,want", [
-    (("regions", 1, "posterior", 0), 7, "posterior", 7.0),  # an int where a float is declared becomes a float
-    (("regions", 0, "posterior", 3), 1e308, "posterior", 1e308),  # a sum that overflows takes the item path
-    (("regions", 0, "bbox_px", 3), -(2**63), "bbox_px", -(2**63)),  # the int64 range's ends are ints
+@pytest.mark.parametrize("column,at,value,row,field,i", [
+    ("posterior", NUM_CLASSES, 7, 1, "posterior", 0),  # an int where a float is declared becomes a float
+    ("posterior", 3, 1e308, 0, "posterior", 3),  # a sum that overflows takes the item path
+    ("bbox_px", 3, -(2**63), 0, "bbox_px", 3),  # the int64 range's ends are ints
 ])
-def test_values_the_bulk_path_passes_on_decode_as_before(path, value, field, want):
-    got = decode(_with(_graph(), path, value))
-    assert getattr(got.regions[path[1]], field)[path[3]] == want
-    assert type(getattr(got.regions[path[1]], field)[path[3]]) is type(want)
+def test_values_the_bulk_path_passes_on_decode_as_before(column, at, value, row, field, i):
+    want = float(value) if column == "posterior" else value
+    got = decode(_with(_graph(), (*_R, column, "values", at), value))
+    assert getattr(got.regions[row], field)[i] == want
+    assert type(getattr(got.regions[row], field)[i]) is type(want)
 
 
 def test_an_embedded_graph_is_spliced_from_its_bytes_and_decodes_the_same():

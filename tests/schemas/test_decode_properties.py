@@ -4,6 +4,7 @@ type; non-finite floats, over-long fields and overflowing shapes are refused nam
 from __future__ import annotations
 
 import math
+import re
 
 import msgpack
 import pytest
@@ -14,6 +15,7 @@ from nsl_schemas.fuzz import Mutator, seed_messages
 from nsl_schemas.messages import MAX_IMAGE_SIDE, MAX_REGIONS, MAX_TEXT
 
 from .strategies import message
+from .wire import wire_set
 
 SEEDS = seed_messages()
 
@@ -56,10 +58,7 @@ def _paths(node, prefix=()):
 
 
 def _set(wire: dict, path: tuple, value) -> bytes:
-    node = wire
-    for k in path[:-1]:
-        node = node[k]
-    node[path[-1]] = value
+    wire_set(wire, path, value)
     return _pack(wire)
 
 
@@ -84,7 +83,24 @@ def test_a_wrong_type_in_any_field_is_refused_naming_it(schema, path):
     err = info.value
     assert not err.internal and err.schema == schema
     # The error names the field, or (for a field an invariant ties to another) the message.
-    assert err.field.startswith(_dotted(path)) or err.field == "<root>", (err.field, _dotted(path))
+    assert _names(err.field, path) or err.field == "<root>", (err.field, _dotted(path))
+
+
+# The wire map of a column table (`Bound(columns=True)`): keys that are no field of the objects.
+_TABLE_KEYS = {"rows", "cols", "len", "values", "names", "key", "index", "items"}
+
+
+def _names(field: str, path: tuple) -> bool:
+    """`field` (an error's) names wire `path`: starts with it, or, inside a column table, with the
+    fields it belongs to (a value is named by its place among the objects: ``regions[0].id`` for
+    ``regions.cols.id[0]``; a malformed table by its wire path)."""
+    if field.startswith(_dotted(path)):
+        return True
+    if "cols" not in path:
+        return False
+    fields = ".".join(p for p in path if isinstance(p, str) and p not in _TABLE_KEYS)
+    named = ".".join(p for p in re.sub(r"\[[^]]*\]", "", field).split(".") if p not in _TABLE_KEYS)
+    return named.startswith(fields)
 
 
 FLOATS = [(s, p) for s, p in FIELDS if isinstance(dict(_paths(_wire(s)))[p], float)]
@@ -130,9 +146,9 @@ def test_float_arrays_declared_finite_refuse_nan():
 @pytest.mark.parametrize("schema,path,value,expected", [
     ("nsl.ranker.proposal", ("reasons", 0), "x" * (MAX_TEXT + 1), "str of at most 4096"),
     ("nsl.mission", ("vehicle",), "v" * 65, "str of at most 64"),
-    ("nsl.pssg.graph", ("regions",), [0] * (MAX_REGIONS + 1), "at most 65535 items"),
-    ("nsl.reasoner.assessment", ("verdicts", 0, "hazard_proofs"), [0] * 257, "at most 256 items"),
-    ("nsl.pssg.graph", ("regions", 0, "attributes"), {str(i): 0.5 for i in range(65)}, "at most 64 entries"),
+    ("nsl.pssg.graph", ("regions", "rows"), MAX_REGIONS + 1, "at most 65535 items"),
+    ("nsl.reasoner.assessment", ("verdicts", "cols", "hazard_proofs", "len", 0), 257, "at most 256 items"),
+    ("nsl.pssg.graph", ("regions", "cols", "attributes", "names"), [str(i) for i in range(65)], "at most 64 entries"),
     ("nsl.camera.frame", ("image", "shape"), [MAX_IMAGE_SIDE + 1, 1, 3], "dimension 0 of at most 8192"),
     ("nsl.health", ("received",), 2**64 - 1, "int64"),
     ("nsl.segmenter.labels", ("altitude_m",), 1e300, "magnitude at most 100000"),
@@ -142,7 +158,7 @@ def test_float_arrays_declared_finite_refuse_nan():
 def test_bounds_are_enforced_naming_the_field(schema, path, value, expected):
     with pytest.raises(SchemaError, match=expected.replace("(", r"\(")) as info:
         decode(_set(_wire(schema), path, value))
-    assert info.value.field.startswith(_dotted(path if path[-1] != "shape" else path[:-1]))
+    assert _names(info.value.field, path if path[-1] != "shape" else path[:-1])
 
 
 def test_relation_count_is_bounded():

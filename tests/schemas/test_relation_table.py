@@ -61,5 +61,5 @@ def test_a_version_1_graph_is_refused_by_version():
     wire = msgpack.unpackb(encode(graph(RELS)), raw=False)
     wire["v"] = 1
     wire["relations"] = [{"name": r.name, "a": r.a, "b": r.b, "p": r.p} for r in RELS]
-    with pytest.raises(SchemaError, match="major version 2"):
+    with pytest.raises(SchemaError, match="major version 3"):
         decode(msgpack.packb(wire, use_bin_type=True))
