@@ -202,7 +202,7 @@ class _Worker:
             cfg.translate, region_segmentation=cfg.translate.region_segmentation or not cfg.raw))
         self.gate = RateGate(cfg.max_rate_hz)
         self.ask_why = ask_why  # (vehicle, region id, "why" | "why_not"): a query whose reply comes back as an Item
-        self._why_at: dict[str, tuple[float, list[tuple[int, str]]]] = {}  # per vehicle: when, what was asked
+        self._why_at: dict[str, tuple[float, int | None]] = {}  # per vehicle: when asked, about which chosen site
         self.stats = GroundStats(saved=cfg.outputs.save)
         self._frames = DistinctRecent()  # (vehicle, frame id)
         self._proposals = DistinctRecent()
@@ -346,7 +346,8 @@ class _Worker:
 
     def _maybe_ask_why(self, msg: Proposal) -> None:
         """Asks the ranker about the chosen site (why) and the runners-up (why not), at most every
-        `why_period_s`, and at once when they changed (a new decision is explained without waiting)."""
+        `why_period_s`, and at once when the chosen site changed (a new decision is explained without
+        waiting; runners-up that come and go wait for the period)."""
         period = self.cfg.why_period_s
         if self.ask_why is None or (self.recorder is None and self.view is None) or period is None or msg.frame_id < 0:
             return
@@ -355,10 +356,10 @@ class _Worker:
         asks = ([(focus.chosen, "why")] if focus.chosen is not None else [])
         asks += [(rid, "why_not") for rid in focus.runners_up + focus.rejected]
         now = time.monotonic()
-        last_at, last_asks = self._why_at.get(msg.vehicle, (-1e9, []))
-        if now - last_at < period and asks == last_asks:
+        last_at, last_chosen = self._why_at.get(msg.vehicle, (-1e9, None))
+        if now - last_at < period and focus.chosen == last_chosen:
             return
-        self._why_at[msg.vehicle] = (now, asks)
+        self._why_at[msg.vehicle] = (now, focus.chosen)
         for rid, question in asks:
             self.ask_why(msg.vehicle, rid, question)
             self.stats.why_asked += 1
