@@ -116,3 +116,25 @@ def test_latest_queue_table():
     assert q.get(0) == 2 and q.get(0) == 3 and q.get(0.01) is None
     q.close()
     assert q.get(None) is None  # a closed queue never blocks
+
+
+def test_a_stage_knows_whether_anyone_wants_a_key(endpoint):
+    # The camera's thumbnails and the ranker's digests are made only while someone subscribes.
+    got: dict = {}
+
+    def setup(ctx, _stack):
+        got["ctx"] = ctx
+
+    stop, thread, _ = _start(Stage("echo", KEYS.frame, KEYS.mission, (CameraFrame,), _mission_from, setup=setup), endpoint)
+    try:
+        ctx = got["ctx"]
+        assert not ctx.wants(KEYS.thumbnail) and not ctx.wants(KEYS.digest)
+        with _client(endpoint) as s, s.declare_subscriber(KEYS.thumbnail, lambda smp: None):
+            assert _wait(lambda: ctx.wants(KEYS.thumbnail))
+            assert not ctx.wants(KEYS.digest)  # another key: nobody
+        assert _wait(lambda: not ctx.wants(KEYS.thumbnail))  # the subscriber went with its session
+        ctx.local[KEYS.digest] = [lambda msg: None]  # a co-located consumer (nsl_runtime.stagehost)
+        assert ctx.wants(KEYS.digest)
+    finally:
+        stop.set()
+        thread.join(5)

@@ -134,8 +134,9 @@ def camera_stage(cfg: CameraConfig) -> Stage:
             state["thumbs_at"] = now
             if state["thumbs"] >= 1.0:
                 state["thumbs"] -= 1.0
-                try:
-                    ctx.publish(ctx.keys.thumbnail, thumbnail(msg))
+                try:  # a JPEG nobody subscribes to (the ground station) is not made
+                    if ctx.wants(ctx.keys.thumbnail):
+                        ctx.publish(ctx.keys.thumbnail, thumbnail(msg))
                 except Exception as exc:  # the ground's thumbnail must never stop the frames
                     ctx.drop(f"thumbnail:{type(exc).__name__}", f"frame {msg.frame_id}: no thumbnail: {exc}", exc)
         state["sent"] += 1

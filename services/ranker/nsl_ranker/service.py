@@ -48,7 +48,7 @@ def ranker_stage(vehicle: str, config: RankerConfig | None = None, mission: str 
 
     def process(assessment: Assessment, ctx: StageContext) -> Proposal:
         proposal = _rank(assessment)
-        if downlink:
+        if downlink and ctx.wants(keys.digest):  # no digest for nobody (no ground station subscribed)
             try:
                 ctx.publish(keys.digest, digest(assessment, proposal))
             except Exception as exc:  # the ground's digest must never cost the autopilot its proposal

@@ -69,6 +69,18 @@ class StageContext:
             more = f" (+{unlogged} more of this kind since the last line)" if unlogged else ""
             log.error("%s: dropped input (%s)%s: %s", self.counters.stage, kind, more, what, exc_info=exc)
 
+    def _publisher(self, key: str) -> Any:
+        pub = self.publishers.get(key)
+        if pub is None:
+            pub = self.publishers[key] = self.session.declare_publisher(key)
+        return pub
+
+    def wants(self, key: str) -> bool:
+        """Whether anyone would get a message put on `key` now: an in-process consumer, or a
+        subscriber on the bus that matches it. A stage skips making an output nobody reads (the
+        downlink's digest and thumbnail) by asking first."""
+        return bool(self.local.get(key)) or self._publisher(key).matching_status.matching
+
     def publish(self, key: str, message: Message) -> None:
         """Hands `message` to the in-process consumers of `key`, then puts it on the bus.
 
@@ -78,9 +90,7 @@ class StageContext:
         if self.stop.is_set():  # shutting down: a callback must not put on a publisher being undeclared
             return
         consumers = self.local.get(key)
-        pub = self.publishers.get(key)
-        if pub is None:
-            pub = self.publishers[key] = self.session.declare_publisher(key)
+        pub = self._publisher(key)
         if consumers:
             for deliver in consumers:
                 deliver(message)
