@@ -10,8 +10,10 @@ Three measurements, each in its own fresh process so one does not inflate anothe
 2. **Region count**: PSSG build and reasoning time against the number of regions (10 .. 1000) on
    synthetic label maps whose neighbouring cells never share a class (so every cell is a region).
 3. **Zenoh pipeline** (when the stage services are installed): `nsl stack up --profile all`-style stage
-   processes with the camera in lockstep, capture stamp to proposal and per hop, peak RSS per stage
-   process. Skipped with a note when the services cannot start.
+   processes in three layouts (`nsl_eval.bench_zenoh`), the camera sending the in-process
+   pipeline's frames file in lockstep: capture stamp to proposal against the in-process E2E, each
+   stage's own compute, each hop's overhead, peak RSS and CPU per stage process. Skipped with a
+   note when the services cannot start.
 
 The document records the 1-minute load average before and after (`load`, `nsl_eval.machine`);
 when other work shared the CPU the output and the document say so (`load.busy`) and the numbers
@@ -33,7 +35,7 @@ from nsl_schemas.dataflow import pipeline
 
 from .machine import busy_warning, describe, load_1min, load_record
 
-__all__ = ["render_frames", "inprocess", "region_sweep", "synthetic_labels", "zenoh_pipeline", "run", "table", "figure"]
+__all__ = ["render_frames", "inprocess", "decision", "same_decisions", "region_sweep", "synthetic_labels", "zenoh_pipeline", "run", "table", "figure"]
 
 STAGES = pipeline().inprocess
 REGION_COUNTS = (10, 30, 100, 300, 1000)
@@ -77,7 +79,11 @@ def render_frames(n: int, path: Path, *, suite: str = "val", size: tuple[int, in
 
 
 def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: str | None = None) -> dict[str, Any]:
-    """Runs in a fresh process: the in-process pipeline over the frames file; stats and peak RSS."""
+    """Runs in a fresh process: the in-process pipeline over the frames file; stats and peak RSS.
+
+    The frames are one stream, as the camera sends them to the stage processes (`bench_zenoh`), so
+    the pipeline is not reset between approaches: both see the same inputs with the same state, and
+    `decisions` ([frame, status, touchdown x, y] per frame) can be held against theirs."""
     from nsl_pipeline import Pipeline
     from nsl_schemas.messages import Intrinsics
     from nsl_segmenter import Segmenter
@@ -89,12 +95,9 @@ def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: s
     n = len(data["rgb"])
     per: dict[str, list[float]] = {s: [] for s in (*STAGES, "total")}
     cpu = 0.0  # process CPU s over the measured frames (the Zenoh layouts report theirs per frame)
-    last_scen = None
     regions: list[int] = []
+    decisions: list[list] = []
     for i in range(n):
-        if data["scenario"][i] != last_scen:
-            pipe.reset()
-            last_scen = data["scenario"][i]
         h, w = data["rgb"].shape[1:3]
         k = Intrinsics(fx=float(data["fx"][i]), fy=float(data["fy"][i]), cx=float(data["cx"][i]), cy=float(data["cy"][i]),
                        width=int(w), height=int(h))
@@ -102,6 +105,7 @@ def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: s
         t, c = time.perf_counter(), time.process_time()
         res = pipe.process(rgb, intrinsics=k, altitude_m=float(data["altitude"][i]), frame_id=i)
         wall = (time.perf_counter() - t) * 1e3
+        decisions.append(decision(res.proposal))
         if i < warmup:
             continue
         cpu += time.process_time() - c
@@ -125,7 +129,22 @@ def inprocess(frames_path: str, warmup: int = 5, threads: int = 1, model_path: s
         "regions_median": float(np.median(regions)) if regions else 0.0,
         "rss_mb": round(_peak_rss_mb(), 1), "rss_start_mb": round(base_rss, 1),
         "cpu_ms_per_frame": round(1e3 * cpu / max(len(per["total"]), 1), 2),
+        "decisions": decisions,
     }
+
+
+def decision(proposal: Any) -> list:
+    """[frame_id, status, touchdown x, y (px, 0.1 px; None without one)] of a proposal: what two runs
+    of the same frames must agree on."""
+    px = proposal.touchdown_px
+    return [proposal.frame_id, proposal.status, *(round(v, 1) for v in px)] if px else [proposal.frame_id, proposal.status, None, None]
+
+
+def same_decisions(a: list[list], b: list[list]) -> dict[str, int]:
+    """How many frames two runs both answered, and on how many of them their `decision`s agree."""
+    by_frame = {d[0]: d for d in b}
+    both = [d for d in a if d[0] in by_frame]
+    return {"frames": len(both), "same": sum(by_frame[d[0]] == d for d in both)}
 
 
 # ------------------------------------------------------------------------------ region sweep
@@ -183,14 +202,17 @@ def region_sweep(counts: tuple[int, ...] = REGION_COUNTS, repeats: int = 3, budg
 
 
 # ------------------------------------------------------------------------------ zenoh
-def zenoh_pipeline(frames: int = 30, timeout_s: float = 180.0) -> dict[str, Any]:
-    """The stage services over Zenoh on loopback; see `nsl_eval.bench_zenoh` (skipped when absent)."""
+def zenoh_pipeline(frames: int = 30, timeout_s: float = 180.0, *, warmup: int = 5, frames_path: str | Path | None = None,
+                   inprocess_e2e_ms: float | None = None) -> dict[str, Any]:
+    """The stage services over Zenoh on loopback on the frames of `frames_path` (the in-process
+    pipeline's); see `nsl_eval.bench_zenoh` (skipped when absent)."""
     try:
         from .bench_zenoh import run_layouts
     except ImportError as exc:
         return {"skipped": f"Zenoh bench unavailable: {exc}"}
     try:
-        return run_layouts(frames=frames, timeout_s=timeout_s)
+        return run_layouts(frames=frames, warmup=warmup, timeout_s=timeout_s, frames_path=frames_path,
+                           inprocess_e2e_ms=inprocess_e2e_ms)
     except Exception as exc:  # a stage that cannot start must not lose the other measurements
         return {"skipped": f"Zenoh pipeline did not run: {type(exc).__name__}: {exc}"}
 
@@ -248,13 +270,16 @@ def run(frames: int = 40, warmup: int = 5, threads: int = 1, counts: tuple[int, 
         log("in-process pipeline ...")
         with ProcessPoolExecutor(1, mp_context=ctx) as ex:
             ip = ex.submit(inprocess, str(path), warmup, threads, model_path).result()
-    log("region-count sweep ...")
-    with ProcessPoolExecutor(1, mp_context=ctx) as ex:
-        sweep = ex.submit(region_sweep, counts).result() if counts else {"rows": []}
-    zn = {"skipped": "not requested (--no-zenoh)"}
-    if zenoh:
-        log("Zenoh pipeline ...")
-        zn = zenoh_pipeline(frames=frames)
+        log("region-count sweep ...")
+        with ProcessPoolExecutor(1, mp_context=ctx) as ex:
+            sweep = ex.submit(region_sweep, counts).result() if counts else {"rows": []}
+        zn = {"skipped": "not requested (--no-zenoh)"}
+        if zenoh:  # the camera sends the in-process pipeline's frames file
+            log("Zenoh pipeline ...")
+            zn = zenoh_pipeline(frames=frames, warmup=warmup, frames_path=path, inprocess_e2e_ms=ip["e2e"]["median_ms"])
+            for layout in zn.get("layouts", {}).values():
+                if "decisions" in layout:
+                    layout["same_decisions_as_inprocess"] = same_decisions(ip["decisions"], layout["decisions"])
     per_area = {}
     for area in areas:
         log(f"{AREAS[area]} ...")

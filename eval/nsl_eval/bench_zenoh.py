@@ -5,18 +5,23 @@ Part of `nsl bench run` (`nsl_eval.bench.zenoh_pipeline`).
 Starts the `all` profile's camera, segmenter, pssg, reasoner and ranker as supervised processes
 (exactly what `nsl stack up --profile all --only ...` starts) in three layouts, one after the other:
 `separate` (a process per stage), `hosted` (pssg, reasoner and ranker in one `nsl stage host`
-process, `HOSTED`) and `one host` (the segmenter too). The camera runs in lockstep (the next frame leaves once the ranker answered the
-last, so nothing is dropped and each frame sees an idle pipeline); this process listens to every
-stage's output and reports per frame:
+process, `HOSTED`) and `one host` (the segmenter too). The camera sends the frames file the
+in-process pipeline ran on (`nsl_eval.bench.render_frames`), in lockstep (the next frame leaves once
+the ranker answered the last, so nothing is dropped and each frame sees an idle pipeline). This
+process subscribes to the proposals only, plus, without decoding them, to the keys no host hands
+over in process (a subscriber to such a key would make the host encode it); per frame it reports,
+from each stage's own record of the frame (its health answer, `Health.frame_times`):
 
+* `stages`: each stage's own compute (the start of its core to its output's stamp), to set beside
+  the in-process pipeline's stage times on the same frames;
 * hop `camera->segmenter` = labels.produced - frame.stamp (capture), `segmenter->pssg`,
-  `pssg->reasoner`, `reasoner->ranker` = each message's produced time minus the previous one's,
-  from each stage's own record of the frame (its health answer, `Health.frame_times`), so this
-  process listens only to keys no host hands over in process (it would make the host encode them);
-* the hop's overhead = the hop minus the receiving stage's own compute for that frame (from the
-  start of its core to its output's stamp): the upstream output's checks, encode, put, transport,
-  receive, queue hand-off, decode;
-* `e2e` = arrival of the proposal here minus the capture stamp;
+  `pssg->reasoner`, `reasoner->ranker` = each message's produced time minus the previous one's;
+* the hop's overhead = the hop minus the receiving stage's own compute for that frame: the
+  upstream output's encode, put, transport, receive, queue hand-off, decode and checks;
+* `delivery` = the proposal's arrival here minus its stamp (the ranker's publish and one hop),
+  so capture to proposal is exactly the stages' compute + the overheads + delivery;
+* `e2e` = arrival of the proposal here minus the capture stamp (`x_inprocess`: over the
+  in-process E2E of the same run, when given);
 * each stage process's peak resident set (`VmHWM` in /proc/PID/status) and CPU time per measured
   frame (utime + stime in /proc/PID/stat), and their sums.
 
@@ -26,6 +31,7 @@ loaded machine only the CPU times and RSS mean something (`zenoh_table` says so)
 
 from __future__ import annotations
 
+import collections
 import os
 import threading
 import time
@@ -65,26 +71,53 @@ def _stats(xs: list[float]) -> dict[str, float]:
     return {"median_ms": round(float(np.median(a)), 2), "p95_ms": round(float(np.percentile(a, 95)), 2)}
 
 
-def run_layouts(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0, source: str = "sim://val/0",
-                profile: str = "all") -> dict[str, Any]:
-    """`separate`, `hosted` and `one host` (all four stages in one process): {"layouts": {name:
-    run_zenoh_bench's document}}, `hop_cpu`, and the separate layout's keys at the top (hops, e2e,
-    rss_mb: what the bench reported before hosts)."""
-    out: dict[str, Any] = {"layouts": {}}
-    for name, hosts in (("separate", []), ("hosted", [list(HOSTED)]), ("one host", [list(PIPE)])):
-        try:
-            out["layouts"][name] = run_zenoh_bench(frames, warmup, timeout_s, source, profile, hosts=hosts)
-        except Exception as exc:  # one layout that cannot start must not lose the other
-            out["layouts"][name] = {"skipped": f"{type(exc).__name__}: {exc}"}
-    payloads: dict[str, bytes] = {}
-    for v in out["layouts"].values():
-        payloads.update(v.pop("_payloads", {}))
+def run_layouts(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0, frames_path: str | Path | None = None,
+                profile: str = "all", inprocess_e2e_ms: float | None = None) -> dict[str, Any]:
+    """`separate`, `hosted` and `one host` (all four stages in one process) on the frames of
+    `frames_path` (an .npz of at least frames + warmup frames, `nsl_eval.bench.render_frames`;
+    rendered here when None): {"layouts": {name: run_zenoh_bench's document}}, `hop_cpu`, and the
+    separate layout's keys at the top (hops, e2e, rss_mb: what the bench reported before hosts).
+    `inprocess_e2e_ms`: the in-process E2E median of the same frames, for each layout's `x_inprocess`."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="nsl-bench-zenoh-") as tmp:
+        if frames_path is None:
+            from .bench import render_frames
+
+            frames_path = render_frames(frames + warmup, Path(tmp) / "frames.npz")
+        out: dict[str, Any] = {"layouts": {}, "frames_file": Path(frames_path).name}
+        for name, hosts in (("separate", []), ("hosted", [list(HOSTED)]), ("one host", [list(PIPE)])):
+            try:
+                out["layouts"][name] = run_zenoh_bench(frames, warmup, timeout_s, str(frames_path), profile, hosts=hosts)
+            except Exception as exc:  # one layout that cannot start must not lose the other
+                out["layouts"][name] = {"skipped": f"{type(exc).__name__}: {exc}"}
+        payloads: dict[str, bytes] = {"camera": _frame_payload(Path(frames_path))}
+        for v in out["layouts"].values():
+            payloads.update(v.pop("_payloads", {}))
     first = next((v for v in out["layouts"].values() if "skipped" not in v), None)
     if first is None:
         return {"skipped": "; ".join(f"{k}: {v['skipped']}" for k, v in out["layouts"].items())}
+    if inprocess_e2e_ms:
+        for v in out["layouts"].values():
+            if "skipped" not in v:
+                v["e2e"]["x_inprocess"] = round(v["e2e"]["median_ms"] / inprocess_e2e_ms, 3)
     out.update({k: first[k] for k in ("hops", "e2e", "rss_mb", "frames", "profile")})
     out["hop_cpu"] = hop_cpu(payloads)
     return out
+
+
+def _frame_payload(frames_path: Path) -> bytes:
+    """The camera's message for the last frame of `frames_path`, encoded (the bench does not
+    subscribe to the frames: a second receiver of every 0.9 MB frame would load the hop it measures)."""
+    from nsl_camera.sources import open_source
+    from nsl_schemas import CameraFrame, encode
+
+    kept = collections.deque(open_source(str(frames_path)), maxlen=1)
+    if not kept:
+        return b""
+    last = kept[0]
+    return encode(CameraFrame(vehicle="uav0", frame_id=0, stamp_ns=time.time_ns(), image=last.rgb,
+                              intrinsics=last.intrinsics, altitude_m=last.altitude_m, source=last.name))
 
 
 def hop_cpu(payloads: dict[str, bytes], repeats: int = 20) -> dict[str, dict[str, float]]:
@@ -119,7 +152,7 @@ def hop_cpu(payloads: dict[str, bytes], repeats: int = 20) -> dict[str, dict[str
             time.sleep(0.05)
         for (a_name, b_name) in zip(("camera", *PIPE[:-1]), PIPE, strict=True):
             raw = payloads.get(a_name)
-            if raw is None:
+            if not raw:
                 continue
             msg = decode(raw)
 
@@ -138,8 +171,9 @@ def hop_cpu(payloads: dict[str, bytes], repeats: int = 20) -> dict[str, dict[str
 
 def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0, source: str = "sim://val/0",
                     profile: str = "all", idle_s: float = 10.0, hosts: list[list[str]] | None = None) -> dict[str, Any]:
-    """Runs the stage processes (`hosts`: groups sharing a process, as a profile's `hosts:`) and
-    returns {"hops", "overhead", "e2e", "rss_mb", "cpu_ms_per_frame", "frames", ...}.
+    """Runs the stage processes (`hosts`: groups sharing a process, as a profile's `hosts:`) with
+    the camera sending `source` (a frames file for the in-process frames) and returns {"stages",
+    "hops", "overhead", "delivery", "e2e", "rss_mb", "cpu_ms_per_frame", "frames", ...}.
 
     Raises RuntimeError when no proposal arrives within `timeout_s` (a stage did not start).
     """
@@ -147,13 +181,17 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
     from nsl_runtime import ZenohOptions, zenoh_config
     from nsl_runtime.profiles import load_profile
     from nsl_runtime.supervisor import Supervisor
-    from nsl_schemas import SchemaError, decode, keys_for
+    from nsl_schemas import Health, Proposal, SchemaError, decode, keys_for
+
+    from .bench import decision
 
     prof = load_profile(profile)
     if hosts is not None:
         prof.hosts = [list(g) for g in hosts]
     total = frames + warmup
-    cam_args = ["--source", source, "--lockstep", "--fps", "0", "--max-frames", str(total)]
+    # A frame lost at start-up (a route not yet known when it left) would hold the lockstep camera
+    # for its default 30 s; no frame takes 10 s here, even on a loaded machine.
+    cam_args = ["--source", source, "--lockstep", "--lockstep-timeout", "10", "--fps", "0", "--max-frames", str(total)]
     for s in PIPE:
         cam_args += ["--wait-for", s]
     specs = prof.children(extra={"camera": cam_args}, only={"camera", *PIPE})
@@ -163,18 +201,18 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
         raise RuntimeError(f"profile {profile} lacks stages {sorted(set(PIPE) - names)}")
     listens = [s.listen for s in prof.stages if s.listen and s.name in names]
     keys = keys_for(prof.vehicle)
-    key_stage = {keys.frame: "camera", keys.labels: "segmenter", keys.graph: "pssg", keys.assessment: "reasoner",
-                 keys.proposal: "ranker"}
-    # Listening to a key a host hands over in process would make the host encode it for us: the
-    # hops come from the stages' own records (Health.frame_times), so listen only where it costs nothing.
+    # Kept raw for hop_cpu, never decoded here: a key a host hands over in process is left out (a
+    # subscriber would make the host encode it), and so are the frames (see _frame_payload).
+    key_stage = {keys.labels: "segmenter", keys.graph: "pssg", keys.assessment: "reasoner"}
     internal = {keys.labels: "pssg", keys.graph: "reasoner", keys.assessment: "ranker"}
     for group in prof.hosts:
         key_stage = {k: v for k, v in key_stage.items() if not (v in group and internal.get(k) in group)}
-    seen: dict[int, dict[str, tuple[int, int, int]]] = {}  # frame_id -> stage -> (stamp, produced, arrived)
+    answered: dict[int, tuple[int, int, int]] = {}  # frame_id -> the proposal's (stamp, produced, arrival) ns
+    decisions: dict[int, list] = {}  # frame_id -> bench.decision of its proposal
     lock = threading.Lock()
     done = threading.Event()
     last_arrival = [time.monotonic()]
-    last_payload: dict[str, bytes] = {}  # stage -> the last message it sent (bench_zenoh.hop_cpu)
+    last_payload: dict[str, Any] = {}  # stage -> the ZBytes of the last message it sent (bench_zenoh.hop_cpu)
     cpu_marks: list[dict[str, float]] = []  # per process CPU s: when the warm-up ended, at the end
     sup_ref: list[Any] = []
 
@@ -182,26 +220,39 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
         sup = sup_ref[0]
         cpu_marks.append({p: c for p in procs if (pid := sup.pid(p)) and (c := _cpu_s(pid)) is not None})
 
-    def on_sample(sample: zenoh.Sample) -> None:
-        arrived = time.time_ns()
+    def on_output(sample: zenoh.Sample) -> None:
         stage = key_stage.get(str(sample.key_expr))
-        if stage is None:
-            return
+        if stage is not None:
+            last_payload[stage] = sample.payload  # no copy, no decode: only the last one is ever read
+
+    def on_proposal(sample: zenoh.Sample) -> None:
+        arrived = time.time_ns()
         raw = sample.payload.to_bytes()
         try:
             msg = decode(raw)
         except SchemaError:
             return
+        if not isinstance(msg, Proposal) or msg.frame_id < 0:  # frame -1: a liveliness notice, no frame's answer
+            return
         with lock:
-            last_payload[stage] = raw
-            seen.setdefault(msg.frame_id, {})[stage] = (msg.stamp_ns, msg.produced_ns, arrived)
+            last_payload["ranker"] = raw
+            answered[msg.frame_id] = (msg.stamp_ns, msg.produced_ns, arrived)
+            decisions[msg.frame_id] = decision(msg)
             last_arrival[0] = time.monotonic()
-            if stage == "ranker":
-                answered = sum("ranker" in v for v in seen.values())
-                if answered in (warmup, total) and len(cpu_marks) < 2:
-                    mark_cpu()
-                if answered >= total:
-                    done.set()
+            if len(answered) in (warmup, total) and len(cpu_marks) < 2:
+                mark_cpu()
+            if len(answered) >= total:
+                done.set()
+
+    def camera_sent() -> int:
+        for reply in session.get(keys.health("camera"), timeout=1.0):
+            try:
+                h = decode(reply.ok.payload.to_bytes()) if reply.ok is not None else None
+            except SchemaError:
+                continue
+            if isinstance(h, Health):
+                return h.processed
+        return 0
 
     conf = zenoh_config(ZenohOptions(mode="peer", connect=listens))
     sup = Supervisor(specs, on_event=lambda text: None)
@@ -211,17 +262,16 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
     peak: dict[str, float] = {}
     records: dict[str, dict[int, tuple[int, int]]] = {}  # stage -> frame_id -> (core start, output stamp) ns
     with zenoh.open(conf) as session:
-        subs = [session.declare_subscriber(k, on_sample) for k in key_stage]
+        subs = [session.declare_subscriber(keys.proposal, on_proposal)]
+        subs += [session.declare_subscriber(k, on_output) for k in key_stage]
         th = threading.Thread(target=sup.run, daemon=True)
         th.start()
         deadline = time.monotonic() + timeout_s
         while not done.is_set() and time.monotonic() < deadline:
             done.wait(0.5)
-            with lock:
-                sent = sum("camera" in v for v in seen.values())
             # A frame lost at start-up (before every subscription matched) never gets a proposal:
             # once the camera has sent everything and the pipeline has gone quiet, stop waiting.
-            if sent >= total and time.monotonic() - last_arrival[0] > idle_s:
+            if time.monotonic() - last_arrival[0] > idle_s and camera_sent() >= total:
                 break
             for p in procs:  # VmHWM is a high-water mark, but a restarted child starts a new one
                 pid = sup.pid(p)
@@ -240,74 +290,101 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
         th.join(timeout=15)
         for sub in subs:
             sub.undeclare()
+        payloads = {k: v if isinstance(v, bytes) else v.to_bytes() for k, v in last_payload.items()}
     with lock:
-        complete = {f: v for f, v in seen.items()
-                    if "camera" in v and "ranker" in v and all(f in records.get(s, {}) for s in PIPE)}
+        complete = {f: v for f, v in answered.items() if all(f in records.get(s, {}) for s in PIPE)}
     if not complete:
         raise RuntimeError(f"no frame made it through all stages within {timeout_s:.0f} s")
     ids = sorted(complete)[warmup:] or sorted(complete)
-    hops: dict[str, list[float]] = {f"{a}->{b}": [] for a, b in zip(("camera", *PIPE[:-1]), PIPE, strict=True)}
+    pairs = list(zip(("camera", *PIPE[:-1]), PIPE, strict=True))
+    hops: dict[str, list[float]] = {f"{a}->{b}": [] for a, b in pairs}
     over: dict[str, list[float]] = {h: [] for h in hops}
-    e2e = []
+    own: dict[str, list[float]] = {s: [] for s in PIPE}
+    e2e, delivery = [], []
     for f in ids:
-        v = complete[f]
-        prev = v["camera"][0]  # the capture stamp
-        for a, b in zip(("camera", *PIPE[:-1]), PIPE, strict=True):
+        stamp, _produced, arrived = complete[f]
+        prev = stamp  # the capture stamp, which every message of the frame carries
+        for a, b in pairs:
             start, end = records[b][f]
             hops[f"{a}->{b}"].append((end - prev) / 1e6)
             over[f"{a}->{b}"].append((start - prev) / 1e6)  # upstream output made -> this core starts on it
+            own[b].append((end - start) / 1e6)
             prev = end
-        e2e.append((v["ranker"][2] - v["camera"][0]) / 1e6)
+        delivery.append((arrived - prev) / 1e6)
+        e2e.append((arrived - stamp) / 1e6)
     cpu = {}
     if len(cpu_marks) == 2:
         cpu = {p: round(1e3 * (cpu_marks[1][p] - cpu_marks[0].get(p, 0.0)) / (total - warmup), 2)
                for p in cpu_marks[1] if p in cpu_marks[0] or warmup == 0}
     with lock:
-        lost = sorted(f for f, v in seen.items() if "camera" in v and "ranker" not in v)
-    out = {"frames": len(ids), "warmup": warmup, "frames_without_proposal": lost, "source": source, "profile": profile,
-           "pacing": "lockstep", "hosts": [list(g) for g in prof.hosts], "processes": procs,
+        lost = sorted(set(range(total)) - set(answered))
+    out = {"frames": len(ids), "warmup": warmup, "frames_without_proposal": lost, "source": Path(source).name,
+           "profile": profile, "pacing": "lockstep", "hosts": [list(g) for g in prof.hosts], "processes": procs,
+           "stages": {s: _stats(x) for s, x in own.items()},
            "hops": {h: _stats(x) for h, x in hops.items()},
-           "overhead": {h: _stats(x) for h, x in over.items() if x}, "e2e": _stats(e2e),
+           "overhead": {h: _stats(x) for h, x in over.items() if x}, "delivery": _stats(delivery), "e2e": _stats(e2e),
            "rss_mb": {p: round(peak.get(p, float("nan")), 1) for p in procs},
-           "cpu_ms_per_frame": cpu}
+           "cpu_ms_per_frame": cpu, "decisions": [decisions[f] for f in sorted(decisions)]}
     out["rss_mb_total"] = round(sum(peak.get(p, 0.0) for p in procs), 1)
-    out["_payloads"] = dict(last_payload)
+    out["_payloads"] = payloads
     out["cpu_ms_per_frame_total"] = round(sum(cpu.values()), 2) if cpu else None
     out["e2e"]["fps_lockstep"] = round(1000.0 / out["e2e"]["median_ms"], 2)
     return out
 
 
 def zenoh_table(zn: dict[str, Any], inprocess: dict[str, Any] | None = None) -> str:
-    """Markdown rows of `run_layouts`' document: per layout the hops with their overhead, capture to
-    proposal against the in-process E2E (`inprocess`: bench.inprocess's document), peak RSS and CPU
-    time per frame per process and in total."""
+    """Markdown of `run_layouts`' document: one row per layout (capture to proposal against the
+    in-process E2E, each hop's overhead, delivery, RSS, CPU per frame), then per layout its hops with
+    each stage's own compute beside the in-process stage time (`inprocess`: bench.inprocess's
+    document), and the CPU a hop between two processes costs."""
     if "skipped" in zn:
         return f"\nZenoh pipeline: {zn['skipped']}\n"
     layouts = zn.get("layouts") or {"separate": zn}
     ip_e2e = (inprocess or {}).get("e2e", {}).get("median_ms")
     ip_cpu = (inprocess or {}).get("cpu_ms_per_frame")
+    ip_stages = (inprocess or {}).get("stages", {})
+    done = {k: v for k, v in layouts.items() if "skipped" not in v}
     out = ""
-    if zn.get("hop_cpu"):
-        out += ("\n**CPU per hop between two processes** (ms of CPU in one process, medians; the message each stage last sent)\n\n"
-                "| hop | KB | encode | put -> receive | decode | total |\n|---|---|---|---|---|---|\n")
-        for h, r in zn["hop_cpu"].items():
-            out += (f"| {h} | {r['bytes'] / 1e3:.0f} | {r['encode_ms']:.2f} | {r['transport_ms']:.2f} | {r['decode_ms']:.2f} "
-                    f"| {r['total_ms']:.2f} |\n")
-        out += "\nIn the hosted layout the hops inside the host cost none of this: the message object is handed over.\n"
+    if done:
+        hop_names = list(next(iter(done.values()))["hops"])
+        out += (f"\n**Data plane per layout** (the same {zn.get('frames', '?')} frames as the in-process pipeline, camera in lockstep; "
+                "overhead = a hop minus the receiving stage's own compute, median ms; delivery = the proposal's publish and "
+                "its one hop to the listener)\n\n"
+                f"| layout | processes | capture to proposal ms | x in-process E2E{f' ({ip_e2e:.1f} ms)' if ip_e2e else ''} | "
+                + " | ".join(f"{h} overhead" for h in hop_names) + " | delivery | RSS MB, all | CPU ms / frame, all | "
+                "decisions as in-process |\n" + "|---" * (7 + len(hop_names)) + "|\n")
+        for name, d in done.items():
+            e = d["e2e"]
+            ratio = f"{e['median_ms'] / ip_e2e:.3f}" if ip_e2e else "-"
+            overs = [f"{d['overhead'][h]['median_ms']:.2f}" if h in d.get("overhead", {}) else "-" for h in hop_names]
+            deliv = d.get("delivery", {}).get("median_ms")
+            cpu_total = d.get("cpu_ms_per_frame_total")
+            out += (f"| {name} | {len(d.get('processes', d['rss_mb']))} | {e['median_ms']:.1f} | {ratio} | " + " | ".join(overs)
+                    + f" | {f'{deliv:.2f}' if deliv is not None else '-'} | {d.get('rss_mb_total', sum(d['rss_mb'].values())):.0f} | "
+                    + (f"{cpu_total:.1f}" if cpu_total else "-") + " | "
+                    + (f"{sd['same']} / {sd['frames']}" if (sd := d.get("same_decisions_as_inprocess")) else "-") + " |\n")
     for name, d in layouts.items():
         if "skipped" in d:
             out += f"\nZenoh pipeline, {name}: {d['skipped']}\n"
             continue
         procs = d.get("processes", list(d["rss_mb"]))
         out += (f"\n**Zenoh pipeline, {name}** ({len(procs)} stage processes: {', '.join(procs)}; {d['frames']} frames, lockstep)\n\n"
-                "| hop | median ms | p95 ms | overhead median ms | overhead p95 ms |\n|---|---|---|---|---|\n")
+                "| hop | median ms | p95 ms | receiving stage's own ms (in-process) | overhead median ms | overhead p95 ms |\n"
+                "|---|---|---|---|---|---|\n")
         for h, v in d["hops"].items():
             o = d.get("overhead", {}).get(h)
-            out += (f"| {h} | {v['median_ms']:.1f} | {v['p95_ms']:.1f} | "
+            stage = h.split("->")[1]
+            st = d.get("stages", {}).get(stage)
+            ip = ip_stages.get(stage, {}).get("median_ms")
+            own = (f"{st['median_ms']:.1f}" + (f" ({ip:.1f})" if ip is not None else "")) if st else "-"
+            out += (f"| {h} | {v['median_ms']:.1f} | {v['p95_ms']:.1f} | {own} | "
                     + (f"{o['median_ms']:.2f} | {o['p95_ms']:.2f} |" if o else "- | - |") + "\n")
+        dl = d.get("delivery")
+        if dl:
+            out += f"| delivery (ranker -> listener) | | | | {dl['median_ms']:.2f} | {dl['p95_ms']:.2f} |\n"
         e = d["e2e"]
         ratio = f" ({e['median_ms'] / ip_e2e:.3f} x the in-process E2E {ip_e2e:.1f} ms)" if ip_e2e else ""
-        out += f"| **capture to proposal** | {e['median_ms']:.1f} | {e['p95_ms']:.1f} | | |\n\nCapture to proposal median{ratio}.\n"
+        out += f"| **capture to proposal** | {e['median_ms']:.1f} | {e['p95_ms']:.1f} | | | |\n\nCapture to proposal median{ratio}.\n"
         out += ("Peak RSS per stage process (MB): " + ", ".join(f"{k} {v:.0f}" for k, v in d["rss_mb"].items())
                 + f"; all together {d.get('rss_mb_total', sum(d['rss_mb'].values())):.0f} MB.\n")
         cpu = d.get("cpu_ms_per_frame") or {}
@@ -315,4 +392,11 @@ def zenoh_table(zn: dict[str, Any], inprocess: dict[str, Any] | None = None) -> 
             vs = f" ({d['cpu_ms_per_frame_total'] / ip_cpu:.3f} x the in-process {ip_cpu:.1f} ms)" if ip_cpu else ""
             out += ("CPU ms per frame per stage process: " + ", ".join(f"{k} {v:.1f}" for k, v in cpu.items())
                     + f"; all together {d['cpu_ms_per_frame_total']:.1f}{vs}.\n")
+    if zn.get("hop_cpu"):
+        out += ("\n**CPU per hop between two processes** (ms of CPU in one process, medians; the message each stage last sent)\n\n"
+                "| hop | KB | encode | put -> receive | decode | total |\n|---|---|---|---|---|---|\n")
+        for h, r in zn["hop_cpu"].items():
+            out += (f"| {h} | {r['bytes'] / 1e3:.0f} | {r['encode_ms']:.2f} | {r['transport_ms']:.2f} | {r['decode_ms']:.2f} "
+                    f"| {r['total_ms']:.2f} |\n")
+        out += "\nInside a host a hop costs none of this: the message object is handed over.\n"
     return out

@@ -57,3 +57,44 @@ def test_synthetic_labels_have_no_two_neighbouring_cells_of_one_class(n):
         k, _ = cv2.connectedComponents((lab == c).astype(np.uint8), connectivity=8)
         count += k - 1
     assert 0.8 * n <= count <= 1.2 * n  # every grid cell is its own connected region
+
+
+def test_the_bench_frames_file_is_a_camera_source(tmp_path):
+    # The Zenoh layouts' camera sends the very frames the in-process pipeline ran on.
+    from nsl_camera.sources import open_source
+    from nsl_eval.bench import render_frames
+
+    path = render_frames(6, tmp_path / "frames.npz", size=(48, 64))
+    data = np.load(path)
+    got = list(open_source(str(path)))
+    assert len(got) == 6
+    for i, f in enumerate(got):
+        assert np.array_equal(f.rgb, data["rgb"][i]) and f.altitude_m == float(data["altitude"][i])
+        k = f.intrinsics
+        assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (float(data["fx"][i]), float(data["fy"][i]),
+                                                               float(data["cx"][i]), float(data["cy"][i]), 64, 48)
+        assert f.attitude is None and f.name == f"frames.npz#{i}"
+
+
+@pytest.mark.parametrize(("arrays", "match"), [
+    ({"fx": None, "altitude": None}, "missing fx, altitude"),
+    ({"rgb": np.zeros((2, 4, 4), np.uint8)}, "rgb must be (N, H, W, 3) uint8"),
+    ({"altitude": np.array([30.0])}, "altitude must hold one finite number per frame (2)"),
+    ({"fx": np.array([np.nan, 1.0])}, "fx must hold one finite number per frame"),
+    ({"fx": np.array([-1.0, 1.0])}, "frame 0: "),
+])
+def test_a_bad_frames_file_is_refused_naming_what(tmp_path, arrays, match):
+    import re
+
+    from nsl_camera.sources import SourceError, open_source
+
+    good = {"rgb": np.zeros((2, 4, 4, 3), np.uint8), "fx": np.ones(2), "fy": np.ones(2), "cx": np.full(2, 2.0),
+            "cy": np.full(2, 2.0), "altitude": np.full(2, 30.0)}
+    merged = {k: v for k, v in {**good, **arrays}.items() if v is not None}
+    path = tmp_path / "bad.npz"
+    np.savez(path, **merged)
+    with pytest.raises(SourceError, match=re.escape(str(path)) + ".*" + re.escape(match)):
+        open_source(str(path))
+    (tmp_path / "junk.npz").write_text("not a zip")
+    with pytest.raises(SourceError, match="not a readable frames file"):
+        open_source(str(tmp_path / "junk.npz"))

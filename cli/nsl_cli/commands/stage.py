@@ -54,7 +54,7 @@ def _serve(stage_factory, vehicle: str, zopts, log_level: str, replica: str | No
 
 @run_app.command("camera")
 def camera(
-    source: Annotated[str, typer.Option(help="sim://SUITE/INDEX[?run=R], image folder, image/video file, or camera index")] = "sim://sil/0",
+    source: Annotated[str, typer.Option(help="sim://SUITE/INDEX[?run=R], image folder, image/video file, frames file (.npz, as nsl bench run renders), or camera index")] = "sim://sil/0",
     fps: Annotated[float, typer.Option(help="frames per second (0 = as fast as possible)")] = 5.0,
     lockstep: Annotated[bool, typer.Option(help="send the next frame once the ranker answered the last")] = False,
     loop: Annotated[bool, typer.Option(help="restart the source at its end")] = False,

@@ -3,6 +3,9 @@
 - ``sim://SUITE/INDEX`` (optionally ``?run=R&frames=T&size=HxW``): a simulator scenario, with
   exact intrinsics and altitude;
 - a folder of images (sorted by name), a single image file, or a video file;
+- a frames file (``.npz``: ``rgb`` (N, H, W, 3) uint8 and per frame ``fx``, ``fy``, ``cx``, ``cy``,
+  ``altitude`` in px and m), as `nsl_eval.bench.render_frames` writes it: `nsl bench run` sends
+  its stage processes the frames its in-process pipeline ran on;
 - an integer (``0``): an OpenCV camera index.
 
 Sources without their own calibration get intrinsics from a horizontal field of view.
@@ -25,6 +28,7 @@ __all__ = ["SourceError", "SourceFrame", "open_source", "intrinsics_from_hfov", 
 
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"})
 VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v"})
+FRAMES_KEYS = ("rgb", "fx", "fy", "cx", "cy", "altitude")  # a frames file's arrays (`_frames_file`)
 
 
 class SourceError(ValueError):
@@ -101,6 +105,33 @@ def _files(paths: list[Path], hfov_deg: float, altitude_m: float | None) -> Iter
                           altitude_m=altitude_m, name=str(path))
 
 
+def _frames_file(path: Path) -> Iterator[SourceFrame]:
+    """The frames of an .npz frames file (`FRAMES_KEYS`), in order; no attitude (level camera)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in FRAMES_KEYS if k not in data.files]
+            if missing:
+                raise SourceError(f"{path}: a frames file needs arrays {', '.join(FRAMES_KEYS)}; missing {', '.join(missing)}")
+            arrays = {k: data[k] for k in FRAMES_KEYS}
+    except (OSError, ValueError) as exc:  # not a zip, a truncated member, an object array
+        raise SourceError(f"{path}: not a readable frames file ({exc})") from None
+    rgb = arrays["rgb"]
+    n = rgb.shape[0] if rgb.ndim == 4 else 0
+    if rgb.dtype != np.uint8 or rgb.ndim != 4 or rgb.shape[3] != 3:
+        raise SourceError(f"{path}: rgb must be (N, H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    for k in FRAMES_KEYS[1:]:
+        if arrays[k].shape != (n,) or not np.isfinite(arrays[k]).all():
+            raise SourceError(f"{path}: {k} must hold one finite number per frame ({n}), got shape {arrays[k].shape}")
+    h, w = rgb.shape[1:3]
+    for i in range(n):
+        try:
+            intr = Intrinsics(fx=float(arrays["fx"][i]), fy=float(arrays["fy"][i]), cx=float(arrays["cx"][i]),
+                              cy=float(arrays["cy"][i]), width=int(w), height=int(h))
+        except ValueError as exc:
+            raise SourceError(f"{path}: frame {i}: {exc}") from None
+        yield SourceFrame(rgb=rgb[i], intrinsics=intr, altitude_m=float(arrays["altitude"][i]), name=f"{path.name}#{i}")
+
+
 def _capture(target: str | int, hfov_deg: float, altitude_m: float | None) -> Iterator[SourceFrame]:
     cap = cv2.VideoCapture(target)
     if not cap.isOpened():
@@ -147,8 +178,10 @@ def open_source(
             gen = _files([path], hfov_deg, altitude_m)
         elif path.suffix.lower() in VIDEO_SUFFIXES:
             gen = _capture(str(path), hfov_deg, altitude_m)
+        elif path.suffix.lower() == ".npz":
+            gen = _frames_file(path)
         else:
-            raise SourceError(f"{path}: not an image, video or folder (suffix {path.suffix or 'none'})")
+            raise SourceError(f"{path}: not an image, video, frames file (.npz) or folder (suffix {path.suffix or 'none'})")
     return _primed(gen)
 
 
