@@ -111,7 +111,7 @@ def test_edge_and_ground_profiles_run_unedited_on_loopback(tmp_path: Path) -> No
         proposal = None
         while time.monotonic() < deadline and not (proposal and autopilot.targets()):
             autopilot.pump()
-            proposal = proposal or re.search(r"uav0 frame \d+ \[\w+\] (LAND on|NO SAFE SITE)", ground_log.read_text())
+            proposal = proposal or re.search(r"uav0 frame \d+ \[[^]]+\] (LAND on|NO SAFE SITE)", ground_log.read_text())
             assert all(r.poll() is None for r in runs), edge_log.read_text()[-3000:] + ground_log.read_text()[-3000:]
             time.sleep(0.1)
         edge_text, ground_text = edge_log.read_text(), ground_log.read_text()
