@@ -1,9 +1,10 @@
 """A secured stage host and segmenter replicas through the real router (TLS + access control) on loopback.
 
-One `nsl stack up` of the shipped edge profile, two variables away from its default layout
-(`--set hosts=pssg+reasoner+ranker --set replicas=2`; `--only router --only segmenter --only pssg`:
-the camera is played here, the gateway left out): the router with the provisioned access control,
-two segmenter replicas with the segmenter's identity, and one `nsl stage host` process holding
+One `nsl stack up` of the shipped edge profile, three variables away from its default layout
+(`--set hosts=pssg+reasoner+ranker --set replicas=2 --set cpus=0,1`; `--only router --only
+segmenter --only pssg`: the camera is played here, the gateway left out): the router with the
+provisioned access control, two segmenter replicas with the segmenter's identity, each pinned to
+its core, and one `nsl stage host` process holding
 pssg, reasoner and ranker with its host identity (`nsl-uav0-host-pssg-reasoner-ranker`). The test
 sends frames with the camera's identity and watches with the ground's: each frame is segmented by
 one replica and ranked by the host; a replica that is killed is restarted by the supervisor and
@@ -40,6 +41,8 @@ KEYS = Keys("uav0")
 K = Intrinsics(fx=100.0, fy=100.0, cx=32.0, cy=24.0, width=64, height=48)
 HOST = "host-pssg-reasoner-ranker"
 R0, R1 = numbered_replica_id(0), numbered_replica_id(1)
+# Each replica pinned to a core of its own where there are two (`--set cpus=A,B`, under taskset).
+CORES = (sorted(os.sched_getaffinity(0)) * 2)[:2]
 FORGED = b"forged by the host"
 
 
@@ -135,7 +138,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     env = {**os.environ, "NSL_SECRETS": str(secrets)}
     log = root / "stack.log"
     argv = [sys.executable, "-m", "nsl_cli.main", "stack", "up", "--profile", "edge",
-            "--set", "hosts=pssg+reasoner+ranker", "--set", "replicas=2",
+            "--set", "hosts=pssg+reasoner+ranker", "--set", "replicas=2", "--set", f"cpus={CORES[0]},{CORES[1]}",
             "--only", "router", "--only", "segmenter", "--only", "pssg", "--port-offset", str(port - 7447)]
     proc = subprocess.Popen(argv, env=env, stdout=log.open("w"), stderr=subprocess.STDOUT)
     endpoint = f"tls/127.0.0.1:{port}"
@@ -178,6 +181,12 @@ def test_the_stack_runs_the_host_with_its_identity(stack: Stack) -> None:
     assert host is not None and f"{HOST}.json5" in host.group(1), text
 
 
+def test_each_replica_runs_on_its_core(stack: Stack) -> None:
+    for replica, core in ((R0, CORES[0]), (R1, CORES[1])):
+        pid = stack.replica_pid(replica)
+        assert pid is not None and psutil.Process(pid).cpu_affinity() == [core], (replica, core)
+
+
 def test_replicas_and_the_host_run_the_pipeline_under_the_access_control(stack: Stack) -> None:
     with stack.session("camera") as camera:
         pub = camera.declare_publisher(KEYS.frame)
@@ -216,6 +225,7 @@ def test_a_killed_replica_is_restarted_by_the_supervisor_and_takes_its_share_aga
         both = f"2 alive ({', '.join(sorted([R0, R1]))})"
         wait_until(lambda: all(stack.text().count(f"segmenter replica {r}: {both}") >= 2 for r in (R0, R1)), 60,
                    "both replicas to see each other again")
+        assert psutil.Process(stack.replica_pid(R1)).cpu_affinity() == [CORES[1]]  # restarted as it was started
         ids = stack.run_frames(pub, 4)
         assert stack.labels_per_frame(ids) == {i: 1 for i in ids}
         # The new process answers for itself: two of the four frames are its own.
