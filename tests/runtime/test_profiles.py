@@ -143,6 +143,7 @@ def test_hosts_from_a_variable_group_stages_into_one_process(tmp_path):
     ('segmenter: {replicas: 2, cpus: [0, -1]}', "", r"stages.segmenter.cpus\[1\] must be a core number"),
     ('segmenter: {replicas: 2, cpus: "0,x"}', "", r"stages.segmenter.cpus\[1\] must be a core number .* got \['x'\]"),
     ('segmenter: {cpus: []}', "", r"stages.segmenter.cpus must be a list with one core"),
+    ('segmenter: {cpus: "0,1"}', "", r"stages.segmenter.cpus: 2 entries for 1 process; .* e.g. 1, or 0\+1 for two cores"),
     # hosts: stages of the profile that a host can hold, one place each, no replicas or cores inside
     ('segmenter: {}', "[[segmenter, camera]]", r"hosts\[0\]: camera cannot run in a stage host; it holds segmenter, pssg"),
     ('segmenter: {}', "3", r"hosts must be a list of stage-name lists"),

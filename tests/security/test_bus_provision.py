@@ -140,5 +140,7 @@ def test_host_identities_are_provisioned_and_added_later_from_the_ca(tmp_path):
     # Refusals, one line each: a stage no host holds, a folder without a provisioning.
     bad = _nsl("secure", "host", "camera,pssg", "--out", str(out))
     assert bad.returncode == 2 and "'camera' cannot run in a stage host" in bad.stderr and "Traceback" not in bad.stderr
+    again = _nsl("secure", "host", "pssg,reasoner", "--out", str(out))  # issued by provision already
+    assert again.returncode == 2 and "host-pssg-reasoner.json5 is there already" in again.stderr
     none = _nsl("secure", "host", "pssg,reasoner", "--out", str(tmp_path / "none"))
     assert none.returncode == 2 and "no ca/ca.pem" in none.stderr

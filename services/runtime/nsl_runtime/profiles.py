@@ -354,7 +354,8 @@ def _cpus(path: Path, stage: str, value: object, replicas: int | None) -> list[t
     where = f"{path}: stages.{stage}.cpus"
     n = replicas or 1
     example = "[0, 1] (replica 0 on core 0, replica 1 on core 1)" if replicas else "[1], or [[0, 1]] for two cores"
-    if isinstance(value, str):
+    if isinstance(value, str):  # from a variable: its own spelling
+        example = "0,1 (replica 0 on core 0, replica 1 on core 1)" if replicas else "1, or 0+1 for two cores"
         value = [[w.strip() for w in item.split("+")] for item in value.split(",") if item.strip()]
         value = [[int(c) if c.isdigit() else c for c in item] for item in value]
     if not isinstance(value, list) or not value:

@@ -354,6 +354,9 @@ def add_hosts(out: Path, groups: Sequence[Sequence[str]], days: int = 825) -> Pr
     if missing:
         raise ProvisionError(f"{out}: no {missing[0].relative_to(out)}; issuing a host needs a whole provisioning "
                              "with its CA key (`nsl secure provision` first, or where ca/ is kept)")
+    there = [i for i in new if (vdir / f"{i}.json5").exists()]
+    if there:
+        raise ProvisionError(f"{vdir / there[0]}.json5 is there already: that host is provisioned; nothing issued")
     vehicle = _ca_vehicle(ca_dir / "ca.pem")
     endpoint = json.loads((vdir / "camera.json5").read_text())["connect"]["endpoints"]
     old = os.umask(0o077)
