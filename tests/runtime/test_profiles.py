@@ -202,3 +202,19 @@ def test_a_secured_host_runs_with_its_host_identity_and_says_how_to_issue_a_miss
     with pytest.raises(ProfileError, match=r"host-segmenter-ranker.json5 for the stage host segmenter\+ranker; "
                                            r"run `nsl secure host segmenter,ranker`"):
         prof.children(only={"ranker"})
+
+
+def test_the_recorder_of_a_secured_stack_joins_as_a_stage_not_as_the_router(tmp_path):
+    from nsl_cli.commands.stack import recorder_spec
+    from nsl_runtime.provision import provision
+
+    provision(tmp_path / "s")
+    prof = load_profile("edge", sets={"replicas": "2", "cpus": "0,0"}, environ={})
+    prof.secrets = str(tmp_path / "s" / "vehicle")
+    specs = prof.children(only={"router", "segmenter"})
+    assert [s.name for s in specs] == ["router", "segmenter-r0", "segmenter-r1"]
+    rec = recorder_spec(specs, "uav0", tmp_path / "rec").argv
+    assert rec[:3] == [sys.executable, "-m", "nsl_cli.main"]  # not under the replica's taskset
+    assert _flag(rec, "--mode") == ["client"] and _flag(rec, "--connect") == ["tls/127.0.0.1:7447"]
+    assert _flag(rec, "--zenoh-config") == [str(tmp_path / "s" / "vehicle" / "segmenter.json5")]
+    assert "--listen" not in rec

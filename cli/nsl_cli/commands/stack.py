@@ -385,10 +385,11 @@ def show(
 
 def recorder_spec(specs: list, vehicle: str, folder: Path):
     """`nsl replay record FOLDER` as one more child, on the Zenoh options of the profile's first stage
-    (its --mode, --connect, --zenoh-config, --cfg; not its --listen): it reads what that stage reads."""
+    (its --mode, --connect, --zenoh-config, --cfg; not its --listen): it reads what that stage reads.
+    Never the router's: its config is a router's, listening where the router does."""
     from nsl_runtime.supervisor import ChildSpec
 
-    argv = specs[0].argv
+    argv = next((s.argv for s in specs if s.name != "router"), specs[0].argv)
     head = argv[argv.index("nsl_cli.main") - 2:argv.index("nsl_cli.main") + 1]  # python -m nsl_cli.main, not a taskset
     zopts = ("--mode", "--connect", "--zenoh-config", "--cfg")
     flags = [f for i in range(1, len(argv)) if argv[i - 1] in zopts for f in (argv[i - 1], argv[i])]
