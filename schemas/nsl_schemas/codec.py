@@ -1,7 +1,9 @@
 """msgpack encoding of the typed messages, and the validating decoder.
 
 Wire form: one msgpack map holding the envelope (`schema`, `v`, `vehicle`, `frame_id`, `stamp_ns`,
-`produced_ns`) and the body fields. numpy arrays travel as `{"dtype", "shape", "data"}`.
+`produced_ns`) and the body fields. numpy arrays travel as `{"dtype", "shape", "data"}`; a list
+of dataclasses declared `Bound(columns=True)` travels as a column table (one list or array per
+field, see "column tables" below) and decodes to the same objects.
 `decode` checks every field against the message's dataclass declaration, so the dataclasses in
 `messages.py` are the single definition of the wire contract. Whatever is wrong with the bytes,
 `decode` raises `SchemaError` and nothing else.
@@ -671,13 +673,16 @@ def _struct_decoder(cls: type) -> Callable[[Any], Any]:
 #     other list[X] / tuple[X, ...]  {"len": [N counts], "values": [the rows' items, concatenated]}
 #     tuple[X1, ..., Xk]           {"values": [N * k items, row after row]}
 #     dict[K, V]                   {"len": [N counts], "names": [distinct keys], "key": [index into
-#                                  names, per entry], "values": [per entry]}
+#                                  names, per entry], "values": [per entry]}; where every row has
+#                                  the same keys in the same order only {"names", "values"}
 #     anything else                [N values], each in the field's own wire form
-# msgpack then unpacks a few long lists instead of a map per object, a column's values are checked
-# in one C-level pass over their types (`_bulk_ok`; the per-item decoders word any error) and the
-# objects are built without a decoder call per value. A value that fails a check is named by its
-# place among the objects (``regions[3].posterior[2]``), a malformed table by its wire path
-# (``regions.cols.posterior.len``).
+# where every list of numbers (counts, indices, values) is one little-endian array instead when its
+# values all have the declared type (`_pack_vector`). msgpack then unpacks a few arrays and lists
+# instead of a map per object, a column is checked at once (numpy, or one C-level pass over a
+# list's types, `_bulk_ok`; the per-item decoders word any error) and the objects are built by one
+# keyword call each (`_row_builder`), no decoder call per value. A value that fails a check is
+# named by its place among the objects (``regions[3].posterior[2]``), a malformed table by its wire
+# path (``regions.cols.posterior.len``).
 
 _TABLES: dict[type, _Table] = {}
 

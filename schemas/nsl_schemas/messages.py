@@ -271,17 +271,20 @@ class RelationTable:
     p: Annotated[np.ndarray, Bound(max_shape=(MAX_RELATIONS,))]  # (M,) float64 in [0, 1]
 
     def __post_init__(self) -> None:
+        # The texts are only formatted on failure (every graph built or decoded checks these).
         cols = {"code": self.code, "a": self.a, "b": self.b, "p": self.p}
         for name, arr in cols.items():
-            _require(isinstance(arr, np.ndarray) and arr.ndim == 1,
-                     f"relations.{name} must be a 1-D array, got {getattr(arr, 'shape', type(arr).__name__)}")
+            if not (isinstance(arr, np.ndarray) and arr.ndim == 1):
+                raise ValueError(f"relations.{name} must be a 1-D array, got {getattr(arr, 'shape', type(arr).__name__)}")
         n = self.code.shape[0]
-        _require(all(arr.shape[0] == n for arr in cols.values()),
-                 f"relations columns differ in length: {', '.join(f'{k} {v.shape[0]}' for k, v in cols.items())}")
+        if not all(arr.shape[0] == n for arr in cols.values()):
+            raise ValueError(f"relations columns differ in length: {', '.join(f'{k} {v.shape[0]}' for k, v in cols.items())}")
         for name in ("code", "a", "b"):
             arr = cols[name]
-            _require(arr.dtype.kind in "iu" or n == 0, f"relations.{name} must hold integers, got {arr.dtype}")
-        _require(self.p.dtype.kind == "f" or n == 0, f"relations.p must hold floats, got {self.p.dtype}")
+            if not (arr.dtype.kind in "iu" or n == 0):
+                raise ValueError(f"relations.{name} must hold integers, got {arr.dtype}")
+        if not (self.p.dtype.kind == "f" or n == 0):
+            raise ValueError(f"relations.p must hold floats, got {self.p.dtype}")
         if n:
             bad = np.flatnonzero((self.code < 0) | (self.code >= len(RELATIONS)))
             _require(bad.size == 0, f"relations.code[{bad[0] if bad.size else 0}] is not a relation of vocab.RELATIONS")
