@@ -11,6 +11,7 @@ import threading
 import time
 
 import msgpack
+import numpy as np
 import pytest
 import zenoh
 from nsl_gateway.core import GatewayConfig
@@ -46,13 +47,20 @@ def _wait(cond, timeout: float = 20.0) -> bool:
 
 
 def _edit(schema: str, **fields) -> bytes:
+    """The seed's wire map with `a__b__0=v` set; an index into a column's array map turns that
+    column into the list the sender would have sent for a value of another type."""
     wire = msgpack.unpackb(SEEDS[schema][0], raw=False)
     for k, v in fields.items():
         path = [int(p) if p.isdigit() else p for p in k.split("__")]
-        target = wire
+        parent, target = None, wire
         for p in path[:-1]:
-            target = target[p]
-        target[path[-1]] = v
+            parent, target = target, target[p]
+        if isinstance(target, dict) and set(target) == {"dtype", "shape", "data"}:
+            items = np.frombuffer(target["data"], target["dtype"]).tolist()
+            items[path[-1]] = v
+            parent[path[-2]] = items
+        else:
+            target[path[-1]] = v
     return msgpack.packb(wire, use_bin_type=True)
 
 
@@ -99,7 +107,7 @@ def test_services_survive_hostile_messages_on_the_bus():
             K.labels: [_overflow("nsl.segmenter.labels", "labels"), _edit("nsl.segmenter.labels", altitude_m=nan)],
             K.graph: [_overflow("nsl.pssg.graph", "region_map"), _edit("nsl.pssg.graph", gsd_m=float("inf"))],
             K.assessment: [_overflow("nsl.reasoner.assessment", "graph__region_map"),
-                           _edit("nsl.reasoner.assessment", verdicts__0__hazard=nan)],
+                           _edit("nsl.reasoner.assessment", verdicts__cols__hazard__0=nan)],
             K.proposal: [_edit("nsl.ranker.proposal", angle_x=nan), _edit("nsl.ranker.proposal", angle_y=float("inf")),
                          _overflow("nsl.ranker.proposal", "angle_x")],
             K.mission: [_edit("nsl.mission", target_px=[nan, 1.0])],
