@@ -14,6 +14,8 @@ INSTALL_ARGS := $(foreach p,$(patsubst %/,%,$(PACKAGES)),-e '$(p)')
 STAMP := $(VENV)/.installed
 # The engine's C accelerator is rebuilt whenever its source changes (nsl_engine refuses a stale one).
 TOPK_BUILT := $(VENV)/.topk-built
+# The same for the schemas' C builder of column tables (nsl_schemas refuses a stale one too).
+COLUMNS_BUILT := $(VENV)/.columns-built
 
 .PHONY: install install-mavproxy install-train test demo bench fuzz faults soak lint model clean help
 
@@ -27,7 +29,7 @@ help:
 	@echo "make lint   - ruff"
 	@echo "make model  - train, export and quantize the segmenter (CPU, hours; needs torch)"
 
-install: $(STAMP) $(TOPK_BUILT)
+install: $(STAMP) $(TOPK_BUILT) $(COLUMNS_BUILT)
 
 $(STAMP): constraints.txt $(addsuffix pyproject.toml,$(PACKAGES))
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; install Python 3.11 or pass PYTHON=/path/to/python3.11" >&2; exit 1; }
@@ -38,6 +40,10 @@ $(STAMP): constraints.txt $(addsuffix pyproject.toml,$(PACKAGES))
 
 $(TOPK_BUILT): $(STAMP) engine/nsl_engine/_topk.c
 	cd engine && ../$(PY) setup.py -q build_ext --inplace
+	touch $@
+
+$(COLUMNS_BUILT): $(STAMP) schemas/nsl_schemas/_columns.c
+	cd schemas && ../$(PY) setup.py -q build_ext --inplace
 	touch $@
 
 $(MAVPROXY_VENV)/.installed: constraints-mavproxy.txt

@@ -19,13 +19,18 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import hashlib
+import inspect
 import itertools
 import math
 import operator
+import os
 import sys
 import types
 import typing
+import warnings
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
@@ -113,6 +118,38 @@ def register(cls: type) -> type:
         raise RuntimeError(f"schema {name} registered twice")
     REGISTRY[name] = cls
     return cls
+
+
+def _load_builder() -> tuple[Any, str]:
+    """(the C module `_columns` or None, why not): the optional builder of the column tables' objects.
+
+    setup.py records the SHA-256 of `_columns.c` in the module; when the source next to it no longer
+    has that hash the module is stale and the Python path runs instead, with one RuntimeWarning (the
+    test suite turns it into an error). Without a source file (an installed wheel) the module is
+    trusted. NSL_CODEC_PURE=1 in the environment keeps the Python path.
+    """
+    if os.environ.get("NSL_CODEC_PURE", "") not in ("", "0"):
+        return None, "off (NSL_CODEC_PURE is set)"
+    try:
+        from . import _columns as module
+    except ImportError as exc:
+        return None, f"not built ({exc})"
+    source = Path(__file__).with_name("_columns.c")
+    if source.is_file():
+        built = getattr(module, "SOURCE_SHA256", "")
+        have = hashlib.sha256(source.read_bytes()).hexdigest()
+        if built != have:
+            why = (f"nsl_schemas._columns is stale: built from a _columns.c with SHA-256 {built[:12] or '(none recorded)'},"
+                   f" the source is {have[:12]}; rebuild it (make install, or python setup.py build_ext --inplace"
+                   " in schemas/)")
+            warnings.warn(why + "; using the pure-Python path", RuntimeWarning, stacklevel=3)
+            return None, why
+    return module, "built"
+
+
+# The C builder `decode` uses for column tables (None: the Python code, the reference). Tests set
+# it to None to compare both paths.
+_C, BUILDER_STATUS = _load_builder()
 
 
 # -- encoding -------------------------------------------------------------------------------------
@@ -993,6 +1030,8 @@ class _ListColumn(_Column):
             exc.segments.append(f"[{exc.row - offs[row]}]")
             exc.row = row
             raise
+        if _C is not None:
+            return _C.split(flat, offs, self.as_tuple)
         out = [flat[a:b] for a, b in itertools.pairwise(offs)]
         return list(map(tuple, out)) if self.as_tuple else out
 
@@ -1065,9 +1104,14 @@ class _DictColumn(_Column):
                 raise _Fail("distinct keys", f"{len(names) - len(set(names))} repeated", ".names")
             if not width:
                 return [{} for _ in range(rows)]
+            if _C is not None:
+                return _C.uniform_dicts(names, values, rows)
             return list(map(dict, map(zip, itertools.repeat(names, rows), zip(*[iter(values)] * width, strict=True))))
         keys = list(map(names.__getitem__, key))
-        out = [dict(zip(keys[a:b], values[a:b], strict=True)) for a, b in itertools.pairwise(offs)]
+        if _C is not None:
+            out = _C.keyed_dicts(keys, values, offs)
+        else:
+            out = [dict(zip(keys[a:b], values[a:b], strict=True)) for a, b in itertools.pairwise(offs)]
         if sum(map(len, out)) != total:
             row = next(i for i, d in enumerate(out) if len(d) != offs[i + 1] - offs[i])
             exc = _Fail("distinct keys", f"{offs[row + 1] - offs[row] - len(out[row])} repeated")
@@ -1128,6 +1172,8 @@ class _ItemsColumn(_Column):
                 j = next(i for i, v in enumerate(index) if v >= len(items))
                 raise _Fail(f"an item index below {len(items)}", repr(index[j]), f".index[{j}]")
             items = list(map(items.__getitem__, index))
+        if _C is not None:
+            return _C.split(items, offs, self.as_tuple)
         out = [items[a:b] for a, b in itertools.pairwise(offs)]
         return list(map(tuple, out)) if self.as_tuple else out
 
@@ -1165,6 +1211,8 @@ class _Table:
             self.columns.append(col)
         self.names = tuple(c.name for c in self.columns)
         self.make = _row_builder(cls, self.names)
+        self.plain = _plain_dataclass(cls, self.names)
+        self.post_init = hasattr(cls, "__post_init__")
 
     def pack(self, objects: list) -> dict[str, Any]:
         cls = self.cls
@@ -1210,6 +1258,8 @@ class _Table:
         if not values:
             return [cls() for _ in range(rows)]
         try:
+            if _C is not None and self.plain:
+                return _C.objects(cls, self.names, values, self.post_init)
             return self.make(*values)
         except (TypeError, ValueError, ArithmeticError, IndexError):  # __post_init__ invariants
             for row, vals in enumerate(zip(*values, strict=True)):  # find which row failed only on the error path
@@ -1232,6 +1282,21 @@ def _row_builder(cls: type, names: tuple[str, ...]) -> Callable[..., list]:
     scope: dict[str, Any] = {"cls": cls}
     exec(source, scope)  # noqa: S102 - the source is built from a dataclass's field names only
     return scope["make"]
+
+
+def _plain_dataclass(cls: type, names: tuple[str, ...]) -> bool:
+    """Whether `_columns.objects` builds `cls` objects as its __init__ would: a dataclass whose
+    __init__ is the generated one, taking exactly the fields `names` (no InitVar), with object's own
+    __new__ and __setattr__ (not frozen). The C builder stores each field in order, then calls
+    __post_init__ where the class has one, as that __init__ does."""
+    params = getattr(cls, "__dataclass_params__", None)
+    init = cls.__dict__.get("__init__")
+    code = getattr(init, "__code__", None)
+    if params is None or not params.init or params.frozen or code is None or code.co_filename != "<string>":
+        return False
+    if cls.__new__ is not object.__new__ or cls.__setattr__ is not object.__setattr__:
+        return False
+    return tuple(inspect.signature(init).parameters)[1:] == names
 
 
 def _array_decoder(bound: Bound) -> Callable[[Any], Any]:

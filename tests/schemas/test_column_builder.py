@@ -1,0 +1,204 @@
+"""The optional C builder of the column tables' objects (`nsl_schemas/_columns.c`) against the
+Python code it replaces, the reference: the same payloads (seeds, the column tests' messages and
+their fuzz mutants) decode to identical objects (types, field order, key order, which objects are
+shared) or are refused with identical SchemaError texts by both paths."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import random
+import subprocess
+import sys
+import time
+from dataclasses import InitVar
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from nsl_schemas import Fact, Region, RegionVerdict, SchemaError, codec, decode, encode
+from nsl_schemas.fuzz import Mutator, seed_messages
+
+from .test_columns import _assessment, _graph, _pack, _wire
+
+needs_c = pytest.mark.skipif(codec._C is None, reason=f"the C builder is {codec.BUILDER_STATUS}")
+
+
+def _same(a: Any, b: Any, path: str, ids_a: dict[int, int], ids_b: dict[int, int]) -> None:
+    """a and b alike down to each value's type, every dict's key order and the pattern of shared
+    containers and objects (`ids_*`: id -> order of first sight)."""
+    assert type(a) is type(b), f"{path}: {type(a).__name__} != {type(b).__name__}"
+    if isinstance(a, (list, tuple, dict, np.ndarray)) or dataclasses.is_dataclass(a):
+        seen_a, seen_b = ids_a.setdefault(id(a), len(ids_a)), ids_b.setdefault(id(b), len(ids_b))
+        assert seen_a == seen_b, f"{path}: shared differently"
+        if seen_a < len(ids_a) - 1:  # seen before: compared then
+            return
+    if isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), path
+    elif dataclasses.is_dataclass(a):
+        va, vb = vars(a), vars(b)
+        assert list(va) == list(vb), f"{path}: fields {list(va)} != {list(vb)}"
+        for k in va:
+            _same(va[k], vb[k], f"{path}.{k}", ids_a, ids_b)
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{path}[{i}]", ids_a, ids_b)
+    elif isinstance(a, dict):
+        assert list(a) == list(b), f"{path}: keys {list(a)} != {list(b)}"
+        for k in a:
+            _same(a[k], b[k], f"{path}.{k}", ids_a, ids_b)
+    elif isinstance(a, float) and math.isnan(a):
+        assert math.isnan(b), path
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+def _decoded(data: bytes) -> tuple[str, Any]:
+    try:
+        return "ok", decode(data)
+    except SchemaError as exc:
+        return "refused", (str(exc), exc.internal)
+
+
+def _both(data: bytes, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Decode `data` with the C builder and with the Python code; assert they agree."""
+    with monkeypatch.context() as m:
+        m.setattr(time, "time_ns", lambda: 1)  # a mutant without produced_ns takes the clock's
+        fast = _decoded(data)
+        m.setattr(codec, "_C", None)
+        ref = _decoded(data)
+    assert fast[0] == ref[0], f"C: {fast[1]!r}, Python: {ref[1]!r}"
+    if fast[0] == "ok":
+        _same(fast[1], ref[1], "<msg>", {}, {})
+        assert encode(fast[1]) == encode(ref[1])
+    else:
+        assert fast[1] == ref[1]
+        assert not fast[1][1], fast[1][0]  # not a decoder bug
+    return fast[0]
+
+
+@needs_c
+def test_the_seeds_and_column_messages_decode_to_identical_objects(monkeypatch):
+    seeds = seed_messages()
+    payloads = [data for datas in seeds.values() for data in datas] + [encode(_graph()), encode(_assessment())]
+    assert {_both(data, monkeypatch) for data in payloads} == {"ok"}
+
+
+@needs_c
+def test_a_failed_post_init_is_refused_with_the_same_text(monkeypatch):
+    wire = _wire(_graph())
+    cls = wire["regions"]["cols"]["cls"]
+    cls_values = np.frombuffer(cls["data"], "<i8").copy() if isinstance(cls, dict) else np.asarray(cls)
+    cls_values[1] = 99
+    wire["regions"]["cols"]["cls"] = cls_values.tolist()
+    data = _pack(wire)
+    assert _both(data, monkeypatch) == "refused"
+    with pytest.raises(SchemaError, match=r"regions\[1\].*region 11 class id must be in"):
+        decode(data)
+
+
+@needs_c
+def test_fuzz_mutants_of_the_column_tables_agree(monkeypatch):
+    # the mutants of tests/schemas/test_columns.py (same seeds, same generator)
+    seeds = seed_messages()
+    rng = random.Random(11)
+    mut = Mutator(rng)
+    counts = {"ok": 0, "refused": 0}
+    for schema in ("nsl.pssg.graph", "nsl.reasoner.assessment"):
+        for _ in range(1500):
+            counts[_both(mut.mutant(rng.choice(seeds[schema])), monkeypatch)] += 1
+    for msg in (_graph(), _assessment()):
+        for _ in range(500):
+            counts[_both(mut.mutant(encode(msg)), monkeypatch)] += 1
+    assert counts["ok"] > 300 and counts["refused"] > 300, counts  # both sides ran
+
+
+@needs_c
+def test_objects_is_the_dataclass_init():
+    cols = [["near_to", "person"], [[1, 2], [3]], [0.5, 1.0], [False, True]]
+    got = codec._C.objects(Fact, ("pred", "args", "p", "negated"), cols, False)
+    assert got == [Fact(pred="near_to", args=[1, 2], p=0.5), Fact(pred="person", args=[3], p=1.0, negated=True)]
+    assert got[0].args is cols[1][0]  # the column's values themselves, as the keyword call passes them
+    with pytest.raises(ValueError, match="region 7 posterior must have"):  # __post_init__ runs
+        codec._C.objects(Region, ("id", "cls", "posterior", "area_m2", "centroid_px", "bbox_px", "attributes",
+                                  "descriptors", "age"),
+                         [[7], [0], [[1.0]], [1.0], [(0.0, 0.0)], [(0, 0, 1, 1)], [{}], [{}], [1]], True)
+    with pytest.raises(ValueError, match="differ in length"):
+        codec._C.objects(Fact, ("pred", "p"), [["a"], []], False)
+
+
+@needs_c
+def test_split_and_dicts_match_their_python_forms():
+    flat = list(range(7))
+    offs = [0, 2, 2, 7]
+    assert codec._C.split(flat, offs, False) == [[0, 1], [], [2, 3, 4, 5, 6]]
+    assert codec._C.split(flat, offs, True) == [(0, 1), (), (2, 3, 4, 5, 6)]
+    assert codec._C.split([], [0], False) == []
+    for bad in ([0, 3, 2], [1, 7], [0, 8]):
+        with pytest.raises(ValueError, match="offsets"):
+            codec._C.split(flat, bad, False)
+    assert codec._C.uniform_dicts(["a", "b"], [1, 2, 3, 4], 2) == [{"a": 1, "b": 2}, {"a": 3, "b": 4}]
+    with pytest.raises(ValueError, match="rows"):
+        codec._C.uniform_dicts(["a", "b"], [1, 2, 3], 2)
+    got = codec._C.keyed_dicts(["b", "a", "a", "c"], [1, 2, 3, 4], [0, 2, 3, 4])
+    assert got == [{"b": 1, "a": 2}, {"a": 3}, {"c": 4}] and list(got[0]) == ["b", "a"]
+
+
+def test_only_plain_dataclasses_take_the_c_builder():
+    assert codec._plain_dataclass(Region, tuple(f.name for f in dataclasses.fields(Region)))
+    assert codec._plain_dataclass(RegionVerdict, tuple(f.name for f in dataclasses.fields(RegionVerdict)))
+
+    @dataclasses.dataclass(frozen=True)
+    class Frozen:
+        x: int
+
+    @dataclasses.dataclass(init=False)
+    class OwnInit:
+        x: int
+
+        def __init__(self, x: int) -> None:
+            self.x = x * 2
+
+    @dataclasses.dataclass
+    class WithInitVar:
+        x: int
+        scale: InitVar[int] = 1
+
+        def __post_init__(self, scale: int) -> None:
+            self.x *= scale
+
+    @dataclasses.dataclass
+    class Guarded:
+        x: int
+
+        def __setattr__(self, name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+
+    for cls in (Frozen, OwnInit, WithInitVar, Guarded):
+        assert not codec._plain_dataclass(cls, ("x",)), cls.__name__
+
+
+def test_without_the_c_builder_the_python_path_decodes():
+    # NSL_CODEC_PURE=1 is how a machine without the compiled module runs: the same import, the reference code
+    script = ("from nsl_schemas import codec, decode, encode\n"
+              "from tests.schemas.test_columns import _assessment\n"
+              "assert codec._C is None, codec.BUILDER_STATUS\n"
+              "a = _assessment()\n"
+              "assert encode(decode(encode(a))) == encode(a)\n"
+              "print(codec.BUILDER_STATUS)\n")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "NSL_CODEC_PURE": "1"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "off (NSL_CODEC_PURE is set)"
+
+
+def test_the_wire_does_not_depend_on_the_builder():
+    # what the C builder built re-encodes to the bytes it came from (and to what the Python path gives)
+    for msg in (_graph(), _assessment()):
+        data = encode(msg)
+        assert encode(decode(data)) == data
+    assert msgpack.unpackb(encode(_assessment()), raw=False)["verdicts"]["rows"] == 3
