@@ -140,11 +140,20 @@ def decision(proposal: Any) -> list:
     return [proposal.frame_id, proposal.status, *(round(v, 1) for v in px)] if px else [proposal.frame_id, proposal.status, None, None]
 
 
-def same_decisions(a: list[list], b: list[list]) -> dict[str, int]:
-    """How many frames two runs both answered, and on how many of them their `decision`s agree."""
+def same_decisions(a: list[list], b: list[list], tol_px: float = 1.0) -> dict[str, Any]:
+    """How many frames two runs both answered, on how many their `decision`s agree (same status, the
+    touchdowns within `tol_px`: two runs of one pipeline on one frame differ by a fraction of a
+    pixel now and then), and the largest touchdown difference, px."""
     by_frame = {d[0]: d for d in b}
+    same, worst = 0, 0.0
     both = [d for d in a if d[0] in by_frame]
-    return {"frames": len(both), "same": sum(by_frame[d[0]] == d for d in both)}
+    for d in both:
+        e = by_frame[d[0]]
+        gap = math.hypot(d[2] - e[2], d[3] - e[3]) if d[2] is not None and e[2] is not None else None
+        if gap is not None:
+            worst = max(worst, gap)
+        same += d[1] == e[1] and (gap is None and d[2] is None and e[2] is None or gap is not None and gap <= tol_px)
+    return {"frames": len(both), "same": same, "max_touchdown_px": round(worst, 2)}
 
 
 # ------------------------------------------------------------------------------ region sweep

@@ -23,7 +23,7 @@ from each stage's own record of the frame (its health answer, `Health.frame_time
 * `e2e` = arrival of the proposal here minus the capture stamp (`x_inprocess`: over the
   in-process E2E of the same run, when given);
 * each stage process's peak resident set (`VmHWM` in /proc/PID/status) and CPU time per measured
-  frame (utime + stime in /proc/PID/stat), and their sums.
+  frame (utime + stime in /proc/PID/stat), and their sums; the camera's CPU per frame on its own.
 
 All on one machine, so the stages' wall clocks agree. Never asserts anything about timings. On a
 loaded machine only the CPU times and RSS mean something (`zenoh_table` says so).
@@ -213,12 +213,19 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
     done = threading.Event()
     last_arrival = [time.monotonic()]
     last_payload: dict[str, Any] = {}  # stage -> the ZBytes of the last message it sent (bench_zenoh.hop_cpu)
-    cpu_marks: list[dict[str, float]] = []  # per process CPU s: when the warm-up ended, at the end
+    # (per process CPU s, proposals so far): when the warm-up ended, and at the latest proposal
+    cpu_marks: list[tuple[dict[str, float], int]] = []
+    camera_marks: list[tuple[float, int]] = []
     sup_ref: list[Any] = []
 
     def mark_cpu() -> None:
         sup = sup_ref[0]
-        cpu_marks.append({p: c for p in procs if (pid := sup.pid(p)) and (c := _cpu_s(pid)) is not None})
+        cpu_marks.append(({p: c for p in procs if (pid := sup.pid(p)) and (c := _cpu_s(pid)) is not None}, len(answered)))
+        # The camera ends once its last frame is answered, perhaps before this reads it: its own marks.
+        if (pid := sup.pid("camera")) and (c := _cpu_s(pid)) is not None:
+            camera_marks.append((c, len(answered)))
+            del camera_marks[1:-1]
+        del cpu_marks[1:-1]
 
     def on_output(sample: zenoh.Sample) -> None:
         stage = key_stage.get(str(sample.key_expr))
@@ -239,7 +246,7 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
             answered[msg.frame_id] = (msg.stamp_ns, msg.produced_ns, arrived)
             decisions[msg.frame_id] = decision(msg)
             last_arrival[0] = time.monotonic()
-            if len(answered) in (warmup, total) and len(cpu_marks) < 2:
+            if len(answered) >= warmup:  # the warm-up's end, then the latest answer (frames may be lost)
                 mark_cpu()
             if len(answered) >= total:
                 done.set()
@@ -258,7 +265,8 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
     sup = Supervisor(specs, on_event=lambda text: None)
     sup_ref.append(sup)
     if warmup == 0:
-        cpu_marks.append({})
+        cpu_marks.append(({}, 0))
+        camera_marks.append((0.0, 0))
     peak: dict[str, float] = {}
     records: dict[str, dict[int, tuple[int, int]]] = {}  # stage -> frame_id -> (core start, output stamp) ns
     with zenoh.open(conf) as session:
@@ -312,10 +320,13 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
             prev = end
         delivery.append((arrived - prev) / 1e6)
         e2e.append((arrived - stamp) / 1e6)
-    cpu = {}
-    if len(cpu_marks) == 2:
-        cpu = {p: round(1e3 * (cpu_marks[1][p] - cpu_marks[0].get(p, 0.0)) / (total - warmup), 2)
-               for p in cpu_marks[1] if p in cpu_marks[0] or warmup == 0}
+    cpu, camera_cpu = {}, None
+    if len(cpu_marks) == 2 and cpu_marks[1][1] > cpu_marks[0][1]:
+        (c0, n0), (c1, n1) = cpu_marks
+        cpu = {p: round(1e3 * (c1[p] - c0.get(p, 0.0)) / (n1 - n0), 2) for p in c1 if p in c0 or warmup == 0}
+    if len(camera_marks) == 2 and camera_marks[1][1] > camera_marks[0][1]:
+        (c0, n0), (c1, n1) = camera_marks
+        camera_cpu = round(1e3 * (c1 - c0) / (n1 - n0), 2)
     with lock:
         lost = sorted(set(range(total)) - set(answered))
     out = {"frames": len(ids), "warmup": warmup, "frames_without_proposal": lost, "source": Path(source).name,
@@ -324,7 +335,7 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
            "hops": {h: _stats(x) for h, x in hops.items()},
            "overhead": {h: _stats(x) for h, x in over.items() if x}, "delivery": _stats(delivery), "e2e": _stats(e2e),
            "rss_mb": {p: round(peak.get(p, float("nan")), 1) for p in procs},
-           "cpu_ms_per_frame": cpu, "decisions": [decisions[f] for f in sorted(decisions)]}
+           "cpu_ms_per_frame": cpu, "camera_cpu_ms_per_frame": camera_cpu, "decisions": [decisions[f] for f in sorted(decisions)]}
     out["rss_mb_total"] = round(sum(peak.get(p, 0.0) for p in procs), 1)
     out["_payloads"] = payloads
     out["cpu_ms_per_frame_total"] = round(sum(cpu.values()), 2) if cpu else None
@@ -347,22 +358,24 @@ def zenoh_table(zn: dict[str, Any], inprocess: dict[str, Any] | None = None) -> 
     out = ""
     if done:
         hop_names = list(next(iter(done.values()))["hops"])
-        out += (f"\n**Data plane per layout** (the same {zn.get('frames', '?')} frames as the in-process pipeline, camera in lockstep; "
-                "overhead = a hop minus the receiving stage's own compute, median ms; delivery = the proposal's publish and "
-                "its one hop to the listener)\n\n"
-                f"| layout | processes | capture to proposal ms | x in-process E2E{f' ({ip_e2e:.1f} ms)' if ip_e2e else ''} | "
+        out += ("\n**Data plane per layout** (the in-process pipeline's frames, camera in lockstep, medians over the frames "
+                "measured; overhead = a hop minus the receiving stage's own compute, ms; delivery = the proposal's publish and "
+                "its one hop to the listener, ms)\n\n"
+                f"| layout | processes | frames | capture to proposal ms | x in-process E2E{f' ({ip_e2e:.1f} ms)' if ip_e2e else ''} | "
                 + " | ".join(f"{h} overhead" for h in hop_names) + " | delivery | RSS MB, all | CPU ms / frame, all | "
-                "decisions as in-process |\n" + "|---" * (7 + len(hop_names)) + "|\n")
+                "decisions as in-process |\n" + "|---" * (9 + len(hop_names)) + "|\n")
         for name, d in done.items():
             e = d["e2e"]
             ratio = f"{e['median_ms'] / ip_e2e:.3f}" if ip_e2e else "-"
             overs = [f"{d['overhead'][h]['median_ms']:.2f}" if h in d.get("overhead", {}) else "-" for h in hop_names]
             deliv = d.get("delivery", {}).get("median_ms")
             cpu_total = d.get("cpu_ms_per_frame_total")
-            out += (f"| {name} | {len(d.get('processes', d['rss_mb']))} | {e['median_ms']:.1f} | {ratio} | " + " | ".join(overs)
+            out += (f"| {name} | {len(d.get('processes', d['rss_mb']))} | {d['frames']} | {e['median_ms']:.1f} | {ratio} | "
+                    + " | ".join(overs)
                     + f" | {f'{deliv:.2f}' if deliv is not None else '-'} | {d.get('rss_mb_total', sum(d['rss_mb'].values())):.0f} | "
                     + (f"{cpu_total:.1f}" if cpu_total else "-") + " | "
-                    + (f"{sd['same']} / {sd['frames']}" if (sd := d.get("same_decisions_as_inprocess")) else "-") + " |\n")
+                    + (f"{sd['same']} / {sd['frames']} (touchdowns within {sd['max_touchdown_px']:.1f} px)"
+                       if (sd := d.get("same_decisions_as_inprocess")) else "-") + " |\n")
     for name, d in layouts.items():
         if "skipped" in d:
             out += f"\nZenoh pipeline, {name}: {d['skipped']}\n"
@@ -390,8 +403,10 @@ def zenoh_table(zn: dict[str, Any], inprocess: dict[str, Any] | None = None) -> 
         cpu = d.get("cpu_ms_per_frame") or {}
         if cpu:
             vs = f" ({d['cpu_ms_per_frame_total'] / ip_cpu:.3f} x the in-process {ip_cpu:.1f} ms)" if ip_cpu else ""
+            cam = d.get("camera_cpu_ms_per_frame")
             out += ("CPU ms per frame per stage process: " + ", ".join(f"{k} {v:.1f}" for k, v in cpu.items())
-                    + f"; all together {d['cpu_ms_per_frame_total']:.1f}{vs}.\n")
+                    + f"; all together {d['cpu_ms_per_frame_total']:.1f}{vs}" + (f"; the camera {cam:.1f}" if cam is not None else "")
+                    + ".\n")
     if zn.get("hop_cpu"):
         out += ("\n**CPU per hop between two processes** (ms of CPU in one process, medians; the message each stage last sent)\n\n"
                 "| hop | KB | encode | put -> receive | decode | total |\n|---|---|---|---|---|---|\n")

@@ -98,3 +98,12 @@ def test_a_bad_frames_file_is_refused_naming_what(tmp_path, arrays, match):
     (tmp_path / "junk.npz").write_text("not a zip")
     with pytest.raises(SourceError, match="not a readable frames file"):
         open_source(str(tmp_path / "junk.npz"))
+
+
+def test_decisions_agree_on_status_and_a_touchdown_within_a_pixel():
+    from nsl_eval.bench import same_decisions
+
+    ours = [[0, "ok", 10.0, 20.0], [1, "no_safe_site", None, None], [2, "ok", 5.0, 5.0], [3, "ok", 1.0, 1.0]]
+    theirs = [[0, "ok", 10.6, 20.0], [1, "no_safe_site", None, None], [2, "ok", 9.0, 8.0], [3, "no_safe_site", None, None],
+              [9, "ok", 0.0, 0.0]]
+    assert same_decisions(ours, theirs) == {"frames": 4, "same": 2, "max_touchdown_px": 5.0}
