@@ -12,6 +12,13 @@
  *   split(flat, offsets, as_tuple) -> [flat[a:b] for a, b in pairwise(offsets)] (lists or tuples)
  *   uniform_dicts(names, values, rows) -> [dict(zip(names, values[i*w:(i+1)*w])) for every row i]
  *   keyed_dicts(keys, values, offsets) -> [dict(zip(keys[a:b], values[a:b])) for each a, b]
+ *   offsets(counts, most) -> list(accumulate(counts, initial=0)), or the index of the first count
+ *       over most
+ *   vector(data, code, finite, max_abs, lo, hi) -> a column's little-endian float64 / int64 / bool
+ *       bytes as a list of Python values (as numpy's frombuffer(...).tolist()), or None where a
+ *       value fails its check (the caller then finds and words it)
+ *   strs_ok(values, most) -> every value is a str of at most `most` characters (False: the caller
+ *       checks them one by one and words the error)
  * Any exception (a failed __post_init__ included) propagates as it is.
  *
  * Build: setuptools compiles it as an optional extension (schemas/setup.py, which records this
@@ -20,6 +27,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <math.h>
 #ifndef NSL_COLUMNS_SOURCE_SHA256
 #define NSL_COLUMNS_SOURCE_SHA256 ""  /* setup.py passes the SHA-256 of this file */
 #endif
@@ -143,7 +151,9 @@ static PyObject *uniform_dicts(PyObject *self, PyObject *args) {
     PyObject *out = PyList_New(rows);
     if (!out) return NULL;
     for (Py_ssize_t i = 0; i < rows; i++) {
-        PyObject *d = PyDict_New();
+        /* rows after the first start as a copy of the first (the same keys, in the same order, in a
+           table of the same size: no resizing) and have their values replaced */
+        PyObject *d = i ? PyDict_Copy(PyList_GET_ITEM(out, 0)) : PyDict_New();
         if (!d) { Py_DECREF(out); return NULL; }
         PyList_SET_ITEM(out, i, d);
         for (Py_ssize_t j = 0; j < w; j++) {
@@ -154,6 +164,96 @@ static PyObject *uniform_dicts(PyObject *self, PyObject *args) {
         }
     }
     return out;
+}
+
+static PyObject *offsets(PyObject *self, PyObject *args) {
+    PyObject *lens;
+    Py_ssize_t most;
+    if (!PyArg_ParseTuple(args, "O!n", &PyList_Type, &lens, &most)) return NULL;
+    Py_ssize_t n = PyList_GET_SIZE(lens);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *v = PyList_GET_ITEM(lens, i);
+        if (!PyLong_CheckExact(v)) { PyErr_SetString(PyExc_TypeError, "counts must be ints"); return NULL; }
+        int overflow;
+        long long c = PyLong_AsLongLongAndOverflow(v, &overflow);
+        if (c == -1 && PyErr_Occurred()) return NULL;
+        if (overflow > 0 || c > (long long)most) return PyLong_FromSsize_t(i);
+        if (overflow < 0 || c < 0) { PyErr_SetString(PyExc_ValueError, "counts must not be negative"); return NULL; }
+    }
+    PyObject *out = PyList_New(n + 1);
+    if (!out) return NULL;
+    Py_ssize_t total = 0;
+    PyObject *z = PyLong_FromSsize_t(0);
+    if (!z) { Py_DECREF(out); return NULL; }
+    PyList_SET_ITEM(out, 0, z);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        total += PyLong_AsSsize_t(PyList_GET_ITEM(lens, i));  /* each <= most: no overflow for any real table */
+        PyObject *t = PyLong_FromSsize_t(total);
+        if (!t) { Py_DECREF(out); return NULL; }
+        PyList_SET_ITEM(out, i + 1, t);
+    }
+    return out;
+}
+
+/* vector(data, code, finite, max_abs, lo, hi): the values of little-endian bytes `data` ('f': float64,
+   'i': int64, '?': bool bytes) as a list of Python floats / ints / bools, or None where a value fails
+   its check (a non-finite float when `finite`, |v| > max_abs or NaN when max_abs is not None, an int
+   outside [lo, hi] for bounds that are not None, a bool byte other than 0 / 1): the caller then
+   finds and words it. */
+static PyObject *vector(PyObject *self, PyObject *args) {
+    Py_buffer buf;
+    int code, finite;
+    PyObject *max_obj, *lo_obj, *hi_obj;
+    if (!PyArg_ParseTuple(args, "y*CpOOO", &buf, &code, &finite, &max_obj, &lo_obj, &hi_obj)) return NULL;
+    const unsigned char *p = buf.buf;
+    Py_ssize_t size = code == '?' ? 1 : 8;
+    PyObject *out = NULL;
+    if ((code != 'f' && code != 'i' && code != '?') || buf.len % size) {
+        PyErr_SetString(PyExc_ValueError, "code must be 'f', 'i' or '?' and the data whole items");
+        goto done;
+    }
+    Py_ssize_t n = buf.len / size;
+    int has_max = max_obj != Py_None, has_lo = lo_obj != Py_None, has_hi = hi_obj != Py_None;
+    double max_abs = has_max ? PyFloat_AsDouble(max_obj) : 0.0;
+    long long lo = has_lo ? PyLong_AsLongLong(lo_obj) : 0, hi = has_hi ? PyLong_AsLongLong(hi_obj) : 0;
+    if (PyErr_Occurred()) goto done;
+    out = PyList_New(n);
+    if (!out) goto done;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *v;
+        if (code == 'f') {
+            double x = PyFloat_Unpack8((const char *)p + 8 * i, 1);
+            if (x == -1.0 && PyErr_Occurred()) { Py_CLEAR(out); goto done; }
+            if ((finite && !isfinite(x)) || (has_max && !(fabs(x) <= max_abs))) { Py_CLEAR(out); out = Py_NewRef(Py_None); goto done; }
+            v = PyFloat_FromDouble(x);
+        } else if (code == 'i') {
+            unsigned long long u = 0;
+            for (int b = 7; b >= 0; b--) u = (u << 8) | p[8 * i + b];
+            long long x = (long long)u;
+            if ((has_lo && x < lo) || (has_hi && x > hi)) { Py_CLEAR(out); out = Py_NewRef(Py_None); goto done; }
+            v = PyLong_FromLongLong(x);
+        } else {
+            if (p[i] > 1) { Py_CLEAR(out); out = Py_NewRef(Py_None); goto done; }
+            v = Py_NewRef(p[i] ? Py_True : Py_False);
+        }
+        if (!v) { Py_CLEAR(out); goto done; }
+        PyList_SET_ITEM(out, i, v);
+    }
+done:
+    PyBuffer_Release(&buf);
+    return out;
+}
+
+static PyObject *strs_ok(PyObject *self, PyObject *args) {
+    PyObject *values;
+    Py_ssize_t most;
+    if (!PyArg_ParseTuple(args, "O!n", &PyList_Type, &values, &most)) return NULL;
+    Py_ssize_t n = PyList_GET_SIZE(values);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *v = PyList_GET_ITEM(values, i);
+        if (!PyUnicode_CheckExact(v) || PyUnicode_GET_LENGTH(v) > most) Py_RETURN_FALSE;
+    }
+    Py_RETURN_TRUE;
 }
 
 static PyObject *keyed_dicts(PyObject *self, PyObject *args) {
@@ -193,11 +293,16 @@ static PyMethodDef methods[] = {
      "uniform_dicts(names, values, rows) -> [dict(zip(names, row's values)) for every row]"},
     {"keyed_dicts", keyed_dicts, METH_VARARGS,
      "keyed_dicts(keys, values, offsets) -> [dict(zip(keys[a:b], values[a:b])) for a, b in pairwise(offsets)]"},
+    {"offsets", offsets, METH_VARARGS,
+     "offsets(counts, most) -> [0, c0, c0 + c1, ...], or the index of the first count over most"},
+    {"vector", vector, METH_VARARGS,
+     "vector(data, code, finite, max_abs, lo, hi) -> the little-endian values as a list, or None where one fails"},
+    {"strs_ok", strs_ok, METH_VARARGS, "strs_ok(values, most) -> every value a str of at most most characters"},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_columns", "C builder of the column tables' objects",
-                                       -1, methods};
+                                       -1, methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__columns(void) {
     EMPTY_TUPLE = PyTuple_New(0);

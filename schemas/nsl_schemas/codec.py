@@ -772,7 +772,13 @@ def _bulk_checker(tp: Any) -> Callable[[list], bool] | None:
         return lambda vs: set(map(type, vs)) <= {bool}
     if inner is str:
         most_len = bound.max_len or DEFAULT_MAX_LEN
-        return lambda vs: set(map(type, vs)) <= {str} and (not vs or max(map(len, vs)) <= most_len)
+
+        def strs(vs: list) -> bool:
+            if _C is not None and type(vs) is list:
+                return _C.strs_ok(vs, most_len)
+            return set(map(type, vs)) <= {str} and (not vs or max(map(len, vs)) <= most_len)
+
+        return strs
     if get_origin(inner) in (Union, types.UnionType):
         # Values of a plain type that the union's decoder returns as they are (the first option
         # taking that type is that type: `int | float` keeps an int, `float | int` would convert it).
@@ -853,6 +859,14 @@ def _pack_vector(values: list, kind: tuple[type, bool, float | None] | type | No
 
 def _vector_array(raw: dict, n: int, kind: type, segment: str) -> np.ndarray:
     """The (n,) array of a column's array map (structural failures named by `segment`)."""
+    return np.frombuffer(_vector_data(raw, n, kind, segment), _VECTOR_DTYPES[kind])
+
+
+_VECTOR_CODES = {float: "f", int: "i", bool: "?"}  # _columns.vector's names of the dtypes
+
+
+def _vector_data(raw: dict, n: int, kind: type, segment: str) -> bytes:
+    """The data bytes of a column's array map of n values of `kind`, checked against its dtype and shape."""
     dtype = _VECTOR_DTYPES[kind]
     if len(raw) != 3 or "dtype" not in raw or "shape" not in raw or "data" not in raw:
         raise _Fail("array map {dtype, shape, data} or a list", _describe(raw), segment)
@@ -865,7 +879,7 @@ def _vector_array(raw: dict, n: int, kind: type, segment: str) -> np.ndarray:
     if type(data) is not bytes or len(data) != n * dtype.itemsize:
         raise _Fail(f"{n * dtype.itemsize} bytes for shape [{n}] of {dtype.str}",
                     f"{len(data)} bytes" if type(data) is bytes else _describe(data), f"{segment}.data")
-    return np.frombuffer(data, dtype)
+    return data
 
 
 def _vector(raw: Any, n: int, what: str, segment: str, vec: tuple[type, bool, float | None] | None,
@@ -875,6 +889,12 @@ def _vector(raw: Any, n: int, what: str, segment: str, vec: tuple[type, bool, fl
     if vec is None or not isinstance(raw, dict):
         return _checked(_as_list(raw, n, what, segment), dec, bulk)
     kind, finite, max_abs = vec
+    if _C is not None:
+        fl = kind is float
+        got = _C.vector(_vector_data(raw, n, kind, segment), _VECTOR_CODES[kind], fl and finite,
+                        max_abs if fl else None, None, None)
+        if got is not None:
+            return got
     arr = _vector_array(raw, n, kind, segment)
     if kind is bool:
         bad = np.flatnonzero(arr.view(np.uint8) > 1)
@@ -894,6 +914,10 @@ def _int_vector(raw: Any, n: int | None, what: str, segment: str, lo: int = 0, h
     if isinstance(raw, dict):
         if n is None:
             raise _Fail(f"list of {what}", _describe(raw), segment)
+        if _C is not None:
+            got = _C.vector(_vector_data(raw, n, int, segment), "i", False, None, lo, hi)
+            if got is not None:
+                return got
         arr = _vector_array(raw, n, int, segment)
         if not n or (int(arr.min()) >= lo and (hi is None or int(arr.max()) <= hi)):
             return arr.tolist()
@@ -993,12 +1017,18 @@ class _FixedColumn(_Column):
 def _counts(raw: Any, rows: int, most: int, noun: str = "items") -> list[int]:
     """The offsets (rows + 1) of the rows' items from the column's "len" counts (each <= most)."""
     lens = _int_vector(raw.get("len"), rows, f"{noun} counts (one per row)", ".len")
-    if lens and max(lens) > most:
+    if _C is not None:
+        got = _C.offsets(lens, most)  # the offsets, or the first row over `most`
+        if type(got) is list:
+            return got
+        row = got
+    elif lens and max(lens) > most:
         row = next(i for i, n in enumerate(lens) if n > most)
-        exc = _Fail(f"at most {most} {noun}", f"{lens[row]} {noun}")
-        exc.row = row
-        raise exc
-    return list(itertools.accumulate(lens, initial=0))
+    else:
+        return list(itertools.accumulate(lens, initial=0))
+    exc = _Fail(f"at most {most} {noun}", f"{lens[row]} {noun}")
+    exc.row = row
+    raise exc
 
 
 class _ListColumn(_Column):

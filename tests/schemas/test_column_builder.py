@@ -202,3 +202,27 @@ def test_the_wire_does_not_depend_on_the_builder():
         data = encode(msg)
         assert encode(decode(data)) == data
     assert msgpack.unpackb(encode(_assessment()), raw=False)["verdicts"]["rows"] == 3
+
+
+@needs_c
+def test_offsets_strs_and_vectors_match_their_python_forms():
+    assert codec._C.offsets([2, 0, 5], 5) == [0, 2, 2, 7]
+    assert codec._C.offsets([], 5) == [0]
+    assert codec._C.offsets([2, 6, 9], 5) == 1  # the first row over the bound
+    assert codec._C.strs_ok(["ab", ""], 2) and not codec._C.strs_ok(["abc"], 2) and not codec._C.strs_ok([1], 9)
+    floats = np.array([0.5, -0.0, 1e300, -2.5], "<f8")
+    got = codec._C.vector(floats.tobytes(), "f", True, None, None, None)
+    assert got == floats.tolist() and all(type(v) is float for v in got) and math.copysign(1, got[1]) < 0
+    assert codec._C.vector(floats.tobytes(), "f", True, 10.0, None, None) is None  # 1e300 > max_abs
+    for bad in (np.nan, np.inf):
+        data = np.array([1.0, bad], "<f8").tobytes()
+        assert codec._C.vector(data, "f", True, None, None, None) is None
+        assert codec._C.vector(data, "f", False, None, None, None)[0] == 1.0  # not asked to be finite
+    ints = np.array([0, -(2**63), 2**63 - 1, 7], "<i8")
+    assert codec._C.vector(ints.tobytes(), "i", False, None, None, None) == ints.tolist()
+    assert codec._C.vector(ints.tobytes(), "i", False, None, 0, None) is None
+    assert codec._C.vector(np.array([0, 3], "<i8").tobytes(), "i", False, None, 0, 2) is None
+    assert codec._C.vector(bytes([0, 1, 1]), "?", False, None, None, None) == [False, True, True]
+    assert codec._C.vector(bytes([0, 2]), "?", False, None, None, None) is None
+    with pytest.raises(ValueError, match="whole items"):
+        codec._C.vector(b"\0" * 9, "f", False, None, None, None)
