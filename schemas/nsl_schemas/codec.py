@@ -133,7 +133,9 @@ def _load_builder() -> tuple[Any, str]:
     try:
         from . import _columns as module
     except ImportError as exc:
-        return None, f"not built ({exc})"
+        if not any(Path(__file__).parent.glob("_columns.*[!c]")):  # no binary beside the source
+            return None, "not built"
+        return None, f"not loadable ({exc})"
     source = Path(__file__).with_name("_columns.c")
     if source.is_file():
         built = getattr(module, "SOURCE_SHA256", "")

@@ -226,3 +226,11 @@ def test_offsets_strs_and_vectors_match_their_python_forms():
     assert codec._C.vector(bytes([0, 2]), "?", False, None, None, None) is None
     with pytest.raises(ValueError, match="whole items"):
         codec._C.vector(b"\0" * 9, "f", False, None, None, None)
+
+
+@needs_c
+def test_a_builder_built_from_another_source_is_refused(monkeypatch):
+    monkeypatch.setattr(codec._C, "SOURCE_SHA256", "0" * 64)
+    with pytest.warns(RuntimeWarning, match="nsl_schemas._columns is stale"):
+        module, why = codec._load_builder()
+    assert module is None and "rebuild it" in why
