@@ -97,6 +97,10 @@ static PyObject *objects(PyObject *self, PyObject *args) {
         if (!obj) goto fail;
         PyList_SET_ITEM(out, i, obj);
         for (Py_ssize_t j = 0; j < k; j++) {
+            if (i >= PyList_GET_SIZE(cols[j])) {  /* only if a __post_init__ shrank a column */
+                PyErr_SetString(PyExc_RuntimeError, "a column changed while its objects were built");
+                goto fail;
+            }
             if (PyObject_SetAttr(obj, PyTuple_GET_ITEM(names, j), PyList_GET_ITEM(cols[j], i)) < 0) goto fail;
         }
         if (post_init) {
