@@ -37,6 +37,10 @@ class CameraConfig:
     altitude_m: float | None = None
     wait_for: list[str] = field(default_factory=list)  # stages whose liveliness to await first
     wait_timeout_s: float = 60.0
+    # Once the awaited stages are alive, this long before the first frame: a stage's token can reach
+    # the camera before its subscription reaches the stage upstream of it (another link), and a frame
+    # sent into that gap is lost (in lockstep, held for lockstep_timeout_s). 0 = no wait.
+    settle_s: float = 1.0
     lockstep_timeout_s: float = 30.0  # 0 = wait for every answer (offline evaluation)
     # At most this many JPEG thumbnails a second on nsl/{v}/camera/thumbnail, the ground link's
     # light stream (nsl_runtime.downlink); 0 = none.
@@ -93,6 +97,8 @@ def camera_stage(cfg: CameraConfig) -> Stage:
         # wait for stages, also wait until the frame key has a subscriber, or the first frame is lost.
         while cfg.wait_for and not publisher.matching_status and not ctx.stop.is_set() and time.monotonic() < deadline:
             time.sleep(0.05)
+        if cfg.wait_for and cfg.settle_s > 0:
+            ctx.stop.wait(cfg.settle_s)
 
     def frames():
         # A simulated scenario is the same every pass: keep its frames instead of rendering them again
