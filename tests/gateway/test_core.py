@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -617,3 +618,54 @@ def test_unknown_autopilot_gets_reprojected_angles_only() -> None:
     t = c2.landing_target(c2.decide(now), now)
     assert t is not None and (t.position_valid, t.frame) == (0, MAV_FRAME_BODY_FRD)
     assert (t.angle_x, t.angle_y) == pytest.approx((-math.atan(0.5), 0.0))
+
+
+# -- the touchdown point held while each proposal proves it clear ------------------------------------
+
+def _north(c: GatewayCore, frame: int, t_s: float, metres: float, clearance_m: float | None) -> float:
+    """Offer a proposal whose point is `metres` north of a level vehicle 10 m up at the origin; the
+    PX4 target's north coordinate sent for it."""
+    t = int(t_s * S)
+    c.telemetry.attitude(0.0, 0.0, 0.0, t)
+    c.telemetry.local_position(0.0, 0.0, -10.0, t)
+    c.telemetry.distance_sensor(10.0, 0.2, 40.0, 25, t)
+    p = dataclasses.replace(make_proposal(frame, t + int(0.05 * S), stamp_ns=t, angle_x=0.0,
+                                          angle_y=-math.atan(metres / 10.0)), clearance_m=clearance_m)
+    assert c.on_proposal(p, received_ns=t + int(0.06 * S))
+    now = t + int(0.07 * S)
+    target = c.landing_target(c.decide(now), now)
+    assert target is not None
+    return target.x
+
+
+def test_held_point_stays_while_each_proposal_proves_it_clear() -> None:
+    c = alive_core(autopilot="px4", telemetry_max_age_s=0.5)
+    assert _north(c, 1, 0.0, 5.0, clearance_m=4.0) == pytest.approx(5.0)
+    # 1 m further, 4 m clear around it: the held point is >= 3 m clear, more than the 2 m asked for
+    assert _north(c, 2, 0.2, 6.0, clearance_m=4.0) == pytest.approx(5.0)
+    d = c.decide(int(0.27 * S))
+    assert "touchdown of frame 1 held, 1.0 m off, 3.0 m clear" in d.reason
+    assert c.held_target_ned() == pytest.approx((5.0, 0.0, 0.0))
+    # 3 m from the held point with 4 m clear: only 1 m is proven there, so the new point is taken
+    assert _north(c, 3, 0.4, 8.0, clearance_m=4.0) == pytest.approx(8.0)
+    assert (c.counters.held, c.counters.hold_released) == (1, 1)
+    assert "held" not in c.decide(int(0.47 * S)).reason
+    # without a clearance in the proposal nothing is proven: followed
+    assert _north(c, 4, 0.6, 8.5, clearance_m=None) == pytest.approx(8.5)
+
+
+def test_no_hold_follows_every_proposal_and_abort_forgets_the_point() -> None:
+    c = alive_core(autopilot="px4", telemetry_max_age_s=0.5, hold_clearance_m=None)
+    _north(c, 1, 0.0, 5.0, clearance_m=4.0)
+    assert _north(c, 2, 0.2, 6.0, clearance_m=4.0) == pytest.approx(6.0)
+    c = alive_core(autopilot="px4", telemetry_max_age_s=0.5)
+    _north(c, 1, 0.0, 5.0, clearance_m=4.0)
+    aborted = dataclasses.replace(make_proposal(2, int(0.25 * S), status="no_safe_site"), status="aborted")
+    assert c.on_proposal(aborted, received_ns=int(0.26 * S)) and c.held_target_ned() is None
+    assert _north(c, 3, 0.4, 6.0, clearance_m=4.0) == pytest.approx(6.0)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf")])
+def test_hold_clearance_is_checked(bad: float) -> None:
+    with pytest.raises(ValueError, match="hold_clearance_m must be zero or positive"):
+        GatewayConfig(hold_clearance_m=bad)

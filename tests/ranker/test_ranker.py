@@ -571,3 +571,81 @@ def test_touchdown_stays_put_on_the_ground_while_the_camera_drifts(kit):
         assert p.region_id == 10
         world_x.append(p.touchdown_px[0] - dx)
     assert max(world_x) - min(world_x) <= 2.0, world_x
+
+
+# -- the touchdown point held on the ground -------------------------------------------------------
+
+
+def _field_specs(kit, f: int, step_px: int):
+    return [kit.background()] + [s.moved(dx=-step_px * f) for s in (
+        kit.Spec(id=10, cls="grass", rect=(-2000, 20, 2000, 240)),
+        kit.Spec(id=50, cls="gravel", rect=(150, 2, 165, 17), safe=0.5),
+        kit.Spec(id=51, cls="gravel", rect=(190, 2, 205, 17), safe=0.5),
+        kit.Spec(id=52, cls="gravel", rect=(220, 2, 235, 17), safe=0.5),
+        kit.Spec(id=53, cls="gravel", rect=(300, 2, 315, 17), safe=0.5),
+        kit.Spec(id=54, cls="gravel", rect=(340, 2, 355, 17), safe=0.5),
+    )]
+
+
+def _sliding_field(kit, frames: int = 8, step_px: int = 10):
+    """A grass field wider than a 240 x 240 view below a strip of gravel landmarks; the ground slides
+    `step_px` left per frame (the camera moves right). Its largest clear disk is where the view's
+    edges are furthest: a point fixed in the image, not on the ground."""
+    return [kit.assessment(_field_specs(kit, f, step_px), frame=f, size=(240, 240)) for f in range(frames)]
+
+
+def _ground_x(frames, ranker: Ranker, step_px: int = 10) -> list[float]:
+    """The touchdown's ground x (px of frame 0) per frame."""
+    xs = []
+    for f, a in enumerate(frames):
+        p = ranker.update(a)
+        assert p.status == "ok" and p.region_id == 10, p.reasons
+        xs.append(p.touchdown_px[0] + step_px * f)
+    return xs
+
+
+def _holding(on: bool) -> RankerConfig:
+    raw = _raw_default()
+    return RankerConfig.from_dict({**raw, "proposal": {**raw["proposal"], "hold_site": on}})
+
+
+def test_committed_touchdown_stays_on_the_ground_once_the_window_is_full(kit):
+    frames = _sliding_field(kit)
+    held = _ground_x(frames, Ranker(_holding(True)))
+    free = _ground_x(frames, Ranker(_holding(False)))
+    assert held[:5] == free[:5]  # a window of 5 frames: nothing is committed before the fifth
+    assert max(held[4:]) - min(held[4:]) <= 1.0, held  # then the point stays where it was on the ground
+    assert free[7] - free[4] > 10, free  # re-chosen every frame, it rides with the view
+    p = feed(Ranker(_holding(True)), frames[:6])
+    assert any("chosen in frame 4 is held on the ground" in r for r in p.reasons), p.reasons
+    assert not any("held on the ground" in r for r in feed(Ranker(_holding(True)), frames[:5]).reasons)
+
+
+def test_committed_touchdown_is_dropped_when_a_hazard_comes_near(kit):
+    r = Ranker(_holding(True))
+    frames = _sliding_field(kit, frames=6)
+    p = feed(r, frames[:5])
+    x0, y0 = p.touchdown_px
+    # in the next frame (slid 10 px) a person stands 1.5 m from the committed point: the 2 m disk breaks
+    px, py = int(x0 - 10 + 15), int(y0)
+    specs = _field_specs(kit, 5, 10) + [kit.Spec(id=40, cls="person", rect=(px, py - 3, px + 6, py + 3), hazard=0.95,
+                                                 safe=0.02, landable=0.02)]
+    p = r.update(kit.assessment(specs, frame=5, size=(240, 240)))
+    assert p.status == "ok" and p.region_id == 10
+    assert not any("held on the ground" in t for t in p.reasons), p.reasons
+    assert math.dist(p.touchdown_px, (px + 3, py)) * kit.GSD >= 2.0 + 1.0  # the disk and the moving margin
+
+
+def test_a_new_mission_drops_the_committed_point(kit):
+    r = Ranker(_holding(True))
+    feed(r, _sliding_field(kit, frames=5))
+    r.set_mission("safe")
+    p = r.update(_sliding_field(kit, frames=6)[5])
+    assert not any("held on the ground" in t for t in p.reasons), p.reasons
+
+
+def test_hold_site_is_validated(tmp_path):
+    f = tmp_path / "m.yaml"
+    f.write_text("proposal:\n  hold_site: maybe\n")
+    with pytest.raises(ConfigError, match=r"proposal.hold_site must be true or false"):
+        RankerConfig.load(f)

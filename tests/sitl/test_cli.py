@@ -80,7 +80,7 @@ def test_missions_file_is_checked_before_the_flight(tmp_path: Path) -> None:
     line = _one_error_line(_nsl("sitl", "fly", "--missions", str(missing), "--sitl-binary", str(fake)))
     assert "--missions" in line and "no such file" in line
     bad = tmp_path / "m.yaml"
-    bad.write_text("proposal:\n  hold_fraction: 2\n")
+    bad.write_text("proposal:\n  hold_margin: -1\n")
     line = _one_error_line(_nsl("sitl", "suite", "--scenario", "sil:0-1", "--missions", str(bad), "--sitl-binary",
                                 str(fake)))
-    assert "proposal.hold_fraction" in line and str(bad) in line
+    assert "proposal.hold_margin" in line and str(bad) in line

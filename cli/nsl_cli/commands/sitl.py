@@ -25,6 +25,8 @@ Rate = Annotated[float, typer.Option("--rate", help="Gateway LANDING_TARGET rate
 Settle = Annotated[float, typer.Option("--settle", help="Hover over the approach point this long before LAND, s")]
 Timeout = Annotated[float, typer.Option("--timeout", help="Longest descent from LAND to touchdown, s")]
 NoOpenLoop = Annotated[bool, typer.Option("--no-open-loop", help="Skip the open-loop SIL verdict of the same scenario")]
+NoHold = Annotated[bool, typer.Option("--no-hold", help="The gateway follows every proposal's own point instead "
+                                                      "of holding the one it steers to while proposals prove it clear")]
 Missions = Annotated[Path | None, typer.Option("--missions", help="Ranker config (YAML) merged over the shipped "
                                                                  "missions.yaml")]
 OpenLoopDoc = Annotated[Path | None, typer.Option("--open-loop", help="Read the open-loop verdicts from this `nsl eval "
@@ -34,7 +36,7 @@ OpenLoopDoc = Annotated[Path | None, typer.Option("--open-loop", help="Read the 
 
 def _configs(scenario: str, run: int, binary: str | None, perception: str, size: str, validity: float, lag: float,
              speedup: float, rate: float, settle: float, timeout: float, no_open_loop: bool, *, single: bool,
-             open_loop_doc: Path | None = None, missions: Path | None = None):
+             open_loop_doc: Path | None = None, missions: Path | None = None, no_hold: bool = False):
     from nsl_eval.sitl import FlightConfig, SitlError, find_binary
 
     sel = parse_scenarios(scenario, single=single)
@@ -55,7 +57,8 @@ def _configs(scenario: str, run: int, binary: str | None, perception: str, size:
                             validity_s=validity, lag_s=lag, speedup=speedup, target_rate_hz=rate, settle_s=settle,
                             timeout_s=timeout, open_loop=not no_open_loop,
                             open_loop_doc=str(open_loop_doc.resolve()) if open_loop_doc else None,
-                            missions=str(missions.resolve()) if missions else None) for i in indices]
+                            missions=str(missions.resolve()) if missions else None,
+                            hold=not no_hold) for i in indices]
     if missions is not None and not missions.is_file():
         raise fail(f"--missions {missions}: no such file")
     if open_loop_doc is not None and not open_loop_doc.is_file():
@@ -86,7 +89,7 @@ def register(app: typer.Typer) -> None:
                 run: Run = 0, sitl_binary: Binary = None, perception: Perception = "model", size: Size = "480x640",
                 validity: Validity = 1.0, lag: Lag = 0.03, speedup: Speedup = 1.0, rate: Rate = 10.0,
                 settle: Settle = 3.0, timeout: Timeout = 300.0, no_open_loop: NoOpenLoop = False,
-                missions: Missions = None,
+                missions: Missions = None, no_hold: NoHold = False,
                 keep: Annotated[Path | None, typer.Option("--keep", help="Keep SITL's folder (dataflash log, "
                                                                          "console) here")] = None,
                 plot: Annotated[Path | None, typer.Option("--plot", help="Write the track plot (PNG) here")] = None,
@@ -95,7 +98,8 @@ def register(app: typer.Typer) -> None:
         check_json_out(json_out)
         _writable(plot, "--plot")
         (cfg,) = _configs(scenario, run, sitl_binary, perception, size, validity, lag, speedup, rate, settle, timeout,
-                          no_open_loop, single=True, missions=missions)
+                          no_open_loop, single=True, missions=missions,
+                          no_hold=no_hold)
         import dataclasses
 
         from nsl_eval.sitl import SitlError, fly
@@ -116,7 +120,7 @@ def register(app: typer.Typer) -> None:
                   run: Run = 0, sitl_binary: Binary = None, perception: Perception = "model", size: Size = "480x640",
                   validity: Validity = 1.0, lag: Lag = 0.03, speedup: Speedup = 1.0, rate: Rate = 10.0,
                   settle: Settle = 3.0, timeout: Timeout = 300.0, no_open_loop: NoOpenLoop = False,
-                  open_loop: OpenLoopDoc = None, missions: Missions = None,
+                  open_loop: OpenLoopDoc = None, missions: Missions = None, no_hold: NoHold = False,
                   plots: Annotated[Path | None, typer.Option("--plots", help="Write each flight's track plot into "
                                                                              "this folder")] = None,
                   workers: Annotated[int, typer.Option("--workers", help="Flights at a time (each has its own SITL "
@@ -129,7 +133,8 @@ def register(app: typer.Typer) -> None:
         if plots is not None and not plots.is_dir():
             raise fail(f"--plots {plots}: not a folder")
         configs = _configs(scenario, run, sitl_binary, perception, size, validity, lag, speedup, rate, settle, timeout,
-                           no_open_loop, single=False, open_loop_doc=open_loop, missions=missions)
+                           no_open_loop, single=False, open_loop_doc=open_loop, missions=missions,
+                           no_hold=no_hold)
         import dataclasses
 
         from nsl_eval.sitl import fly_suite

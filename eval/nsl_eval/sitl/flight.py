@@ -88,6 +88,7 @@ class FlightConfig:
     open_loop: bool = True
     open_loop_doc: str | None = None  # an `nsl eval sil` result to read the open-loop verdict from
     missions: str | None = None  # a ranker config merged over the shipped missions.yaml (`RankerConfig.load`)
+    hold: bool = True  # the gateway holds the point it steers to (`GatewayConfig.hold_clearance_m`); False: no hold
 
     def validate(self) -> None:
         if self.perception not in ("model", "gt"):
@@ -231,13 +232,13 @@ class GatewayRunner(threading.Thread):
     arrive by `offer`. Records when it forwarded, for the result.
     """
 
-    def __init__(self, *, ttl_s: float, rate_hz: float, port: int = SERIAL1_PORT) -> None:
+    def __init__(self, *, ttl_s: float, rate_hz: float, hold: bool = True, port: int = SERIAL1_PORT) -> None:
         super().__init__(name="gateway", daemon=True)
         from nsl_gateway.core import GatewayConfig, GatewayCore
         from nsl_gateway.link import GatewayLink, MavlinkLink
 
         self.core = GatewayCore(GatewayConfig(required_stages=(), autopilot="ardupilot", ttl_s=ttl_s,
-                                              target_rate_hz=rate_hz))
+                                              target_rate_hz=rate_hz, **({} if hold else {"hold_clearance_m": None})))
         self.link = MavlinkLink(f"tcp:127.0.0.1:{port}")
         self.gl = GatewayLink(self.core, self.link, clock=time.time_ns)
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -274,6 +275,7 @@ class GatewayRunner(threading.Thread):
     def summary(self) -> dict[str, Any]:
         c = self.core.counters
         return {"targets_sent": self.gl.targets_sent, "proposals_taken": c.proposals, "rejected": c.rejected(),
+                "held": c.held, "hold_released": c.hold_released,
                 "targets_without_distance": c.targets_without_distance, "autopilot": self.core.autopilot,
                 "link": self.link.counters.as_dict(), "state_changes": self.changes[-40:], "error": self.error}
 
@@ -283,8 +285,9 @@ class CameraLoop(threading.Thread):
     """Renders the world from the vehicle's newest pose, runs the pipeline, offers each proposal.
 
     Frames below `min_alt_m` are skipped (on the ground the view is a few pixels of grass).
-    `proposals` keeps, per frame: time (s), frame id, status, touchdown px, its world point (m,
-    from the rendered frame's own geometry) and the pipeline's latency (ms).
+    `proposals` keeps, per frame: time (s), frame id, status, the chosen region, whether the ranker
+    held the last frame's point, touchdown px, its world point (m, from the rendered frame's own
+    geometry) and the pipeline's latency (ms).
     """
 
     def __init__(self, view: Any, frame: WorldFrame, vehicle: Vehicle, gateway: GatewayRunner, pipeline: Any,
@@ -341,6 +344,8 @@ class CameraLoop(threading.Thread):
                                        "latency_ms": round((time.time_ns() - stamp_ns) / 1e6, 1),
                                        "vehicle_world_m": [round(v, 3) for v in (pose.x, pose.y, pose.z)]}
                 if p.status == "ok" and p.touchdown_px is not None:
+                    rec["region"] = p.region_id
+                    rec["held"] = any("held on the ground" in t for t in p.reasons)
                     rec["touchdown_px"] = [round(float(v), 1) for v in p.touchdown_px]
                     rec["point_world_m"] = [round(v, 3) for v in ground_xy(f, p.touchdown_px)]
                 with self._lock:
@@ -447,6 +452,7 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
                               "config": {k: v for k, v in asdict(cfg).items() if k not in ("plot", "keep_dir")},
                               "binary": str(binary), "open_loop_safe": open_loop}
     times: dict[str, float] = {}
+    steered = None
     try:
         sitl.start()
         vehicle = Vehicle()
@@ -454,7 +460,8 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
         _wait(vehicle, lambda s: s.heartbeat_ns > 0, 60, "SITL's first HEARTBEAT", sitl=sitl)
         vehicle.request_streams()
         sitl.wait_port(SERIAL1_PORT)
-        gateway = GatewayRunner(ttl_s=max(1.0, cfg.validity_s), rate_hz=cfg.target_rate_hz)
+        gateway = GatewayRunner(ttl_s=max(1.0, cfg.validity_s), rate_hz=cfg.target_rate_hz,
+                                hold=cfg.hold)
         gateway.start()
         _wait(vehicle, lambda s: s.ned is not None and s.att is not None, 120, "a local position (EKF origin)",
               every=vehicle.request_streams, period_s=5.0, sitl=sitl)
@@ -496,6 +503,7 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
         t_touch = time.monotonic()
         touch_ned = s.ned
         last = camera.last_ok()
+        steered = gateway.core.held_target_ned()
         camera.stop_event.set()
         _wait(vehicle, lambda s: not s.armed, 30, "disarm after touchdown", sitl=sitl)
         times["disarmed_s"] = time.monotonic() - t0
@@ -518,6 +526,10 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
     assert vehicle is not None and gateway is not None and camera is not None and touch_ned is not None
     tx, ty, _ = world.world_from_ned(*touch_ned)
     verdict = touchdown_safe(sc, (tx, ty))
+    # the point the gateway was steering to at touchdown (its held point: a proposal's or an earlier one's)
+    target_xy = None
+    if steered is not None:
+        target_xy = [round(v, 3) for v in world.world_from_ned(*steered)[:2]]
     result.update({
         "touchdown_world_m": [round(tx, 3), round(ty, 3)],
         "safe": verdict["safe"],
@@ -526,6 +538,9 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
         "proposal_at_land": at_land,
         "error_to_proposal_m": _dist((tx, ty), last),
         "error_to_proposal_at_land_m": _dist((tx, ty), at_land),
+        "target_world_m": target_xy,
+        "error_to_target_m": (None if target_xy is None else
+                              round(math.hypot(tx - target_xy[0], ty - target_xy[1]), 3)),
         "time_to_land_s": round(t_touch - t_land, 2),
         "times_s": {k: round(v, 2) for k, v in times.items()},
         "home_world_m": [world.home_x, world.home_y],
@@ -534,6 +549,7 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
                      "latency_ms_median": (float(np.median([p["latency_ms"] for p in camera.proposals]))
                                            if camera.proposals else None)},
         "gateway": gateway.summary(),
+        "proposals": camera.proposals,
         "landing_targets_routed_to_gcs_port": vehicle.snapshot().landing_targets_seen,
         "statustexts": [f"{t:.1f} {m}" for t, m in vehicle.snapshot().texts if "PrecLand" in m or "NSL" in m
                         or "Land" in m][:40],

@@ -100,6 +100,10 @@ def plot_flight(result: dict[str, Any], view: Any, world: Any, track: list[tuple
     if last:
         uv = px(np.array([last["point_world_m"]]))
         a.scatter(uv[:, 0], uv[:, 1], marker="*", s=180, color="orange", edgecolor="k", label="last proposal")
+    if result.get("target_world_m"):
+        uv = px(np.array([result["target_world_m"]]))
+        a.scatter(uv[:, 0], uv[:, 1], marker="P", s=150, color="magenta", edgecolor="k",
+                  label="gateway's target at touchdown")
     td = np.array([result["touchdown_world_m"]])
     uv = px(td)
     a.scatter(uv[:, 0], uv[:, 1], marker="X", s=120, color="lime" if result["safe"] else "red", edgecolor="k",
@@ -123,8 +127,9 @@ def plot_flight(result: dict[str, Any], view: Any, world: Any, track: list[tuple
         land = result.get("times_s", {}).get("land_s")
         if land is not None:
             b.axvline(land, color="k", ls=":", label="LAND")
-    err = result.get("error_to_proposal_m")
-    b.set_title(f"error to proposal {err if err is not None else '-'} m, time to land {result['time_to_land_s']} s")
+    err, tgt = result.get("error_to_proposal_m"), result.get("error_to_target_m")
+    b.set_title(f"error to target {tgt if tgt is not None else '-'} m (to last proposal "
+                f"{err if err is not None else '-'} m), time to land {result['time_to_land_s']} s")
     b.set_xlabel("s since the harness connected to SITL")
     b.legend(fontsize=7)
     b.grid(alpha=0.3)
@@ -142,6 +147,7 @@ def summarize(flights: list[dict[str, Any]]) -> dict[str, Any]:
     """
     flown = [f for f in flights if "error" not in f]
     errs = [f["error_to_proposal_m"] for f in flown if f.get("error_to_proposal_m") is not None]
+    tgts = [f["error_to_target_m"] for f in flown if f.get("error_to_target_m") is not None]
     ttl = [f["time_to_land_s"] for f in flown]
     pl = [f["log"]["interval_ms"]["median"] for f in flown
           if isinstance(f.get("log"), dict) and f["log"].get("interval_ms", {}).get("median") is not None]
@@ -161,6 +167,8 @@ def summarize(flights: list[dict[str, Any]]) -> dict[str, Any]:
             "violations": violations,
             "error_to_proposal_m": {"median": rnd(percentile(errs, 50)), "p95": rnd(percentile(errs, 95)),
                                     "n": len(errs)},
+            "error_to_target_m": {"median": rnd(percentile(tgts, 50)), "p95": rnd(percentile(tgts, 95)),
+                                  "n": len(tgts)},
             "time_to_land_s": {"median": rnd(percentile(ttl, 50)), "p95": rnd(percentile(ttl, 95))},
             "pl_interval_ms": {"median": rnd(percentile(pl, 50)), "max": rnd(max(pl) if pl else None)},
         },
@@ -169,24 +177,26 @@ def summarize(flights: list[dict[str, Any]]) -> dict[str, Any]:
 
 def table(doc: dict[str, Any]) -> str:
     """The suite as text: one line per flight, then the summary line."""
-    lines = [f"{'scenario':>8} {'family':<12} {'safe':>5} {'open':>5} {'err m':>7} {'land s':>7} {'targets':>7} "
-             f"{'PL meas':>7} {'PL ms':>6}"]
+    lines = [f"{'scenario':>8} {'family':<12} {'safe':>5} {'open':>5} {'err m':>7} {'tgt m':>7} {'land s':>7} "
+             f"{'targets':>7} {'PL meas':>7} {'PL ms':>6}"]
     for f in doc["flights"]:
         if "error" in f:
             lines.append(f"{f['scenario']:>8} failed: {f['error']}")
             continue
         log = f.get("log") or {}
         iv = (log.get("interval_ms") or {}).get("median")
-        err = f.get("error_to_proposal_m")
+        err, tgt = f.get("error_to_proposal_m"), f.get("error_to_target_m")
         lines.append(f"{f['scenario']:>8} {f['family']:<12} {('yes' if f['safe'] else 'NO'):>5} "
                      f"{({True: 'yes', False: 'no', None: '-'}[f.get('open_loop_safe')]):>5} "
-                     f"{('-' if err is None else f'{err:.2f}'):>7} {f['time_to_land_s']:>7.1f} "
+                     f"{('-' if err is None else f'{err:.2f}'):>7} {('-' if tgt is None else f'{tgt:.2f}'):>7} "
+                     f"{f['time_to_land_s']:>7.1f} "
                      f"{f['gateway']['targets_sent']:>7} {log.get('measurements', '-'):>7} "
                      f"{('-' if iv is None else f'{iv:.0f}'):>6}")
     s = doc["summary"]
-    e, t = s["error_to_proposal_m"], s["time_to_land_s"]
+    e, t, g = s["error_to_proposal_m"], s["time_to_land_s"], s.get("error_to_target_m") or {}
     lines.append(f"safe {s['safe']}/{s['flown']} flown ({s['flights']} asked; open-loop safe {s['open_loop_safe']}); "
-                 f"outside the safe zone where open loop was safe: {s['violations'] or 'none'}; error to proposal "
+                 f"outside the safe zone where open loop was safe: {s['violations'] or 'none'}; error to the gateway's "
+                 f"target median {g.get('median')} m, p95 {g.get('p95')} m; to the last proposal "
                  f"median {e['median']} m, p95 {e['p95']} m; time to land median {t['median']} s, p95 {t['p95']} s; "
                  f"PL measurement spacing median {s['pl_interval_ms']['median']} ms")
     return "\n".join(lines)

@@ -140,6 +140,10 @@ class GatewayConfig:
     required_stages: tuple[str, ...] = DEFAULT_REQUIRED_STAGES
     autopilot: Literal["auto", "px4", "ardupilot"] = "auto"  # "auto": from the autopilot's HEARTBEAT
     telemetry_max_age_s: float = 1.0  # older attitude / altitude is treated as unknown
+    # Keep steering to the touchdown point already sent while each new proposal proves it clear:
+    # its own clear disk (`clearance_m`) minus its distance from the held point still leaves this
+    # much (m; the safe zone's 2 m disk, docs/DESIGN.md#safe-zone). None: follow every proposal.
+    hold_clearance_m: float | None = 2.0
 
     def __post_init__(self) -> None:
         if not (self.ttl_s > 0 and math.isfinite(self.ttl_s)):
@@ -152,6 +156,8 @@ class GatewayConfig:
             raise ValueError(f"heartbeat_rate_hz must be positive, got {self.heartbeat_rate_hz}")
         if not self.telemetry_max_age_s > 0:
             raise ValueError(f"telemetry_max_age_s must be positive, got {self.telemetry_max_age_s}")
+        if self.hold_clearance_m is not None and not (0 <= self.hold_clearance_m and math.isfinite(self.hold_clearance_m)):
+            raise ValueError(f"hold_clearance_m must be zero or positive (or None: no hold), got {self.hold_clearance_m}")
         if self.autopilot not in ("auto", "px4", "ardupilot"):
             raise ValueError(f"autopilot must be auto, px4 or ardupilot, got {self.autopilot!r}")
         unknown = sorted(set(self.required_stages) - set(STAGES))
@@ -600,6 +606,8 @@ class CoreCounters:
     rejected_stale: int = 0  # older than the one held
     state_changes: int = 0
     targets_without_distance: int = 0  # LANDING_TARGETs built with distance 0 (NO_DISTANCE)
+    held: int = 0  # proposals whose own point was replaced by the held touchdown point (still proven clear)
+    hold_released: int = 0  # proposals that moved the held point (it was no longer proven clear)
     last_rejected: str = ""  # "<reason>: <what>" of the last refused proposal
 
     def reject(self, reason: RejectReason, text: str) -> None:
@@ -636,6 +644,9 @@ class GatewayCore:
         self._last_key: tuple[str, tuple[str, ...], str] | None = None
         # the held proposal's touchdown point in local NED, fixed once from the state at capture
         self._anchor: tuple[tuple[int, int], tuple[float, float, float] | None] | None = None
+        # the touchdown point being steered to across proposals (`_hold`): (frame it came from, local NED)
+        self._held: tuple[int, tuple[float, float, float]] | None = None
+        self._hold_text = ""  # "; touchdown of frame 330 held ..." while the anchor is a held one
 
     # events
     def on_proposal(self, proposal: Proposal, received_ns: int) -> bool:
@@ -671,6 +682,8 @@ class GatewayCore:
             lifetime = min(lifetime, proposal.valid_until_ns - (proposal.stamp_ns or proposal.produced_ns))
         self._proposal = proposal
         self._lifetime_ns = lifetime
+        if proposal.status == "aborted":
+            self._held = None  # the operator's abort: whatever comes next starts afresh
         c.proposals += 1
         return True
 
@@ -737,8 +750,8 @@ class GatewayCore:
         if p.angle_x is None or p.angle_y is None:
             return Decision(code="unusable", reason=f"proposal of frame {p.frame_id} has no bearing",
                             mav_state=MAV_STATE_STANDBY, proposal=p)
-        reason = f"region {p.region_id} score {p.score:.2f} frame {p.frame_id}"
         target = self._target(p, now_ns)
+        reason = f"region {p.region_id} score {p.score:.2f} frame {p.frame_id}{self._hold_text}"
         if target is None or target.distance > 0:
             return Decision(code="forwarding", reason=reason, mav_state=MAV_STATE_ACTIVE, proposal=p)
         return Decision(code="forwarding", reason=f"{reason}; {_NO_DISTANCE_TEXT}", mav_state=MAV_STATE_ACTIVE,
@@ -775,7 +788,7 @@ class GatewayCore:
         t = self.telemetry
         key = (p.frame_id, p.produced_ns)
         if self._anchor is None or self._anchor[0] != key:
-            self._anchor = (key, self._anchor_for(p))
+            self._anchor = (key, self._hold(p, self._anchor_for(p)))
         target_ned = self._anchor[1]
         pose = t.pose_now(now_ns)
         if target_ned is not None and pose is not None:
@@ -787,6 +800,36 @@ class GatewayCore:
                 return lt if self.autopilot != "unknown" else replace(lt, x=0.0, y=0.0, z=0.0, position_valid=0)
         return landing_target_from(p, self.autopilot, altitude_m=t.altitude_now(now_ns),
                                    attitude=t.attitude_now(now_ns), local_ned_m=t.local_ned_now(now_ns))
+
+    def _hold(self, p: Proposal, own: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+        """The point to steer to for proposal `p`, whose own touchdown point is `own` (local NED m).
+
+        The ranker re-chooses its point every frame, and on a surface wider than the view that point
+        moves with the camera: a descending vehicle would chase it. So the point already sent is
+        kept while `p` proves it clear: every pixel within `clearance_m` of `p`'s point is clear,
+        hence the held point, `d` m away, is clear for at least `clearance_m - d`; kept while that
+        is >= `hold_clearance_m`. Otherwise `p`'s own point becomes the held one.
+        """
+        need = self.config.hold_clearance_m
+        held = self._held
+        self._hold_text = ""
+        if own is None or need is None:
+            self._held = None
+            return own
+        if held is not None and p.clearance_m is not None:
+            d = math.hypot(own[0] - held[1][0], own[1] - held[1][1])
+            if p.clearance_m - d >= need:
+                self.counters.held += 1
+                self._hold_text = (f"; touchdown of frame {held[0]} held, {d:.1f} m off, "
+                                   f"{p.clearance_m - d:.1f} m clear")
+                return held[1]
+            self.counters.hold_released += 1
+        self._held = (p.frame_id, own)
+        return own
+
+    def held_target_ned(self) -> tuple[float, float, float] | None:
+        """The touchdown point (local NED m) being steered to, None before the first one."""
+        return None if self._held is None else self._held[1]
 
     def _anchor_for(self, p: Proposal) -> tuple[float, float, float] | None:
         t, at = self.telemetry, p.stamp_ns or p.produced_ns

@@ -86,6 +86,8 @@ class ProposalConfig:
     max_candidates: int = 10
     switch_margin: float = 0.05
     touchdown_tolerance_m: float = 0.25
+    hold_site: bool = True
+    hold_margin: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -177,6 +179,8 @@ class RankerConfig:
             max_candidates=r.int_("proposal.max_candidates", lo=0),
             switch_margin=r.float_("proposal.switch_margin", lo=0.0),
             touchdown_tolerance_m=r.float_("proposal.touchdown_tolerance_m", lo=0.0),
+            hold_site=r.bool_("proposal.hold_site"),
+            hold_margin=r.float_("proposal.hold_margin", lo=0.0),
         )
         scope = r.get("hazard.scope")
         if scope not in ("region", "localised"):

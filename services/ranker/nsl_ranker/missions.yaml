@@ -54,6 +54,9 @@ proposal:
   switch_margin: 0.05   # keep the previous choice while its score is within this of the best
   touchdown_tolerance_m: 0.25  # points this close to the best clearance count as best: the nearest to the
                                # mission's reference (nadir, centre, target, last frame's point) wins
+  hold_site: true       # once the window is full, the chosen point is fixed on the ground and kept while its
+                        # region passes and the disk fits there (a descending vehicle does not chase it) ...
+  hold_margin: 0.1      # ... and no other site scores more than this above it
 
 default_mission: safe
 

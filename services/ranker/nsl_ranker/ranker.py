@@ -77,6 +77,7 @@ class RegionEvaluation:
     touchdown_px: tuple[float, float] | None = None  # region-map px
     features: dict[str, float] = field(default_factory=dict)
     score: float = 0.0
+    held: bool = False  # touchdown_px is the committed point carried on the ground (`Ranker._held_site`)
 
     @property
     def passed(self) -> bool:
@@ -114,6 +115,8 @@ class Ranker:
         self.last: Evaluation | None = None
         self._previous: int | None = None
         self._previous_ground: tuple[float, float, int] | None = None
+        # the committed touchdown point: (track epoch, (north, east) m on the ground, frame chosen in)
+        self._commit: tuple[int, tuple[float, float], int] | None = None
         self._memory: dict[int, tuple[np.ndarray, tuple[float, float], float]] = {}
         self._footprint_override: np.ndarray | None = None
         self.track = GroundTrack()  # the ground frame the mission's target is fixed in (target.py)
@@ -182,6 +185,7 @@ class Ranker:
         self._footprint_override = None if footprint is None else footprint.astype(bool)
         self._previous = None
         self._previous_ground = None
+        self._commit = None
 
     def reset(self) -> None:
         """Forget the window (e.g. after a large jump in position) and the ground track with it:
@@ -191,6 +195,7 @@ class Ranker:
         self._memory.clear()
         self._previous = None
         self._previous_ground = None
+        self._commit = None
         self.last = None
 
     # -- per frame -------------------------------------------------------------------------------
@@ -312,6 +317,24 @@ class Ranker:
             evals[region.id] = RegionEvaluation(region_id=region.id, cls=region.cls, gate=gate,
                                                 failures=list(gate.failures))
         gated = [i for i, r in enumerate(graph.regions) if evals[r.id].gate.passed]
+        clears: dict[int, Clearance] = {}
+
+        def score(ev: RegionEvaluation, region, td: tuple[float, float], clearance_m: float) -> None:
+            ev.touchdown_px, ev.clearance_m = td, clearance_m
+            b = {
+                "area": min(1.0, region.area_m2 / feat.area_ref_m2),
+                "clearance": min(1.0, clearance_m / feat.clearance_ref_m),
+                "safety": ev.gate.mean_safe,
+                "centre": math.exp(-math.dist(td, centre) * gsd / feat.distance_ref_m),
+                "rescue": 0.0,
+                "manoeuvre": math.exp(-math.dist(td, nadir) * gsd / feat.manoeuvre_ref_m),
+            }
+            if fp_dist is not None:
+                d_fp = float(fp_dist[int(round(td[1])), int(round(td[0]))]) * gsd
+                b["rescue"] = math.exp(-d_fp / feat.distance_ref_m)
+            ev.features = b
+            ev.score = sum(weights[k] * b[k] for k in FEATURES)
+
         across = self.config.clearance_across_regions
         shared = self._passable_distance(rmap, gated, keep_off) if across and gated else None
         tol_px = self.config.proposal.touchdown_tolerance_m / gsd
@@ -336,23 +359,10 @@ class Ranker:
             if ev.max_clearance_m < mcfg.min_clearance_m:
                 ev.failures.append(self._too_small(rmap, index, region, clear, gsd, moving_off, blocked))
                 continue
+            clears[region.id] = clear
             here = predicted if predicted is not None and self._previous == region.id else prefer
             td = clear.best_point(here, cap_px, tolerance_px=tol_px, floor_px=mcfg.min_clearance_m / gsd)
-            ev.touchdown_px = td
-            ev.clearance_m = clear.at(*td) * gsd
-            b = {
-                "area": min(1.0, region.area_m2 / feat.area_ref_m2),
-                "clearance": min(1.0, ev.clearance_m / feat.clearance_ref_m),
-                "safety": ev.gate.mean_safe,
-                "centre": math.exp(-math.dist(td, centre) * gsd / feat.distance_ref_m),
-                "rescue": 0.0,
-                "manoeuvre": math.exp(-math.dist(td, nadir) * gsd / feat.manoeuvre_ref_m),
-            }
-            if fp_dist is not None:
-                d_fp = float(fp_dist[int(round(td[1])), int(round(td[0]))]) * gsd
-                b["rescue"] = math.exp(-d_fp / feat.distance_ref_m)
-            ev.features = b
-            ev.score = sum(weights[k] * b[k] for k in FEATURES)
+            score(ev, region, td, clear.at(*td) * gsd)
 
         passed = sorted((e for e in evals.values() if e.passed), key=lambda e: -e.score)
         chosen = passed[0] if passed else None
@@ -360,6 +370,19 @@ class Ranker:
             prev = evals.get(self._previous)
             if prev is not None and prev.passed and prev.score >= chosen.score - self.config.proposal.switch_margin:
                 chosen = prev
+        held = self._held_site(evals, clears, graph, rmap, scale, mcfg.min_clearance_m / gsd)
+        if held is not None:
+            region, td, have_px = held
+            ev = evals[region.id]
+            free = (ev.touchdown_px, ev.clearance_m, ev.features, ev.score)
+            score(ev, region, td, have_px * gsd)
+            rival = max((e.score for e in passed if e is not ev), default=None)
+            if rival is not None and rival - ev.score > self.config.proposal.hold_margin:
+                ev.touchdown_px, ev.clearance_m, ev.features, ev.score = free  # beaten clearly: choose afresh
+                self._commit = None
+            else:
+                chosen, ev.held = ev, True
+        self._commit_site(chosen, scale, assessment.frame_id)
         self._previous = chosen.region_id if chosen is not None else None
         self._previous_ground = None
         if chosen is not None:
@@ -500,6 +523,49 @@ class Ranker:
         ex, ey = self.window.ego_shift(prev, self.window.frames[-1])
         return nadir[0] + (gx + ex) / gsd, nadir[1] + (gy + ey) / gsd
 
+    def _held_site(self, evals: dict[int, RegionEvaluation], clears: dict[int, Clearance], graph,
+                   rmap: np.ndarray, scale: float, floor_px: float) -> tuple | None:
+        """The committed touchdown point in this frame, while it still stands: (region, map px, clearance px).
+
+        Committed (`_commit_site`): the point chosen once the window was full, fixed on the ground
+        (`target.py`'s track). It stands while it is in view, inside a region that passes every
+        test, with the required disk clear around it (and, checked by the caller, while no other
+        site scores more than `hold_margin` above it). Otherwise the commitment is dropped and the
+        frame chooses afresh. Why: the best point of a surface wider than the view is where the
+        view's edges are furthest, and of many equal sites the best flickers between them; a
+        vehicle descending on a point re-chosen every frame chases it (docs/RESULTS.md, closed loop).
+        """
+        c = self._commit
+        view = self.track.latest
+        if c is None or not self.config.proposal.hold_site or view is None or c[0] != self.track.epoch:
+            self._commit = None
+            return None
+        px = view.pixel(*c[1])
+        h, w = rmap.shape
+        if px is not None:
+            mx, my = to_map(px[0], px[1], scale)
+            ix, iy = int(round(mx)), int(round(my))
+            if 0 <= ix < w and 0 <= iy < h and rmap[iy, ix] > 0:
+                region = graph.regions[int(rmap[iy, ix]) - 1]
+                ev, clear = evals.get(region.id), clears.get(region.id)
+                if ev is not None and clear is not None and ev.passed:
+                    have = clear.at(mx, my)
+                    if have >= floor_px:
+                        return region, (float(mx), float(my)), have
+        self._commit = None
+        return None
+
+    def _commit_site(self, chosen: RegionEvaluation | None, scale: float, frame_id: int) -> None:
+        """Fix `chosen`'s touchdown point on the ground once the window is full (kept if it was held)."""
+        view = self.track.latest
+        if chosen is None or view is None or not self.config.proposal.hold_site:
+            self._commit = None
+            return
+        if chosen.held or len(self.window) < self.config.window.frames:
+            return
+        ground = view.ground(*to_image(chosen.touchdown_px[0], chosen.touchdown_px[1], scale))
+        self._commit = None if ground is None else (self.track.epoch, ground, frame_id)
+
     def _keep_off(self, rmap: np.ndarray, index_of: dict[int, int], graph, gsd: float,
                   blocked: np.ndarray | None) -> np.ndarray | None:
         """`blocked` plus a `moving_margin_m` band around everything that moves.
@@ -619,7 +685,9 @@ class Ranker:
             f"mission {m.name}: {label} chosen, score {chosen.score:.2f}; "
             f"{len(passed)} of {len(evals)} regions passed the {g.frames_window}-frame gate",
             f"clearance {chosen.clearance_m:.1f} m around the touchdown point (need {m.min_clearance_m:.1f} m; "
-            f"largest in the region {chosen.max_clearance_m:.1f} m)",
+            f"largest in the region {chosen.max_clearance_m:.1f} m)"
+            + (f"; the touchdown point chosen in frame {self._commit[2]} is held on the ground (it still passes and "
+               f"holds the disk)" if chosen.held and self._commit is not None else ""),
             f"never hazardous over {g.frames_present} frame{'s' if g.frames_present != 1 else ''}: max "
             f"{'own ' if obs_any_sources else ''}P(hazard) {g.max_hazard:.2f} < "
             f"{m.hazard_threshold:.2f}; mean P(safe) {g.mean_safe:.2f}; no jitter",

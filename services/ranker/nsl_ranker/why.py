@@ -162,7 +162,11 @@ def why_not(ranker: Ranker, region_id: int) -> WhyAnswer:
         out.append(f"why not region {region_id}? nothing was chosen")
     else:
         weights = ranker.mission_config.normalised_weights()
-        if ev.score > chosen.score:
+        if ev.score > chosen.score and chosen.held:
+            out.append(f"why not region {region_id} over region {chosen.region_id}? it scores higher ({ev.score:.2f} vs "
+                       f"{chosen.score:.2f}), but the committed touchdown point is held while it passes and holds "
+                       f"the disk (proposal.hold_site)")
+        elif ev.score > chosen.score:
             out.append(f"why not region {region_id} over region {chosen.region_id}? it scores higher ({ev.score:.2f} vs "
                        f"{chosen.score:.2f}), but the previous choice is kept within switch_margin "
                        f"{ranker.config.proposal.switch_margin:.2f}")
