@@ -21,7 +21,8 @@ from each stage's own record of the frame (its health answer, `Health.frame_time
 * `delivery` = the proposal's arrival here minus its stamp (the ranker's publish and one hop),
   so capture to proposal is exactly the stages' compute + the overheads + delivery;
 * `e2e` = arrival of the proposal here minus the capture stamp (`x_inprocess`: over the
-  in-process E2E of the same run, when given);
+  in-process E2E of the same run, when given); `outside_stages` = per frame, e2e minus the
+  stages' own compute: the whole data plane's cost, which a loaded machine inflates less than e2e;
 * each stage process's peak resident set (`VmHWM` in /proc/PID/status) and CPU time per measured
   frame (utime + stime in /proc/PID/stat), and their sums; the camera's CPU per frame on its own.
 
@@ -308,7 +309,7 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
     hops: dict[str, list[float]] = {f"{a}->{b}": [] for a, b in pairs}
     over: dict[str, list[float]] = {h: [] for h in hops}
     own: dict[str, list[float]] = {s: [] for s in PIPE}
-    e2e, delivery = [], []
+    e2e, delivery, outside = [], [], []
     for f in ids:
         stamp, _produced, arrived = complete[f]
         prev = stamp  # the capture stamp, which every message of the frame carries
@@ -320,6 +321,7 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
             prev = end
         delivery.append((arrived - prev) / 1e6)
         e2e.append((arrived - stamp) / 1e6)
+        outside.append(e2e[-1] - sum(own[s][-1] for s in PIPE))
     cpu, camera_cpu = {}, None
     if len(cpu_marks) == 2 and cpu_marks[1][1] > cpu_marks[0][1]:
         (c0, n0), (c1, n1) = cpu_marks
@@ -333,7 +335,8 @@ def run_zenoh_bench(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0,
            "profile": profile, "pacing": "lockstep", "hosts": [list(g) for g in prof.hosts], "processes": procs,
            "stages": {s: _stats(x) for s, x in own.items()},
            "hops": {h: _stats(x) for h, x in hops.items()},
-           "overhead": {h: _stats(x) for h, x in over.items() if x}, "delivery": _stats(delivery), "e2e": _stats(e2e),
+           "overhead": {h: _stats(x) for h, x in over.items() if x}, "delivery": _stats(delivery),
+           "outside_stages": _stats(outside), "e2e": _stats(e2e),
            "rss_mb": {p: round(peak.get(p, float("nan")), 1) for p in procs},
            "cpu_ms_per_frame": cpu, "camera_cpu_ms_per_frame": camera_cpu, "decisions": [decisions[f] for f in sorted(decisions)]}
     out["rss_mb_total"] = round(sum(peak.get(p, 0.0) for p in procs), 1)
@@ -360,19 +363,21 @@ def zenoh_table(zn: dict[str, Any], inprocess: dict[str, Any] | None = None) -> 
         hop_names = list(next(iter(done.values()))["hops"])
         out += ("\n**Data plane per layout** (the in-process pipeline's frames, camera in lockstep, medians over the frames "
                 "measured; overhead = a hop minus the receiving stage's own compute, ms; delivery = the proposal's publish and "
-                "its one hop to the listener, ms)\n\n"
+                "its one hop to the listener, ms; outside the stages = capture to proposal minus the stages' own compute, ms)\n\n"
                 f"| layout | processes | frames | capture to proposal ms | x in-process E2E{f' ({ip_e2e:.1f} ms)' if ip_e2e else ''} | "
-                + " | ".join(f"{h} overhead" for h in hop_names) + " | delivery | RSS MB, all | CPU ms / frame, all | "
-                "decisions as in-process |\n" + "|---" * (9 + len(hop_names)) + "|\n")
+                + " | ".join(f"{h} overhead" for h in hop_names) + " | delivery | outside the stages | RSS MB, all | CPU ms / frame, all | "
+                "decisions as in-process |\n" + "|---" * (10 + len(hop_names)) + "|\n")
         for name, d in done.items():
             e = d["e2e"]
             ratio = f"{e['median_ms'] / ip_e2e:.3f}" if ip_e2e else "-"
             overs = [f"{d['overhead'][h]['median_ms']:.2f}" if h in d.get("overhead", {}) else "-" for h in hop_names]
             deliv = d.get("delivery", {}).get("median_ms")
+            outside = d.get("outside_stages", {}).get("median_ms")
             cpu_total = d.get("cpu_ms_per_frame_total")
             out += (f"| {name} | {len(d.get('processes', d['rss_mb']))} | {d['frames']} | {e['median_ms']:.1f} | {ratio} | "
                     + " | ".join(overs)
-                    + f" | {f'{deliv:.2f}' if deliv is not None else '-'} | {d.get('rss_mb_total', sum(d['rss_mb'].values())):.0f} | "
+                    + f" | {f'{deliv:.2f}' if deliv is not None else '-'} | {f'{outside:.2f}' if outside is not None else '-'} | "
+                    + f"{d.get('rss_mb_total', sum(d['rss_mb'].values())):.0f} | "
                     + (f"{cpu_total:.1f}" if cpu_total else "-") + " | "
                     + (f"{sd['same']} / {sd['frames']} (touchdowns within {sd['max_touchdown_px']:.1f} px)"
                        if (sd := d.get("same_decisions_as_inprocess")) else "-") + " |\n")
