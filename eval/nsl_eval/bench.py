@@ -5,8 +5,9 @@
 Three measurements, each in its own fresh process so one does not inflate another's memory:
 
 1. **In-process pipeline** (`nsl_pipeline.Pipeline`, perception="model") on simulator frames
-   (`val` suite, 5-frame approaches, 480 x 640) read from a file: per-stage median / p95 / share of
-   the end-to-end time, end-to-end latency and sequential FPS, and the process's peak RSS.
+   (`val` suite, 5-frame approaches, 480 x 640) read from a file as one stream (the Zenoh layouts'
+   camera sends the same file): per-stage median / p95 / share of the end-to-end time, end-to-end
+   latency and sequential FPS, the process's peak RSS, and each frame's decision.
 2. **Region count**: PSSG build and reasoning time against the number of regions (10 .. 1000) on
    synthetic label maps whose neighbouring cells never share a class (so every cell is a region).
 3. **Zenoh pipeline** (when the stage services are installed): `nsl stack up --profile all`-style stage
