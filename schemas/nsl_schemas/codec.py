@@ -280,8 +280,8 @@ def _to_unit(arr: np.ndarray, wire: str) -> np.ndarray:
     q = np.empty(arr.shape, np.float32)  # float32 passes in place: numpy's mixed-type loops are several times slower
     np.multiply(arr, np.float32(steps), out=q)
     q += np.float32(0.5)
-    np.fmax(q, np.float32(0.0), out=q)  # fmax / fmin, unlike clip, also take NaN to the bound
-    np.fmin(q, np.float32(steps), out=q)
+    np.clip(q, np.float32(0.0), np.float32(steps), out=q)  # a third of fmax + fmin's time; NaN stays NaN ...
+    q[np.isnan(q)] = 0  # ... and goes to 0 here
     return q.astype(dtype)
 
 
