@@ -639,7 +639,7 @@ def _north(c: GatewayCore, frame: int, t_s: float, metres: float, clearance_m: f
 
 
 def test_held_point_stays_while_each_proposal_proves_it_clear() -> None:
-    c = alive_core(autopilot="px4", telemetry_max_age_s=0.5)
+    c = alive_core(autopilot="px4", telemetry_max_age_s=0.5, hold_clearance_m=2.0)
     assert _north(c, 1, 0.0, 5.0, clearance_m=4.0) == pytest.approx(5.0)
     # 1 m further, 4 m clear around it: the held point is >= 3 m clear, more than the 2 m asked for
     assert _north(c, 2, 0.2, 6.0, clearance_m=4.0) == pytest.approx(5.0)
@@ -655,10 +655,11 @@ def test_held_point_stays_while_each_proposal_proves_it_clear() -> None:
 
 
 def test_no_hold_follows_every_proposal_and_abort_forgets_the_point() -> None:
-    c = alive_core(autopilot="px4", telemetry_max_age_s=0.5, hold_clearance_m=None)
+    c = alive_core(autopilot="px4", telemetry_max_age_s=0.5)  # the default: no hold
     _north(c, 1, 0.0, 5.0, clearance_m=4.0)
     assert _north(c, 2, 0.2, 6.0, clearance_m=4.0) == pytest.approx(6.0)
-    c = alive_core(autopilot="px4", telemetry_max_age_s=0.5)
+    assert c.held_target_ned() == pytest.approx((6.0, 0.0, 0.0)) and c.counters.held == 0
+    c = alive_core(autopilot="px4", telemetry_max_age_s=0.5, hold_clearance_m=2.0)
     _north(c, 1, 0.0, 5.0, clearance_m=4.0)
     aborted = dataclasses.replace(make_proposal(2, int(0.25 * S), status="no_safe_site"), status="aborted")
     assert c.on_proposal(aborted, received_ns=int(0.26 * S)) and c.held_target_ned() is None

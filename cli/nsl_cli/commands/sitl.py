@@ -25,8 +25,9 @@ Rate = Annotated[float, typer.Option("--rate", help="Gateway LANDING_TARGET rate
 Settle = Annotated[float, typer.Option("--settle", help="Hover over the approach point this long before LAND, s")]
 Timeout = Annotated[float, typer.Option("--timeout", help="Longest descent from LAND to touchdown, s")]
 NoOpenLoop = Annotated[bool, typer.Option("--no-open-loop", help="Skip the open-loop SIL verdict of the same scenario")]
-NoHold = Annotated[bool, typer.Option("--no-hold", help="The gateway follows every proposal's own point instead "
-                                                      "of holding the one it steers to while proposals prove it clear")]
+GatewayHold = Annotated[float | None, typer.Option("--gateway-hold", help="The gateway holds the point it steers to "
+                                                                   "while each proposal proves this many metres clear "
+                                                                   "there (off as shipped)")]
 Missions = Annotated[Path | None, typer.Option("--missions", help="Ranker config (YAML) merged over the shipped "
                                                                  "missions.yaml")]
 OpenLoopDoc = Annotated[Path | None, typer.Option("--open-loop", help="Read the open-loop verdicts from this `nsl eval "
@@ -36,7 +37,7 @@ OpenLoopDoc = Annotated[Path | None, typer.Option("--open-loop", help="Read the 
 
 def _configs(scenario: str, run: int, binary: str | None, perception: str, size: str, validity: float, lag: float,
              speedup: float, rate: float, settle: float, timeout: float, no_open_loop: bool, *, single: bool,
-             open_loop_doc: Path | None = None, missions: Path | None = None, no_hold: bool = False):
+             open_loop_doc: Path | None = None, missions: Path | None = None, gateway_hold: float | None = None):
     from nsl_eval.sitl import FlightConfig, SitlError, find_binary
 
     sel = parse_scenarios(scenario, single=single)
@@ -58,7 +59,7 @@ def _configs(scenario: str, run: int, binary: str | None, perception: str, size:
                             timeout_s=timeout, open_loop=not no_open_loop,
                             open_loop_doc=str(open_loop_doc.resolve()) if open_loop_doc else None,
                             missions=str(missions.resolve()) if missions else None,
-                            hold=not no_hold) for i in indices]
+                            gateway_hold_m=gateway_hold) for i in indices]
     if missions is not None and not missions.is_file():
         raise fail(f"--missions {missions}: no such file")
     if open_loop_doc is not None and not open_loop_doc.is_file():
@@ -89,7 +90,7 @@ def register(app: typer.Typer) -> None:
                 run: Run = 0, sitl_binary: Binary = None, perception: Perception = "model", size: Size = "480x640",
                 validity: Validity = 1.0, lag: Lag = 0.03, speedup: Speedup = 1.0, rate: Rate = 10.0,
                 settle: Settle = 3.0, timeout: Timeout = 300.0, no_open_loop: NoOpenLoop = False,
-                missions: Missions = None, no_hold: NoHold = False,
+                missions: Missions = None, gateway_hold: GatewayHold = None,
                 keep: Annotated[Path | None, typer.Option("--keep", help="Keep SITL's folder (dataflash log, "
                                                                          "console) here")] = None,
                 plot: Annotated[Path | None, typer.Option("--plot", help="Write the track plot (PNG) here")] = None,
@@ -99,7 +100,7 @@ def register(app: typer.Typer) -> None:
         _writable(plot, "--plot")
         (cfg,) = _configs(scenario, run, sitl_binary, perception, size, validity, lag, speedup, rate, settle, timeout,
                           no_open_loop, single=True, missions=missions,
-                          no_hold=no_hold)
+                          gateway_hold=gateway_hold)
         import dataclasses
 
         from nsl_eval.sitl import SitlError, fly
@@ -120,7 +121,7 @@ def register(app: typer.Typer) -> None:
                   run: Run = 0, sitl_binary: Binary = None, perception: Perception = "model", size: Size = "480x640",
                   validity: Validity = 1.0, lag: Lag = 0.03, speedup: Speedup = 1.0, rate: Rate = 10.0,
                   settle: Settle = 3.0, timeout: Timeout = 300.0, no_open_loop: NoOpenLoop = False,
-                  open_loop: OpenLoopDoc = None, missions: Missions = None, no_hold: NoHold = False,
+                  open_loop: OpenLoopDoc = None, missions: Missions = None, gateway_hold: GatewayHold = None,
                   plots: Annotated[Path | None, typer.Option("--plots", help="Write each flight's track plot into "
                                                                              "this folder")] = None,
                   workers: Annotated[int, typer.Option("--workers", help="Flights at a time (each has its own SITL "
@@ -134,7 +135,7 @@ def register(app: typer.Typer) -> None:
             raise fail(f"--plots {plots}: not a folder")
         configs = _configs(scenario, run, sitl_binary, perception, size, validity, lag, speedup, rate, settle, timeout,
                            no_open_loop, single=False, open_loop_doc=open_loop, missions=missions,
-                           no_hold=no_hold)
+                           gateway_hold=gateway_hold)
         import dataclasses
 
         from nsl_eval.sitl import fly_suite

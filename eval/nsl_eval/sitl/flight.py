@@ -88,7 +88,7 @@ class FlightConfig:
     open_loop: bool = True
     open_loop_doc: str | None = None  # an `nsl eval sil` result to read the open-loop verdict from
     missions: str | None = None  # a ranker config merged over the shipped missions.yaml (`RankerConfig.load`)
-    hold: bool = True  # the gateway holds the point it steers to (`GatewayConfig.hold_clearance_m`); False: no hold
+    gateway_hold_m: float | None = None  # the gateway's `hold_clearance_m` (None, as shipped: follow every proposal)
 
     def validate(self) -> None:
         if self.perception not in ("model", "gt"):
@@ -104,6 +104,8 @@ class FlightConfig:
         if self.min_proposals < 0 or self.settle_s < 0:
             raise ValueError("settle time and proposal count must be >= 0")
         sitl_params(lag_s=self.lag_s)
+        if self.gateway_hold_m is not None and not (0 <= self.gateway_hold_m < float("inf")):
+            raise ValueError(f"gateway hold must be a clearance of 0 m or more, got {self.gateway_hold_m}")
         if self.missions is not None:
             from nsl_ranker import RankerConfig
 
@@ -232,13 +234,14 @@ class GatewayRunner(threading.Thread):
     arrive by `offer`. Records when it forwarded, for the result.
     """
 
-    def __init__(self, *, ttl_s: float, rate_hz: float, hold: bool = True, port: int = SERIAL1_PORT) -> None:
+    def __init__(self, *, ttl_s: float, rate_hz: float, hold_clearance_m: float | None = None,
+                 port: int = SERIAL1_PORT) -> None:
         super().__init__(name="gateway", daemon=True)
         from nsl_gateway.core import GatewayConfig, GatewayCore
         from nsl_gateway.link import GatewayLink, MavlinkLink
 
         self.core = GatewayCore(GatewayConfig(required_stages=(), autopilot="ardupilot", ttl_s=ttl_s,
-                                              target_rate_hz=rate_hz, **({} if hold else {"hold_clearance_m": None})))
+                                              target_rate_hz=rate_hz, hold_clearance_m=hold_clearance_m))
         self.link = MavlinkLink(f"tcp:127.0.0.1:{port}")
         self.gl = GatewayLink(self.core, self.link, clock=time.time_ns)
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -461,7 +464,7 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
         vehicle.request_streams()
         sitl.wait_port(SERIAL1_PORT)
         gateway = GatewayRunner(ttl_s=max(1.0, cfg.validity_s), rate_hz=cfg.target_rate_hz,
-                                hold=cfg.hold)
+                                hold_clearance_m=cfg.gateway_hold_m)
         gateway.start()
         _wait(vehicle, lambda s: s.ned is not None and s.att is not None, 120, "a local position (EKF origin)",
               every=vehicle.request_streams, period_s=5.0, sitl=sitl)

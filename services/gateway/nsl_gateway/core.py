@@ -142,8 +142,10 @@ class GatewayConfig:
     telemetry_max_age_s: float = 1.0  # older attitude / altitude is treated as unknown
     # Keep steering to the touchdown point already sent while each new proposal proves it clear:
     # its own clear disk (`clearance_m`) minus its distance from the held point still leaves this
-    # much (m; the safe zone's 2 m disk, docs/DESIGN.md#safe-zone). None: follow every proposal.
-    hold_clearance_m: float | None = 2.0
+    # much (m; e.g. the safe zone's 2 m disk). None (default): follow every proposal. Off because
+    # a point held from high up was less precise than the ranker's own held site, re-anchored from
+    # each frame (closed-loop suite, docs/RESULTS.md "What changed in the sixth session").
+    hold_clearance_m: float | None = None
 
     def __post_init__(self) -> None:
         if not (self.ttl_s > 0 and math.isfinite(self.ttl_s)):
@@ -813,10 +815,10 @@ class GatewayCore:
         need = self.config.hold_clearance_m
         held = self._held
         self._hold_text = ""
-        if own is None or need is None:
+        if own is None:
             self._held = None
             return own
-        if held is not None and p.clearance_m is not None:
+        if need is not None and held is not None and p.clearance_m is not None:
             d = math.hypot(own[0] - held[1][0], own[1] - held[1][1])
             if p.clearance_m - d >= need:
                 self.counters.held += 1
@@ -828,7 +830,7 @@ class GatewayCore:
         return own
 
     def held_target_ned(self) -> tuple[float, float, float] | None:
-        """The touchdown point (local NED m) being steered to, None before the first one."""
+        """The touchdown point (local NED m) being steered to (held or the newest proposal's), None before one."""
         return None if self._held is None else self._held[1]
 
     def _anchor_for(self, p: Proposal) -> tuple[float, float, float] | None:
