@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import itertools
 import threading
 import time
 
@@ -253,8 +254,15 @@ def test_the_terminal_view_over_zenoh_with_the_real_ranker(sil0, endpoint, raw):
                 return any(p.frame_id == a.frame_id and not any("is not alive" in r for r in p.reasons)
                            for p in proposals)
 
+            def offer(a) -> bool:
+                # Each resend 1 ns later: the ranker drops an input no newer than the last it took
+                # (`replica.FrameOrder`), so a frame taken before the tokens arrived would never count.
+                tries = itertools.count()
+                return _wait(lambda: ranked(a) or pub.put(encode(dataclasses.replace(a, stamp_ns=a.stamp_ns
+                                                                                      + next(tries)))))
+
             for a in sil0:
-                assert _wait(lambda a=a: ranked(a) or pub.put(encode(a)))
+                assert offer(a)
             chosen = next(p for p in reversed(proposals) if p.frame_id == 2).region_id
             assert chosen is not None
             # Piped, the first answers about the new decision are printed: the chosen site's, a runner-up's.
@@ -263,7 +271,7 @@ def test_the_terminal_view_over_zenoh_with_the_real_ranker(sil0, endpoint, raw):
             # The operator switches the mission; the deployed rule set changes (a new identity).
             set_mission(s, "uav0", "emergency")
             later = dataclasses.replace(sil0[-1], frame_id=3, rules="landing.scl@0badc0de")
-            assert _wait(lambda: ranked(later) or pub.put(encode(later)))
+            assert offer(later)
             assert _wait(lambda: "in force from frame 3" in console.file.getvalue())
             last = next(p for p in reversed(proposals) if p.frame_id == 3)
             assert last.status == "ok" and last.region_id is not None
