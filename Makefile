@@ -1,5 +1,7 @@
 # NeuroSymLand. `make demo` and `make test` each set themselves up on a fresh machine.
 SHELL := /bin/bash
+# A fresh machine never reuses pip's cache, and the cache would hold a second copy of every wheel.
+export PIP_NO_CACHE_DIR := 1
 PYTHON ?= python3.11
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -17,7 +19,7 @@ TOPK_BUILT := $(VENV)/.topk-built
 # The same for the schemas' C builder of column tables (nsl_schemas refuses a stale one too).
 COLUMNS_BUILT := $(VENV)/.columns-built
 
-.PHONY: install install-mavproxy install-train test demo bench fuzz faults soak lint model clean help
+.PHONY: install install-mavproxy install-train install-train-if-room test demo bench fuzz faults soak lint model clean help
 
 help:
 	@echo "make demo   - run the pipeline on a simulated scenario (sets itself up)"
@@ -61,8 +63,22 @@ $(TRAIN_VENV)/.installed: constraints.txt constraints-train.txt services/segment
 	touch $@
 
 install-train: $(TRAIN_VENV)/.installed
+	rm -f $(TRAIN_SKIPPED)
 
-test: install install-mavproxy install-train
+# CUDA torch is 7 GiB installed and about 11 GiB while pip unpacks it, and CI's disk varies (it once
+# ran out there), so `make test` creates the training venv only where that much is free; otherwise
+# it says so and the training tests skip with that reason. `make install-train` always creates it.
+TRAIN_MIN_FREE_GIB ?= 14
+TRAIN_SKIPPED := $(TRAIN_VENV).skipped
+install-train-if-room:
+	@free=$$(df -Pk . "$${TMPDIR:-/tmp}" | awk 'NR > 1 {print int($$4 / 1048576)}' | sort -n | head -1); \
+	if [ -e $(TRAIN_VENV)/.installed ] || [ "$$free" -ge $(TRAIN_MIN_FREE_GIB) ]; then \
+		$(MAKE) --no-print-directory install-train; \
+	else \
+		echo "not creating $(TRAIN_VENV): $$free GiB free on the disk, pip needs $(TRAIN_MIN_FREE_GIB) GiB for CUDA torch; the training tests skip (make install-train forces it)" | tee $(TRAIN_SKIPPED) >&2; \
+	fi
+
+test: install install-mavproxy install-train-if-room
 	$(PY) -m pytest -q
 
 demo: install
@@ -91,4 +107,4 @@ model: install install-train
 	$(VENV)/bin/nsl model export
 
 clean:
-	rm -rf $(VENV) $(MAVPROXY_VENV) $(TRAIN_VENV) out .pytest_cache
+	rm -rf $(VENV) $(MAVPROXY_VENV) $(TRAIN_VENV) $(TRAIN_SKIPPED) out .pytest_cache

@@ -8,7 +8,8 @@
   predictions, the torch model built from the shipped INT8 ONNX reproduces its predictions, exact
   resume, the relief channel end to end.
 
-Skipped only when .venv-train is missing (`make install-train` creates it; `make test` does).
+Skipped only when .venv-train is missing: `make install-train` creates it; `make test` does where the
+disk has room for CUDA torch, and otherwise writes why into .venv-train.skipped, which the skip quotes.
 """
 
 from __future__ import annotations
@@ -23,12 +24,19 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 TRAIN_PY = REPO / ".venv-train" / "bin" / "python"
+SKIPPED = REPO / ".venv-train.skipped"
 GUARD = Path(__file__).resolve().parent / "accel_guard"
 SHIPPED = REPO / "services" / "segmenter" / "models" / "segformer_b0_int8.onnx"
 
+
+def _missing_reason() -> str:
+    why = SKIPPED.read_text().strip() if SKIPPED.exists() else ""
+    return why or (".venv-train is missing: `make install-train` creates it (torch, transformers); "
+                   "`make test` does so before the suite where the disk has room")
+
+
 pytestmark = [
-    pytest.mark.skipif(not TRAIN_PY.exists(), reason=".venv-train is missing: `make install-train` creates it "
-                       "(torch, transformers); `make test` does so before the suite"),
+    pytest.mark.skipif(not TRAIN_PY.exists(), reason=_missing_reason()),
     pytest.mark.timeout(1800),  # a loaded 2-core machine; a quiet one takes about 2 minutes in all
     pytest.mark.slow,
 ]
