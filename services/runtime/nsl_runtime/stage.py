@@ -29,6 +29,7 @@ from nsl_schemas import Health, Keys, Message, SchemaError, decode, encode
 from .health import HealthCounters
 from .latest import LatestQueue
 from .replica import FrameOrder
+from .shm import ShmPool
 from .zconfig import ZenohOptions
 
 __all__ = ["Stage", "StageContext", "run_stage", "serve", "handle_message", "stop_on_signals", "RECENT_FRAMES"]
@@ -47,7 +48,8 @@ class StageContext:
     `local[key]`: in-process consumers of `key` (co-located stages' queues), called with the
     message object before it goes on the bus. `recent`: (frame_id, start of `process`, its
     output's `produced_ns`) of the latest frames in ns, newest last: a hop's overhead is the start
-    minus the upstream output's `produced_ns` (everything between two stages' cores).
+    minus the upstream output's `produced_ns` (everything between two stages' cores). `shm`: the
+    process's shared-memory pool for large puts (`nsl_runtime.shm`; None: every put plain).
     """
 
     session: zenoh.Session
@@ -58,6 +60,7 @@ class StageContext:
     order: FrameOrder = field(default_factory=FrameOrder)  # drops late inputs (nsl_runtime.replica)
     local: dict[str, list[Callable[[Message], None]]] = field(default_factory=dict)
     recent: collections.deque[tuple[int, int, int]] = field(default_factory=lambda: collections.deque(maxlen=RECENT_FRAMES))
+    shm: ShmPool | None = None
 
     def drop(self, kind: str, what: str, exc: BaseException | None = None) -> None:
         """Counts a dropped input of `kind` and logs it, rate-limited per kind (any thread).
@@ -85,7 +88,8 @@ class StageContext:
         """Hands `message` to the in-process consumers of `key`, then puts it on the bus.
 
         With in-process consumers the bus copy is encoded only while a subscriber matches the key
-        (the ground station, another host): nobody else listening costs no encoding.
+        (the ground station, another host): nobody else listening costs no encoding. A large
+        message goes out from the process's shared-memory pool where there is one (`shm`).
         """
         if self.stop.is_set():  # shutting down: a callback must not put on a publisher being undeclared
             return
@@ -96,7 +100,10 @@ class StageContext:
                 deliver(message)
             if not pub.matching_status.matching:
                 return
-        pub.put(encode(message))
+        if self.shm is not None:
+            self.shm.put(pub, encode(message))
+        else:
+            pub.put(encode(message))
 
     def health(self) -> Health:
         """The counters' snapshot with the latest frames' process times."""

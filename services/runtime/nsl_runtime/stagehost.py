@@ -6,7 +6,8 @@ changes is delivery between co-located stages: a stage whose input key another s
 produces is not subscribed to that key on the bus; the producer hands it the message object
 itself (no encode, no decode: the schema and vehicle checks still run). Every output still goes on
 the bus under the same key for everyone else (the ground station, another host), encoded only
-while someone subscribes (`StageContext.publish`). One stage is `run_stage`'s case.
+while someone subscribes (`StageContext.publish`), a large one from the process's shared-memory
+pool (`nsl_runtime.shm`). One stage is `run_stage`'s case.
 
 A co-located consumer sees the producer's object: stages never mutate a message they received
 (the in-process pipeline shares them the same way).
@@ -24,6 +25,7 @@ from nsl_schemas import Keys, Message, encode
 
 from .health import HealthCounters
 from .latest import LatestQueue
+from .shm import ShmPool
 from .stage import Stage, StageContext, serve
 from .zconfig import ZenohOptions, open_session, zenoh_config
 
@@ -70,7 +72,9 @@ def run_host(
 
     with contextlib.ExitStack() as stack:
         session = stack.enter_context(open_session(conf))
-        ctxs = {s.name: StageContext(session=session, keys=keys, counters=counters[s.name], stop=stop) for s in stages}
+        shm = ShmPool.for_config(conf)  # one pool for the process's large puts (nsl_runtime.shm)
+        ctxs = {s.name: StageContext(session=session, keys=keys, counters=counters[s.name], stop=stop, shm=shm)
+                for s in stages}
         for s in stages:
             ctx = ctxs[s.name]
             stack.enter_context(session.declare_queryable(keys.health(s.name), _health_reply(keys, s.name, ctx)))
