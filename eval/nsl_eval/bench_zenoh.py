@@ -124,12 +124,14 @@ def _frame_payload(frames_path: Path) -> bytes:
 def hop_cpu(payloads: dict[str, bytes], repeats: int = 20) -> dict[str, dict[str, float]]:
     """CPU ms (this process, all threads) of what a hop between two processes adds, per hop, from
     the last message each stage sent in the run: encode, Zenoh put -> receive (`to_bytes`) over
-    tcp/127.0.0.1 between two sessions, decode. Medians of `repeats`; CPU time, so a loaded
-    machine inflates it far less than the wall-clock hops."""
+    tcp/127.0.0.1 between two sessions, decode. The put is a stage's (`nsl_runtime.shm.ShmPool`:
+    a large payload from shared memory). Medians of `repeats`; CPU time, so a loaded machine
+    inflates it far less than the wall-clock hops."""
     import socket
 
     import zenoh
     from nsl_runtime import ZenohOptions, zenoh_config
+    from nsl_runtime.shm import ShmPool
     from nsl_schemas import decode, encode
 
     def cpu_ms(fn) -> float:
@@ -145,7 +147,9 @@ def hop_cpu(payloads: dict[str, bytes], repeats: int = 20) -> dict[str, dict[str
         ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     out: dict[str, dict[str, float]] = {}
     got = threading.Semaphore(0)
-    with zenoh.open(zenoh_config(ZenohOptions(listen=[ep]))) as a, zenoh.open(zenoh_config(ZenohOptions(connect=[ep]))) as b:
+    conf = zenoh_config(ZenohOptions(listen=[ep]))
+    pool = ShmPool.for_config(conf)
+    with zenoh.open(conf) as a, zenoh.open(zenoh_config(ZenohOptions(connect=[ep]))) as b:
         sub = b.declare_subscriber("nsl/bench/hop", lambda smp: (smp.payload.to_bytes(), got.release()))
         pub = a.declare_publisher("nsl/bench/hop")
         deadline = time.monotonic() + 5
@@ -158,7 +162,7 @@ def hop_cpu(payloads: dict[str, bytes], repeats: int = 20) -> dict[str, dict[str
             msg = decode(raw)
 
             def put(raw: bytes = raw) -> None:
-                pub.put(raw)
+                pool.put(pub, raw)
                 got.acquire(timeout=5)
 
             row = {"bytes": len(raw), "encode_ms": cpu_ms(lambda msg=msg: encode(msg)), "transport_ms": cpu_ms(put),

@@ -178,6 +178,9 @@ class CameraFrame(Message):
     intrinsics: Intrinsics
     altitude_m: _Metres | None = None  # above ground level, when known
     attitude: Attitude | None = None
+    # The vehicle's (north, east) m in the autopilot's local frame (its estimator's LOCAL_POSITION_NED)
+    # when the frame was taken: the ranker's ground track follows it instead of visual odometry.
+    position_m: tuple[float, float] | None = None
     source: Annotated[str, Bound(max_len=1024)] = ""
 
     def __post_init__(self) -> None:
@@ -191,9 +194,12 @@ class CameraFrame(Message):
 @dataclass(kw_only=True)
 class SegmenterLabels(Message):
     SCHEMA: ClassVar[str] = "nsl.segmenter.labels"
+    # 2: confidence may be None (the segmenter stage sends none: no consumer reads it, the PSSG
+    # takes its own from the posteriors; it was 0.3 of the 1.1 MB of a 480 x 640 labels message)
+    VERSION: ClassVar[int] = 2
 
     labels: _Grid  # (H, W) uint8 class ids at frame resolution
-    confidence: _Grid  # (H, W) uint8, max posterior * 255
+    confidence: Annotated[np.ndarray | None, Bound(max_shape=(_SIDE, _SIDE))] = None  # (H, W) uint8, max posterior * 255
     # (C, h, w) float32 (or float16) class posteriors at reduced resolution. They travel as uint16
     # (p * 65535, half of float32's bytes) and decode as float32 within POSTERIOR_ATOL; the PSSG
     # (their one consumer) decides the same on sil:0-17 (docs/RESULTS.md#data-plane).
@@ -201,6 +207,9 @@ class SegmenterLabels(Message):
     intrinsics: Intrinsics
     altitude_m: _Metres | None = None
     attitude: Attitude | None = None
+    # The vehicle's (north, east) m in the autopilot's local frame (its estimator's LOCAL_POSITION_NED)
+    # (CameraFrame.position_m, passed on)
+    position_m: tuple[float, float] | None = None
     inference_ms: float = 0.0
     model: Annotated[str, Bound(max_len=256)] = ""
     # (h, w) float16/float32 P(not flat) in [0, 1] on the posteriors' grid: slope > 10 deg or a step
@@ -211,9 +220,10 @@ class SegmenterLabels(Message):
         _require_array(self.labels, "labels", 2, ("u1",))
         _require(not self.labels.size or int(self.labels.max()) < NUM_CLASSES,
                  f"labels must be class ids below {NUM_CLASSES}, got {int(self.labels.max()) if self.labels.size else 0}")
-        _require_array(self.confidence, "confidence", 2, ("u1",))
-        _require(self.confidence.shape == self.labels.shape,
-                 f"confidence shape {self.confidence.shape} differs from labels {self.labels.shape}")
+        if self.confidence is not None:
+            _require_array(self.confidence, "confidence", 2, ("u1",))
+            _require(self.confidence.shape == self.labels.shape,
+                     f"confidence shape {self.confidence.shape} differs from labels {self.labels.shape}")
         _require_array(self.posteriors, "posteriors", 3, ("f2", "f4"))
         _require(self.posteriors.shape[0] == NUM_CLASSES,
                  f"posteriors must have {NUM_CLASSES} channels, got {self.posteriors.shape[0]}")
@@ -355,6 +365,9 @@ class PssgGraph(Message):
     gsd_m: _Metres  # metres per pixel at the image centre
     altitude_m: _Metres | None = None
     attitude: Attitude | None = None
+    # The vehicle's (north, east) m in the autopilot's local frame (its estimator's LOCAL_POSITION_NED)
+    # (CameraFrame.position_m, passed on)
+    position_m: tuple[float, float] | None = None
     build_ms: float = 0.0
     # (h, w) float16/float32 P(not flat) in [0, 1] on the region map's grid (the relief cue the
     # PSSG was given, see SegmenterLabels.relief); None = no relief cue.

@@ -57,7 +57,7 @@ def segmenter_labels(draw) -> m.SegmenterLabels:
     return m.SegmenterLabels(
         **draw(envelope()),
         labels=draw(hnp.arrays(np.uint8, (h, w), elements=st.integers(0, NUM_CLASSES - 1))),
-        confidence=draw(_u8((h, w))),
+        confidence=draw(st.none() | _u8((h, w))),
         posteriors=draw(hnp.arrays(np.float16, (NUM_CLASSES, 2, 2), elements=st.floats(0, 1, width=16))),
         intrinsics=draw(intrinsics(w, h)),
         inference_ms=draw(finite),

@@ -159,3 +159,20 @@ def test_posteriors_outside_zero_one_are_clipped_when_sent():
     p[0], p[1, 0, 0], p[2, 0, 0] = 1.0, 1.5, -0.5
     back = decode(encode(_labels(p))).posteriors
     assert (back[1, 0, 0], back[2, 0, 0]) == (1.0, 0.0)
+
+
+def test_labels_without_confidence_cross_the_wire_and_a_version_1_sender_is_refused_by_name():
+    p = np.full((NUM_CLASSES, 3, 4), 1.0 / NUM_CLASSES, np.float32)
+    msg = dataclasses.replace(_labels(p), confidence=None)
+    sent = encode(msg)
+    assert len(sent) < len(encode(_labels(p)))  # no (H, W) map on the wire
+    back = decode(sent)
+    assert back.confidence is None and np.array_equal(back.labels, msg.labels)
+    wire = msgpack.unpackb(sent, raw=False)
+    wire["v"] = 1
+    with pytest.raises(SchemaError, match="nsl.segmenter.labels.*major version 2.*version 1"):
+        decode(msgpack.packb(wire, use_bin_type=True))
+    wire = msgpack.unpackb(encode(_labels(p)), raw=False)  # a map that is not (H, W) uint8
+    wire["confidence"] = {"dtype": "<f4", "shape": [6, 8], "data": bytes(4 * 48)}
+    with pytest.raises(SchemaError, match="confidence"):
+        decode(msgpack.packb(wire, use_bin_type=True))

@@ -70,9 +70,9 @@ def run_host(
     inboxes: dict[str, LatestQueue[bytes | Message]] = {s.name: LatestQueue(s.queue_len) for s in stages}
     failures: list[BaseException] = []
 
+    shm = ShmPool.for_config(conf)  # one pool for the process's large puts (nsl_runtime.shm)
     with contextlib.ExitStack() as stack:
         session = stack.enter_context(open_session(conf))
-        shm = ShmPool.for_config(conf)  # one pool for the process's large puts (nsl_runtime.shm)
         ctxs = {s.name: StageContext(session=session, keys=keys, counters=counters[s.name], stop=stop, shm=shm)
                 for s in stages}
         for s in stages:

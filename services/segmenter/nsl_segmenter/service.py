@@ -15,14 +15,15 @@ __all__ = ["segmenter_stage", "to_message"]
 def to_message(frame: CameraFrame, seg, model_name: str) -> SegmenterLabels:
     """The core's Segmentation for `frame` as the wire message.
 
-    The message holds the float32 posteriors the core made; on the wire they travel as uint8
+    The message holds the float32 posteriors the core made; on the wire they travel as uint16
     (`SegmenterLabels.posteriors`), a co-located PSSG (`nsl stage host`) gets the float32 itself.
+    No confidence map: no consumer reads one (docs/DESIGN.md#messages).
     """
     return SegmenterLabels(
         vehicle=frame.vehicle, frame_id=frame.frame_id, stamp_ns=frame.stamp_ns,
-        labels=seg.labels, confidence=seg.confidence, posteriors=seg.posteriors,
+        labels=seg.labels, posteriors=seg.posteriors,
         intrinsics=frame.intrinsics, altitude_m=frame.altitude_m, attitude=frame.attitude,
-        inference_ms=seg.inference_ms, model=model_name, relief=getattr(seg, "relief", None),
+        position_m=frame.position_m, inference_ms=seg.inference_ms, model=model_name, relief=getattr(seg, "relief", None),
     )
 
 
