@@ -120,6 +120,7 @@ class Pipeline:
         stamp_ns: int | None = None,
         frame_id: int | None = None,
         relief: np.ndarray | None = None,
+        position_m: tuple[float, float] | None = None,
     ) -> FrameResult:
         """Run one frame (the newest of the sequence) through every stage.
 
@@ -127,7 +128,8 @@ class Pipeline:
         (needed for perception="gt"). intrinsics: pinhole px for the frame. altitude_m: above
         ground; gsd_m (m/px at the image centre) defaults to altitude_m / fx. One of them is needed.
         relief: (h, w) P(not flat) in [0, 1] for perception="gt" (ignored with the model, whose own
-        relief output, if any, is used).
+        relief output, if any, is used). position_m: the vehicle's (north, east) m in the
+        autopilot's local frame, when known (the ranker's ground track then follows it).
         """
         if not isinstance(intrinsics, Intrinsics):
             raise PipelineError(f"intrinsics must be an nsl_schemas Intrinsics, got {type(intrinsics).__name__}")
@@ -161,7 +163,8 @@ class Pipeline:
         timings["segmenter"] = (t1 - t0) * 1e3
 
         graph = self.pssg.build(labels_used, posteriors, gsd_m, intr, altitude_m=altitude_m, attitude=attitude,
-                                frame_id=fid, stamp_ns=stamp, vehicle=self.vehicle, relief=relief)
+                                frame_id=fid, stamp_ns=stamp, vehicle=self.vehicle, relief=relief,
+                                position_m=position_m)
         t2 = clock()
         timings["pssg"] = (t2 - t1) * 1e3
 

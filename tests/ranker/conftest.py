@@ -46,7 +46,7 @@ def background(hazard: float = 0.9) -> Spec:
 
 
 def assessment(specs: list[Spec], frame: int = 0, *, altitude: float | None = ALT, gsd: float = GSD,
-               size: tuple[int, int] = (H, W)) -> Assessment:
+               size: tuple[int, int] = (H, W), position: tuple[float, float] | None = None) -> Assessment:
     h, w = size
     rmap = np.zeros((h, w), np.uint16)
     for i, s in enumerate(specs):
@@ -83,7 +83,7 @@ def assessment(specs: list[Spec], frame: int = 0, *, altitude: float | None = AL
     fx = (altitude if altitude else ALT) / gsd
     intr = Intrinsics(fx=fx, fy=fx, cx=w / 2, cy=h / 2, width=w, height=h)
     graph = PssgGraph(frame_id=frame, stamp_ns=(frame + 1) * FPS_NS, regions=regions, relations=[],
-                      region_map=rmap, intrinsics=intr, gsd_m=gsd, altitude_m=altitude)
+                      region_map=rmap, intrinsics=intr, gsd_m=gsd, altitude_m=altitude, position_m=position)
     return Assessment(frame_id=frame, stamp_ns=(frame + 1) * FPS_NS, verdicts=verdicts, graph=graph)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -111,9 +112,17 @@ def test_region_hazardous_in_one_window_frame_is_rejected(kit):
     field = next(c for c in p.candidates if c.region_id == 10)
     assert not field.passed_gate and field.score == 0.0
     assert any("P(hazard) 0.80 >= 0.30 in frame 1" in s for s in field.reasons)
-    # Once frame 1 has left the 5-frame window the field is back.
-    p = feed(r, [kit.assessment(two_fields(kit), frame=f) for f in range(5, 7)])
-    assert p.region_id == 10
+    # Once frame 1 has left the 5-frame window the field is back; the point committed on 20 is held
+    # (no score displaces it by default), unless a hold margin lets a clearly better site win.
+    later = [kit.assessment(two_fields(kit), frame=f) for f in range(5, 7)]
+    p = feed(r, later)
+    assert next(c for c in p.candidates if c.region_id == 10).passed_gate
+    assert p.region_id == 20 and any("is held on the ground" in s for s in p.reasons)
+    cfg = RankerConfig.default()
+    r = Ranker(dataclasses.replace(cfg, proposal=dataclasses.replace(cfg.proposal, hold_margin=0.1)))
+    feed(r, frames)
+    p = feed(r, later)
+    assert p.region_id == 10 and any("was given up: another site scores" in s for s in p.reasons)
 
 
 def test_hazard_threshold_is_the_missions(kit):
@@ -634,6 +643,63 @@ def test_committed_touchdown_is_dropped_when_a_hazard_comes_near(kit):
     assert p.status == "ok" and p.region_id == 10
     assert not any("held on the ground" in t for t in p.reasons), p.reasons
     assert math.dist(p.touchdown_px, (px + 3, py)) * kit.GSD >= 2.0 + 1.0  # the disk and the moving margin
+
+
+def _committed(kit, **proposal) -> tuple[Ranker, tuple[float, float]]:
+    """A ranker that committed a point on the sliding field in frame 4, and that point (px of frame 4)."""
+    raw = _raw_default()
+    r = Ranker(RankerConfig.from_dict({**raw, "proposal": {**raw["proposal"], "hold_site": True, **proposal}}))
+    p = feed(r, _sliding_field(kit, frames=5))
+    return r, p.touchdown_px
+
+
+def test_held_point_stands_when_its_surface_comes_back_under_a_new_region_id(kit):
+    # The descending camera re-segments the field: id 10 becomes 11, which the gate has not
+    # tracked across the window. The surface under the point passed before: it is held.
+    r, (x4, y4) = _committed(kit)
+    for f in (5, 6):
+        specs = [s if s.id != 10 else s.moved(id=11) for s in _field_specs(kit, f, 10)]
+        p = r.update(kit.assessment(specs, frame=f, size=(240, 240)))
+        assert p.status == "ok" and p.region_id == 11, p.reasons
+        assert any("is held on the ground" in t for t in p.reasons), p.reasons
+        assert any("region 11 alone would fail (unvalidated)" in t for t in p.reasons), p.reasons
+        assert abs(p.touchdown_px[0] + 10 * (f - 4) - x4) <= 1.0 and abs(p.touchdown_px[1] - y4) <= 1.0
+
+
+def test_held_point_moves_on_its_surface_to_keep_the_disk_and_no_further(kit):
+    # A rock appears 1.6 m from the committed point: the 2 m disk breaks there. Within 1 m
+    # (hold_shift_m) a point with the disk clear exists: the point moves there and is still held.
+    def rock_frame(r):
+        x, y = x4 - 10, y4  # the committed point in frame 5 (the ground slid 10 px)
+        rx = int(round(x + 16))
+        specs = _field_specs(kit, 5, 10) + [kit.Spec(id=60, cls="rocks", rect=(rx, int(y) - 2, rx + 4, int(y) + 2),
+                                                     hazard=0.9, safe=0.05, landable=0.05)]
+        return r.update(kit.assessment(specs, frame=5, size=(240, 240))), (x, y)
+
+    r, (x4, y4) = _committed(kit)
+    p, (x, y) = rock_frame(r)
+    assert p.status == "ok" and any("is held on the ground" in t for t in p.reasons), p.reasons
+    moved = math.dist(p.touchdown_px, (x, y)) * kit.GSD
+    assert 0.3 <= moved <= 1.0 + 1e-6, moved
+    r, (x4, y4) = _committed(kit, hold_shift_m=0.0)
+    p, _ = rock_frame(r)
+    assert not any("is held on the ground" in t for t in p.reasons), p.reasons
+    given_up = [t for t in p.reasons if "chosen in frame 4 was given up" in t]
+    assert given_up and "clearance" in given_up[0] and "no point within 0.0 m has it" in given_up[0], p.reasons
+
+
+def test_ground_track_follows_the_autopilots_position_when_frames_carry_it(kit):
+    # The same image every frame (visual odometry: no motion) while the autopilot says the vehicle
+    # moved 0.5 m north per frame: the track follows the autopilot.
+    specs = _field_specs(kit, 0, 10)
+    r = Ranker()
+    for f in range(4):
+        r.update(kit.assessment(specs, frame=f, size=(240, 240), position=(0.5 * f, 2.0)))
+    assert r.track.latest.position_m == pytest.approx((1.5, 0.0))
+    r = Ranker()
+    for f in range(4):
+        r.update(kit.assessment(specs, frame=f, size=(240, 240)))
+    assert r.track.latest.position_m == pytest.approx((0.0, 0.0))
 
 
 def test_a_new_mission_drops_the_committed_point(kit):

@@ -340,7 +340,7 @@ class CameraLoop(threading.Thread):
                 t_cap = self.elapsed()
                 r = self.pipe.process(f.rgb, intrinsics=f.intrinsics, labels=f.labels, altitude_m=float(pose.z),
                                       attitude=Attitude(roll=roll, pitch=pitch, yaw=yaw), stamp_ns=stamp_ns,
-                                      frame_id=n, relief=relief)
+                                      frame_id=n, relief=relief, position_m=(float(ned[0]), float(ned[1])))
                 p = r.proposal
                 self.gateway.offer(p)
                 rec: dict[str, Any] = {"t_s": round(t_cap, 3), "frame": n, "status": p.status,

@@ -163,12 +163,15 @@ def _await_answer(answered: threading.Event, stop: threading.Event, timeout_s: f
 
 
 def _to_message(frame: SourceFrame, vehicle: str, frame_id: int, telemetry: VehicleTelemetry | None) -> CameraFrame:
-    altitude, attitude = frame.altitude_m, frame.attitude
+    altitude, attitude, position = frame.altitude_m, frame.attitude, None
     if telemetry is not None:  # the autopilot knows better than a configured guess
         altitude = telemetry.altitude_m if telemetry.altitude_m is not None else altitude
         attitude = telemetry.attitude or attitude
+        if telemetry.local_ned_m is not None:
+            position = (float(telemetry.local_ned_m[0]), float(telemetry.local_ned_m[1]))
     return CameraFrame(vehicle=vehicle, frame_id=frame_id, stamp_ns=time.time_ns(), image=frame.rgb,
-                       intrinsics=frame.intrinsics, altitude_m=altitude, attitude=attitude, source=frame.name)
+                       intrinsics=frame.intrinsics, altitude_m=altitude, attitude=attitude, position_m=position,
+                       source=frame.name)
 
 
 def main(cfg: CameraConfig, vehicle: str, zopts: ZenohOptions, stop: threading.Event | None = None) -> None:

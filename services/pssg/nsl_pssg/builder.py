@@ -128,6 +128,7 @@ class PssgBuilder:
         height_m: np.ndarray | None = None,
         attitude: Attitude | None = None,
         relief: np.ndarray | None = None,
+        position_m: tuple[float, float] | None = None,
     ) -> PssgGraph:
         """One frame -> PssgGraph (see the module docstring for inputs and outputs)."""
         t0 = time.perf_counter()
@@ -213,6 +214,7 @@ class PssgBuilder:
             vehicle=vehicle, frame_id=int(frame_id), stamp_ns=int(stamp_ns), regions=regions, relations=relations,
             region_map=region_map, intrinsics=intrinsics, gsd_m=gsd_centre,
             altitude_m=None if altitude_m is None else float(altitude_m), attitude=attitude,
+            position_m=None if position_m is None else (float(position_m[0]), float(position_m[1])),
             build_ms=(time.perf_counter() - t0) * 1e3, relief=relief_msg,
         )
 

@@ -28,6 +28,6 @@ def pssg_stage(vehicle: str, builder: PssgBuilder | None = None) -> Stage:
         # gsd_m=None: the core derives it from altitude and focal length, as the in-process pipeline does.
         return pssg.build(msg.labels, msg.posteriors, None, msg.intrinsics, altitude_m=msg.altitude_m,
                           attitude=msg.attitude, frame_id=msg.frame_id, stamp_ns=msg.stamp_ns, vehicle=msg.vehicle,
-                          relief=msg.relief)
+                          relief=msg.relief, position_m=msg.position_m)
 
     return Stage(name="pssg", input_key=keys.labels, output_key=keys.graph, accepts=(SegmenterLabels,), process=process)

@@ -87,7 +87,8 @@ class ProposalConfig:
     switch_margin: float = 0.05
     touchdown_tolerance_m: float = 0.25
     hold_site: bool = True
-    hold_margin: float = 0.1
+    hold_margin: float | None = None  # None: no score ever displaces the held point, only a failure at it
+    hold_shift_m: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -180,7 +181,9 @@ class RankerConfig:
             switch_margin=r.float_("proposal.switch_margin", lo=0.0),
             touchdown_tolerance_m=r.float_("proposal.touchdown_tolerance_m", lo=0.0),
             hold_site=r.bool_("proposal.hold_site"),
-            hold_margin=r.float_("proposal.hold_margin", lo=0.0),
+            hold_margin=(None if r.get("proposal.hold_margin", None) is None
+                         else r.float_("proposal.hold_margin", lo=0.0)),
+            hold_shift_m=r.float_("proposal.hold_shift_m", lo=0.0, default=1.0),
         )
         scope = r.get("hazard.scope")
         if scope not in ("region", "localised"):

@@ -54,9 +54,10 @@ proposal:
   switch_margin: 0.05   # keep the previous choice while its score is within this of the best
   touchdown_tolerance_m: 0.25  # points this close to the best clearance count as best: the nearest to the
                                # mission's reference (nadir, centre, target, last frame's point) wins
-  hold_site: true       # once the window is full, the chosen point is fixed on the ground and kept while its
-                        # region passes and the disk fits there (a descending vehicle does not chase it) ...
-  hold_margin: 0.1      # ... and no other site scores more than this above it
+  hold_site: true       # once the window is full, the chosen point is fixed on the ground and kept while the
+                        # surface under it passes and the disk fits there (a descending vehicle does not chase it)
+  hold_margin: null     # a number: also give it up when another site scores more than this above it
+  hold_shift_m: 1.0     # the held point may move this far on its surface to keep the disk clear
 
 default_mission: safe
 

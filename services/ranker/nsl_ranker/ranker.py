@@ -50,7 +50,11 @@ from .mission import MissionRejected, check_mission
 from .target import GroundTrack
 from .validation import KINDS, Failure, GateResult, Window, observe
 
-__all__ = ["Ranker", "RegionEvaluation", "Evaluation"]
+__all__ = ["Ranker", "RegionEvaluation", "Evaluation", "HOLD_TOLERATES"]
+
+# What a held point's surface may fail and still stand (`Ranker._held_site`): from a descending
+# camera the same surface comes back under new region ids, and the image edge cuts it smaller.
+HOLD_TOLERATES = frozenset({"unvalidated", "too_small"})
 
 _KIND_TEXT = {
     "no_verdict": "without a verdict",
@@ -117,6 +121,7 @@ class Ranker:
         self._previous_ground: tuple[float, float, int] | None = None
         # the committed touchdown point: (track epoch, (north, east) m on the ground, frame chosen in)
         self._commit: tuple[int, tuple[float, float], int] | None = None
+        self.released: str | None = None  # why this frame gave up the committed point, if it did
         self._memory: dict[int, tuple[np.ndarray, tuple[float, float], float]] = {}
         self._footprint_override: np.ndarray | None = None
         self.track = GroundTrack()  # the ground frame the mission's target is fixed in (target.py)
@@ -370,18 +375,33 @@ class Ranker:
             prev = evals.get(self._previous)
             if prev is not None and prev.passed and prev.score >= chosen.score - self.config.proposal.switch_margin:
                 chosen = prev
-        held = self._held_site(evals, clears, graph, rmap, scale, mcfg.min_clearance_m / gsd)
+        self.released = None
+        held = self._held_site(evals, graph, rmap, scale, mcfg.min_clearance_m / gsd, keep_off)
         if held is not None:
             region, td, have_px = held
             ev = evals[region.id]
-            free = (ev.touchdown_px, ev.clearance_m, ev.features, ev.score)
-            score(ev, region, td, have_px * gsd)
+            free = (ev.touchdown_px, ev.clearance_m, ev.features, ev.score, ev.failures)
+            ev.failures = []  # what it failed is what HOLD_TOLERATES lets a held point fail
+            if ev.max_clearance_m is None:  # not gated this frame: its own disk test was the hold's
+                ev.max_clearance_m = have_px * gsd
+            # Scored on the free choice's terms where it has them (the edge a boundary), so that a
+            # hold margin compares like with like; `have_px` only decides that the point stands.
+            score(ev, region, td, (clears[region.id].at(*td) if region.id in clears else have_px) * gsd)
             rival = max((e.score for e in passed if e is not ev), default=None)
-            if rival is not None and rival - ev.score > self.config.proposal.hold_margin:
-                ev.touchdown_px, ev.clearance_m, ev.features, ev.score = free  # beaten clearly: choose afresh
-                self._commit = None
+            margin = self.config.proposal.hold_margin
+            if rival is not None and margin is not None and rival - ev.score > margin:
+                assert self._commit is not None
+                self._release(self._commit, f"another site scores {rival:.2f}, more than {margin:.2f} above "
+                                            f"its {ev.score:.2f}")
+                ev.touchdown_px, ev.clearance_m, ev.features, ev.score, ev.failures = free  # choose afresh
             else:
                 chosen, ev.held = ev, True
+                if free[4]:
+                    notes.append(f"the held point's region {ev.region_id} alone would fail "
+                                 f"({', '.join(sorted({f.kind for f in free[4]}))}): the surface under the point "
+                                 f"passed the window before, and the image edge is no boundary for it")
+        if self.released is not None:
+            notes.append(self.released)
         self._commit_site(chosen, scale, assessment.frame_id)
         self._previous = chosen.region_id if chosen is not None else None
         self._previous_ground = None
@@ -523,37 +543,80 @@ class Ranker:
         ex, ey = self.window.ego_shift(prev, self.window.frames[-1])
         return nadir[0] + (gx + ex) / gsd, nadir[1] + (gy + ey) / gsd
 
-    def _held_site(self, evals: dict[int, RegionEvaluation], clears: dict[int, Clearance], graph,
-                   rmap: np.ndarray, scale: float, floor_px: float) -> tuple | None:
+    def _held_site(self, evals: dict[int, RegionEvaluation], graph, rmap: np.ndarray, scale: float,
+                   floor_px: float, keep_off: np.ndarray | None) -> tuple | None:
         """The committed touchdown point in this frame, while it still stands: (region, map px, clearance px).
 
         Committed (`_commit_site`): the point chosen once the window was full, fixed on the ground
-        (`target.py`'s track). It stands while it is in view, inside a region that passes every
-        test, with the required disk clear around it (and, checked by the caller, while no other
-        site scores more than `hold_margin` above it). Otherwise the commitment is dropped and the
-        frame chooses afresh. Why: the best point of a surface wider than the view is where the
-        view's edges are furthest, and of many equal sites the best flickers between them; a
-        vehicle descending on a point re-chosen every frame chases it (docs/RESULTS.md, closed loop).
+        (`target.py`'s track). It stands while it is in view, on a surface that passes, with the
+        required disk clear around it; where the disk is no longer clear it may move up to
+        `hold_shift_m` on that surface. Passing here is the gate's verdict less what the surface
+        cannot show from where the vehicle now is: `HOLD_TOLERATES` (a region new under this id,
+        one the image edge cuts smaller than the disk), and the image edge is no boundary (the
+        ground beyond it was validated from higher up). Hazards, moving things, remembered hazards
+        and relief still count. Otherwise the commitment is dropped (`released` says why) and the
+        frame chooses afresh. Why: of many good sites the best flickers between them, and from a
+        descending camera the same surface is re-segmented under new ids and cut by the image
+        edge; a vehicle descending on a point re-chosen every frame chases it (docs/RESULTS.md,
+        closed loop).
         """
         c = self._commit
         view = self.track.latest
         if c is None or not self.config.proposal.hold_site or view is None or c[0] != self.track.epoch:
-            self._commit = None
+            if c is not None:
+                self._release(c, "the ground track was reset" if view is not None else "no ground track")
             return None
         px = view.pixel(*c[1])
         h, w = rmap.shape
-        if px is not None:
-            mx, my = to_map(px[0], px[1], scale)
-            ix, iy = int(round(mx)), int(round(my))
-            if 0 <= ix < w and 0 <= iy < h and rmap[iy, ix] > 0:
-                region = graph.regions[int(rmap[iy, ix]) - 1]
-                ev, clear = evals.get(region.id), clears.get(region.id)
-                if ev is not None and clear is not None and ev.passed:
-                    have = clear.at(mx, my)
-                    if have >= floor_px:
-                        return region, (float(mx), float(my)), have
-        self._commit = None
+        if px is None:
+            self._release(c, "it is behind the camera")
+            return None
+        mx, my = to_map(px[0], px[1], scale)
+        ix, iy = int(round(mx)), int(round(my))
+        if not (0 <= ix < w and 0 <= iy < h):
+            self._release(c, "it left the view")
+            return None
+        if rmap[iy, ix] == 0:
+            self._release(c, "no region under it")
+            return None
+        regions = graph.regions
+        standing = np.zeros(len(regions) + 1, bool)
+        for k, r in enumerate(regions):
+            ev = evals.get(r.id)
+            standing[k + 1] = ev is not None and all(f.kind in HOLD_TOLERATES for f in ev.failures)
+        region = regions[int(rmap[iy, ix]) - 1]
+        label = f"region {region.id} ({_cls_name(region.cls)}) under it"
+        if not standing[rmap[iy, ix]]:
+            ev = evals.get(region.id)
+            kinds = sorted({f.kind for f in ev.failures} - HOLD_TOLERATES) if ev is not None else []
+            self._release(c, f"{label} failed: {', '.join(kinds) or 'not evaluated'}")
+            return None
+        # Only a box around the point: distances up to the disk plus the shift are exact in it.
+        reach = int(math.ceil(floor_px + self.config.proposal.hold_shift_m / self._gsd)) + 2
+        x0, y0, x1, y1 = max(0, ix - reach), max(0, iy - reach), min(w, ix + reach + 1), min(h, iy + reach + 1)
+        mask = standing[rmap[y0:y1, x0:x1]]
+        if keep_off is not None:
+            mask &= ~keep_off[y0:y1, x0:x1]
+        clear = crop_clearance(mask, (x0, y0, x1, y1), (h, w), border_is_boundary=False, bias_px=self._bias)
+        have = clear.at(mx, my)
+        if have >= floor_px:
+            return region, (float(mx), float(my)), have
+        rows, cols = np.nonzero(clear.dist_px >= floor_px)
+        if rows.size:
+            d2 = (cols + x0 - mx) ** 2 + (rows + y0 - my) ** 2
+            j = int(np.argmin(d2))
+            nx, ny = float(cols[j] + x0), float(rows[j] + y0)
+            there = int(rmap[int(ny), int(nx)])
+            if math.sqrt(float(d2[j])) * self._gsd <= self.config.proposal.hold_shift_m and there > 0:
+                return regions[there - 1], (nx, ny), float(clear.dist_px[rows[j], cols[j]])
+        self._release(c, f"{label}: clearance {have * self._gsd:.1f} m < {self._mcfg.min_clearance_m:.1f} m, "
+                         f"and no point within {self.config.proposal.hold_shift_m:.1f} m has it")
         return None
+
+    def _release(self, commit: tuple[int, tuple[float, float], int], why: str) -> None:
+        """Drop the committed point and say why in this frame's reasons (`released`)."""
+        self._commit = None
+        self.released = f"the touchdown point chosen in frame {commit[2]} was given up: {why}"
 
     def _commit_site(self, chosen: RegionEvaluation | None, scale: float, frame_id: int) -> None:
         """Fix `chosen`'s touchdown point on the ground once the window is full (kept if it was held)."""

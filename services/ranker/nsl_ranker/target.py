@@ -7,10 +7,12 @@ frame.
 The ground frame: metres (north, east) on the flat ground plane, origin at the nadir point of the
 first frame of the track (the first frame the ranker ranked since it started or was reset).
 North / east come from each frame's attitude yaw (heading 0 = north, clockwise); a frame without
-attitude counts as yaw 0, so its axes are the image's up / right. The assessments carry no
-position: the vehicle's nadir in this frame is integrated frame to frame, by visual odometry on
-the scene graph, not GPS or local NED from telemetry (the ranker does not receive telemetry, and
-frames and telemetry are not time-aligned on the bus):
+attitude counts as yaw 0, so its axes are the image's up / right. The vehicle's nadir moves
+between two frames by what the autopilot's estimator says (`PssgGraph.position_m`, the local
+position the camera stamped on the frame) when both frames carry it: visual odometry drifts
+most where it matters most, in the descent onto a held point, whose view zooms in on a surface
+with ever fewer landmarks (docs/RESULTS.md, closed loop). Otherwise it is integrated frame to
+frame by visual odometry on the scene graph:
 1. the image shift between the two frames' class-boundary maps (phase correlation on the region
    map's grid, things that move left out) says where the previous frame's principal point went;
    projected with each frame's intrinsics, altitude and attitude that is a coarse ground shift;
@@ -57,6 +59,7 @@ class View:
     ids: np.ndarray  # (K,) int64 ids of the regions used for odometry
     rel_m: np.ndarray  # (K, 2) their (north, east) m relative to the nadir (yaw removed)
     edges: np.ndarray | None = None  # (h, w) float32 class boundaries on the region map's grid
+    vehicle_m: tuple[float, float] | None = None  # the autopilot's local (north, east) m, when the frame had it
 
     @property
     def yaw(self) -> float:
@@ -144,7 +147,8 @@ class GroundTrack:
         rel_a = np.stack([fr[:, 0] * c - fr[:, 1] * s, fr[:, 0] * s + fr[:, 1] * c], axis=1)
         hit = ~np.isnan(rel_a[:, 0])
         ids_a, rel_a = np.asarray(ids, np.int64).reshape(-1)[hit], rel_a[hit]
-        view = View(frame_id, intr, float(alt), graph.attitude, (0.0, 0.0), ids_a, rel_a, _edges(graph))
+        view = View(frame_id, intr, float(alt), graph.attitude, (0.0, 0.0), ids_a, rel_a, _edges(graph),
+                    graph.position_m)
         prev = self.latest
         if prev is not None:
             d = self._shift(prev, view)
@@ -158,6 +162,8 @@ class GroundTrack:
 
     def _shift(self, prev: View, cur: View) -> tuple[float, float] | None:
         """(north, east) m the nadir moved from `prev` to `cur`, or None when nothing says."""
+        if prev.vehicle_m is not None and cur.vehicle_m is not None:
+            return cur.vehicle_m[0] - prev.vehicle_m[0], cur.vehicle_m[1] - prev.vehicle_m[1]
         coarse = None
         if prev.edges is not None and cur.edges is not None and prev.edges.shape == cur.edges.shape \
                 and min(cur.edges.shape) >= 8:
