@@ -19,6 +19,9 @@
  *       value fails its check (the caller then finds and words it)
  *   strs_ok(values, most) -> every value is a str of at most `most` characters (False: the caller
  *       checks them one by one and words the error)
+ *   pack(values, code) -> the little-endian float64 / int64 / bool bytes of a list whose every value
+ *       is exactly a float / int / bool (as numpy's array(values, dtype).tobytes()), or None where
+ *       one is not (the caller sends a plain list); OverflowError for an int past int64, as numpy
  * Any exception (a failed __post_init__ included) propagates as it is.
  *
  * Build: setuptools compiles it as an optional extension (schemas/setup.py, which records this
@@ -260,6 +263,51 @@ static PyObject *strs_ok(PyObject *self, PyObject *args) {
     Py_RETURN_TRUE;
 }
 
+/* pack(values, code): encoding's counterpart of vector: one pass that checks each value's exact type
+   ('f': float, 'i': int, not bool, '?': bool) and writes it little-endian; None where a value has
+   another type. */
+static PyObject *pack(PyObject *self, PyObject *args) {
+    PyObject *values;
+    int code;
+    if (!PyArg_ParseTuple(args, "O!C", &PyList_Type, &values, &code)) return NULL;
+    if (code != 'f' && code != 'i' && code != '?') {
+        PyErr_SetString(PyExc_ValueError, "code must be 'f', 'i' or '?'");
+        return NULL;
+    }
+    Py_ssize_t n = PyList_GET_SIZE(values), size = code == '?' ? 1 : 8;
+    PyObject *out = PyBytes_FromStringAndSize(NULL, n * size);
+    if (!out) return NULL;
+    unsigned char *p = (unsigned char *)PyBytes_AS_STRING(out);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *v = PyList_GET_ITEM(values, i);
+        if (code == 'f') {
+            if (!PyFloat_CheckExact(v)) goto other;
+            if (PyFloat_Pack8(PyFloat_AS_DOUBLE(v), (char *)p + 8 * i, 1) < 0) goto fail;
+        } else if (code == 'i') {
+            if (!PyLong_CheckExact(v)) goto other;
+            int overflow = 0;
+            long long x = PyLong_AsLongLongAndOverflow(v, &overflow);
+            if (overflow) {
+                PyErr_SetString(PyExc_OverflowError, "Python int too large to convert to C long");
+                goto fail;
+            }
+            if (x == -1 && PyErr_Occurred()) goto fail;
+            unsigned long long u = (unsigned long long)x;
+            for (int b = 0; b < 8; b++, u >>= 8) p[8 * i + b] = (unsigned char)(u & 0xFF);
+        } else {
+            if (!PyBool_Check(v)) goto other;
+            p[i] = v == Py_True;
+        }
+    }
+    return out;
+other:
+    Py_DECREF(out);
+    Py_RETURN_NONE;
+fail:
+    Py_DECREF(out);
+    return NULL;
+}
+
 static PyObject *keyed_dicts(PyObject *self, PyObject *args) {
     PyObject *keys, *values, *offsets;
     if (!PyArg_ParseTuple(args, "O!O!O", &PyList_Type, &keys, &PyList_Type, &values, &offsets)) return NULL;
@@ -302,6 +350,8 @@ static PyMethodDef methods[] = {
     {"vector", vector, METH_VARARGS,
      "vector(data, code, finite, max_abs, lo, hi) -> the little-endian values as a list, or None where one fails"},
     {"strs_ok", strs_ok, METH_VARARGS, "strs_ok(values, most) -> every value a str of at most most characters"},
+    {"pack", pack, METH_VARARGS,
+     "pack(values, code) -> the values as little-endian bytes, or None where one has another type"},
     {NULL, NULL, 0, NULL},
 };
 

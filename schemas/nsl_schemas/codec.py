@@ -149,8 +149,8 @@ def _load_builder() -> tuple[Any, str]:
     return module, "built"
 
 
-# The C builder `decode` uses for column tables (None: the Python code, the reference). Tests set
-# it to None to compare both paths.
+# The C builder `decode` uses for column tables, and `encode` for their number columns (`pack`);
+# None: the Python code, the reference. Tests set it to None to compare both paths.
 _C, BUILDER_STATUS = _load_builder()
 
 
@@ -850,6 +850,14 @@ def _vector_kind(tp: Any) -> tuple[type, bool, float | None] | None:
 def _pack_vector(values: list, kind: tuple[type, bool, float | None] | type | None) -> Any:
     if isinstance(kind, tuple):
         kind = kind[0]
+    if kind is not None and _C is not None:
+        try:
+            data = _C.pack(values, _VECTOR_CODES[kind])
+        except OverflowError:
+            return _plain_list(values)
+        if data is None:
+            return _plain_list(values)
+        return {"dtype": _VECTOR_DTYPES[kind].str, "shape": [len(values)], "data": data}
     if kind is not None and set(map(type, values)) <= {kind}:
         try:
             arr = np.array(values, dtype=_VECTOR_DTYPES[kind])
@@ -1163,12 +1171,13 @@ class _ItemsColumn(_Column):
 
     def pack(self, values: list) -> Any:
         flat = list(itertools.chain.from_iterable(values))
-        seen: dict[int, int] = {}
-        index = [seen.setdefault(id(o), len(seen)) for o in flat]
+        ids = list(map(id, flat))
+        unique = dict(zip(ids, flat, strict=True))  # each object once, in the order of its first use
         out = {"len": _pack_vector(list(map(len, values)), int)}
-        if len(seen) < len(flat):
-            out["items"] = self.sub.pack(list({id(o): o for o in flat}.values()))
-            out["index"] = _pack_vector(index, int)
+        if len(unique) < len(flat):
+            position = dict(zip(unique, range(len(unique)), strict=True))
+            out["items"] = self.sub.pack(list(unique.values()))
+            out["index"] = _pack_vector(list(map(position.__getitem__, ids)), int)
         else:
             out["items"] = self.sub.pack(flat)
         return out

@@ -18,9 +18,12 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from nsl_schemas import Fact, Region, RegionVerdict, SchemaError, codec, decode, encode
 from nsl_schemas.fuzz import Mutator, seed_messages
 
+from . import strategies
 from .test_columns import _assessment, _graph, _pack, _wire
 
 needs_c = pytest.mark.skipif(codec._C is None, reason=f"the C builder is {codec.BUILDER_STATUS}")
@@ -234,3 +237,52 @@ def test_a_builder_built_from_another_source_is_refused(monkeypatch):
     with pytest.warns(RuntimeWarning, match="nsl_schemas._columns is stale"):
         module, why = codec._load_builder()
     assert module is None and "rebuild it" in why
+
+
+def _encoded_both_ways(msg: Any, monkeypatch: pytest.MonkeyPatch) -> bytes:
+    fast = encode(msg)
+    with monkeypatch.context() as m:
+        m.setattr(codec, "_C", None)
+        ref = encode(msg)
+    assert fast == ref
+    return fast
+
+
+@needs_c
+def test_the_c_packer_writes_the_python_encoders_bytes(monkeypatch):
+    seeds = seed_messages()
+    for data in [d for datas in seeds.values() for d in datas]:
+        _encoded_both_ways(decode(data), monkeypatch)
+    g = _graph()
+    # a column with a value of another type (an int among floats, a numpy float) goes as a plain list
+    g.regions[0].area_m2 = 3
+    g.regions[1].posterior[0] = np.float64(0.25)
+    g.regions[2].attributes = {**g.regions[2].attributes, "entropy": 2}
+    assert isinstance(decode(_encoded_both_ways(g, monkeypatch)).regions[0].area_m2, float)
+    for msg in (_graph(), _assessment()):
+        data = _encoded_both_ways(msg, monkeypatch)
+        assert encode(decode(data)) == data
+
+
+@needs_c
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.one_of(strategies.pssg_graph(), strategies.assessment()))
+def test_generated_tables_encode_alike_both_ways(monkeypatch, msg):
+    _encoded_both_ways(msg, monkeypatch)
+
+
+@needs_c
+def test_pack_matches_numpy():
+    floats = [0.5, -0.0, 1e300, float("nan"), float("-inf")]
+    assert codec._C.pack(floats, "f") == np.array(floats, "<f8").tobytes()
+    ints = [0, -(2**63), 2**63 - 1, 7]
+    assert codec._C.pack(ints, "i") == np.array(ints, "<i8").tobytes()
+    assert codec._C.pack([True, False], "?") == np.array([True, False], "?").tobytes()
+    assert codec._C.pack([], "f") == b""
+    for values, code in (([1.0, 2], "f"), ([1, True], "i"), ([1, 2.0], "i"), ([True, 1], "?"), ([np.float64(1)], "f")):
+        assert codec._C.pack(values, code) is None, (values, code)
+    for big in (2**63, -(2**63) - 1):
+        with pytest.raises(OverflowError):
+            codec._C.pack([1, big], "i")
+    with pytest.raises(ValueError, match="code"):
+        codec._C.pack([1.0], "x")
