@@ -3,13 +3,16 @@ liveliness follows the stage, and a slow stage drops old frames instead of queue
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 
 import numpy as np
+import pytest
 import zenoh
 from nsl_runtime import LatestQueue, Stage, ZenohOptions, run_stage, zenoh_config
-from nsl_schemas import CameraFrame, Health, Intrinsics, Keys, Mission, decode, encode
+from nsl_runtime.stage import decode_paused
+from nsl_schemas import CameraFrame, Health, Intrinsics, Keys, Mission, SchemaError, decode, encode
 
 KEYS = Keys("uav0")
 
@@ -138,3 +141,26 @@ def test_a_stage_knows_whether_anyone_wants_a_key(endpoint):
     finally:
         stop.set()
         thread.join(5)
+
+
+def test_the_loop_decodes_with_the_collector_paused_and_resumes_it(monkeypatch):
+    seen: list[bool] = []
+    real = decode
+
+    def spy(raw):  # what the collector's state is while the codec runs
+        seen.append(gc.isenabled())
+        return real(raw)
+
+    msg = Mission(frame_id=3, stamp_ns=4, mode="safe", target_px=(1.0, 2.0))
+    monkeypatch.setattr("nsl_runtime.stage.decode", spy)
+    assert gc.isenabled()
+    assert decode_paused(encode(msg)).frame_id == 3
+    with pytest.raises(SchemaError):
+        decode_paused(b"\x00not msgpack")
+    assert seen == [False, False] and gc.isenabled()
+    gc.disable()  # paused by someone else (the reasoner's core): left as it was found
+    try:
+        decode_paused(encode(msg))
+        assert not gc.isenabled()
+    finally:
+        gc.enable()

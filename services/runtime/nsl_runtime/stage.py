@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import gc
 import logging
 import signal
 import threading
@@ -32,7 +33,8 @@ from .replica import FrameOrder
 from .shm import ShmPool
 from .zconfig import ZenohOptions
 
-__all__ = ["Stage", "StageContext", "run_stage", "serve", "handle_message", "stop_on_signals", "RECENT_FRAMES"]
+__all__ = ["Stage", "StageContext", "run_stage", "serve", "handle_message", "decode_paused", "stop_on_signals",
+           "RECENT_FRAMES"]
 
 log = logging.getLogger("nsl.stage")
 
@@ -165,7 +167,7 @@ def handle_message(stage: Stage, ctx: StageContext, raw: bytes | Message) -> Non
         msg = raw
     else:
         try:
-            msg = decode(raw)
+            msg = decode_paused(raw)
         except SchemaError as exc:
             ctx.drop("decode", f"{stage.input_key}: {exc}")
             return
@@ -189,6 +191,24 @@ def handle_message(stage: Stage, ctx: StageContext, raw: bytes | Message) -> Non
     if out is not None and stage.output_key:
         ctx.publish(stage.output_key, out)
     ctx.counters.on_processed((time.perf_counter() - t0) * 1e3)
+
+
+def decode_paused(raw: bytes) -> Message:
+    """`decode` with Python's cyclic garbage collector paused: a message off the bus is up to about
+    ten thousand small acyclic objects (an Assessment's regions, verdicts, proofs and facts), and
+    the collections their allocation triggers would scan them, and in time the whole heap, while
+    they are being built (nsl_reasoner.bridge pauses it around its core for the same reason).
+    Nothing here makes a cycle, so nothing waits for the collector. The collector is per process:
+    in a stage host only the thread that found it on turns it back on, perhaps while another
+    thread's decode still runs (which then runs with it on: slower, never wrong)."""
+    paused = gc.isenabled()
+    if paused:
+        gc.disable()
+    try:
+        return decode(raw)
+    finally:
+        if paused:
+            gc.enable()
 
 
 @contextlib.contextmanager
