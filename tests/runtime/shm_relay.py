@@ -2,7 +2,8 @@
 frame (frame_id + 1) on the labels key, published by `StageContext.publish`, i.e. from the
 process's shared-memory pool where it has one.
 
-usage: shm_relay.py ENDPOINT [KEY:VALUE ...]  (Zenoh overrides). Runs until SIGTERM, then prints
+usage: shm_relay.py [--client] ENDPOINT [KEY:VALUE ...]  (a client of a router at ENDPOINT, else a
+peer; Zenoh overrides). Runs until SIGTERM, then prints
 the pool's counters as one JSON line: {"shared": n, "plain": n, "full": n, "enabled": bool}.
 """
 
@@ -34,8 +35,10 @@ def main(argv: list[str]) -> None:
         return dataclasses.replace(frame, frame_id=frame.frame_id + 1)
 
     stage = Stage("relay", keys.frame, keys.labels, (CameraFrame,), relay)
+    mode = "client" if argv[:1] == ["--client"] else "peer"
+    argv = argv[1:] if mode == "client" else argv
     with stop_on_signals() as stop:
-        run_host([stage], "uav0", ZenohOptions(connect=[argv[0]], overrides=argv[1:]), stop)
+        run_host([stage], "uav0", ZenohOptions(mode=mode, connect=[argv[0]], overrides=argv[1:]), stop)
     pool = pools[0]
     print(json.dumps({"shared": pool.shared, "plain": pool.plain, "full": pool.full, "enabled": pool.enabled}), flush=True)
 

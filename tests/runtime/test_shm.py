@@ -1,11 +1,12 @@
 """Large messages between two processes from Zenoh shared memory (`nsl_runtime.shm`), over real
 sessions on tcp/127.0.0.1: a stage host in another process (shm_relay.py) relays a 0.9 MB camera
-frame; the frame it publishes must arrive as a shared-memory payload, and as plain bytes (the same
-message) where shared memory is off on either side. The relay's session has Zenoh's own
+frame; the frame it publishes must arrive as a shared-memory payload, directly or through a router,
+and as plain bytes (the same message) where shared memory is off on either side. The relay's session has Zenoh's own
 transport_optimization off, so a payload that arrives shared came from the relay's pool."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -32,9 +33,11 @@ def _frame(i: int) -> CameraFrame:
                        intrinsics=Intrinsics(fx=500, fy=500, cx=320, cy=240, width=640, height=480))
 
 
-def _relay(endpoint: str, relay_cfg: list[str], my_cfg: list[str]) -> tuple[list[tuple[bool, bytes]], dict]:
+def _relay(endpoint: str, relay_cfg: list[str], my_cfg: list[str], router: bool = False
+           ) -> tuple[list[tuple[bool, bytes]], dict]:
     """Sends frames to the relay process until three come back: [(arrived as SHM, bytes)], and the
-    relay's pool counters."""
+    relay's pool counters. `router`: this process runs a router at `endpoint`, and the relay and
+    this process's subscriber are its clients (the edge profile's shape)."""
     got: list[tuple[bool, bytes]] = []
     lock = threading.Lock()
 
@@ -43,9 +46,17 @@ def _relay(endpoint: str, relay_cfg: list[str], my_cfg: list[str]) -> tuple[list
         with lock:
             got.append((shared, sample.payload.to_bytes()))  # a copy: no view outlives the sample
 
-    with zenoh.open(zenoh_config(ZenohOptions(listen=[endpoint], overrides=my_cfg))) as s, \
-            s.declare_subscriber(KEYS.labels, on_sample):
-        proc = subprocess.Popen([sys.executable, str(RELAY), endpoint, *relay_cfg], stdout=subprocess.PIPE, text=True)
+    with contextlib.ExitStack() as stack:
+        if router:
+            stack.enter_context(zenoh.open(zenoh_config(ZenohOptions(mode="router", listen=[endpoint], overrides=my_cfg))))
+            opts = ZenohOptions(mode="client", connect=[endpoint], overrides=my_cfg)
+        else:
+            opts = ZenohOptions(listen=[endpoint], overrides=my_cfg)
+        s = stack.enter_context(zenoh.open(zenoh_config(opts)))
+        stack.enter_context(s.declare_subscriber(KEYS.labels, on_sample))
+        relay_args = ["--client"] if router else []
+        proc = subprocess.Popen([sys.executable, str(RELAY), *relay_args, endpoint, *relay_cfg], stdout=subprocess.PIPE,
+                                text=True)
         try:
             pub = s.declare_publisher(KEYS.frame)
             end = time.monotonic() + 60
@@ -76,6 +87,12 @@ def test_a_large_message_crosses_processes_in_shared_memory(endpoint):
     _check_frames(got)
     assert all(shared for shared, _ in got)
     assert counts["enabled"] and counts["shared"] >= len(got) and counts["full"] == 0
+
+
+def test_a_large_message_crosses_a_router_in_shared_memory(endpoint):
+    got, counts = _relay(endpoint, [NO_IMPLICIT], [], router=True)
+    _check_frames(got)
+    assert all(shared for shared, _ in got) and counts["shared"] >= len(got)
 
 
 def test_shared_memory_off_on_the_publisher_sends_plain_puts(endpoint):
