@@ -124,14 +124,16 @@ def _frame_payload(frames_path: Path) -> bytes:
 def hop_cpu(payloads: dict[str, bytes], repeats: int = 20) -> dict[str, dict[str, float]]:
     """CPU ms (this process, all threads) of what a hop between two processes adds, per hop, from
     the last message each stage sent in the run: encode, Zenoh put -> receive (`to_bytes`) over
-    tcp/127.0.0.1 between two sessions, decode. The put is a stage's (`nsl_runtime.shm.ShmPool`:
-    a large payload from shared memory). Medians of `repeats`; CPU time, so a loaded machine
-    inflates it far less than the wall-clock hops."""
+    tcp/127.0.0.1 between two sessions, decode. The put and the decode are a stage's
+    (`nsl_runtime.shm.ShmPool`: a large payload from shared memory; `decode_paused`: with the
+    cyclic collector paused). Medians of `repeats`; CPU time, so a loaded machine inflates it far
+    less than the wall-clock hops."""
     import socket
 
     import zenoh
     from nsl_runtime import ZenohOptions, zenoh_config
     from nsl_runtime.shm import ShmPool
+    from nsl_runtime.stage import decode_paused
     from nsl_schemas import decode, encode
 
     def cpu_ms(fn) -> float:
@@ -166,7 +168,7 @@ def hop_cpu(payloads: dict[str, bytes], repeats: int = 20) -> dict[str, dict[str
                 got.acquire(timeout=5)
 
             row = {"bytes": len(raw), "encode_ms": cpu_ms(lambda msg=msg: encode(msg)), "transport_ms": cpu_ms(put),
-                   "decode_ms": cpu_ms(lambda raw=raw: decode(raw))}
+                   "decode_ms": cpu_ms(lambda raw=raw: decode_paused(raw))}
             row["total_ms"] = row["encode_ms"] + row["transport_ms"] + row["decode_ms"]
             out[f"{a_name}->{b_name}"] = {k: round(v, 3) if k != "bytes" else v for k, v in row.items()}
         sub.undeclare()
