@@ -289,8 +289,8 @@ class CameraLoop(threading.Thread):
 
     Frames below `min_alt_m` are skipped (on the ground the view is a few pixels of grass).
     `proposals` keeps, per frame: time (s), frame id, status, the chosen region, whether the ranker
-    held the last frame's point, touchdown px, its world point (m, from the rendered frame's own
-    geometry) and the pipeline's latency (ms).
+    held the last frame's point (and, when it gave a held point up, its reason), touchdown px, its
+    world point (m, from the rendered frame's own geometry) and the pipeline's latency (ms).
     """
 
     def __init__(self, view: Any, frame: WorldFrame, vehicle: Vehicle, gateway: GatewayRunner, pipeline: Any,
@@ -346,6 +346,9 @@ class CameraLoop(threading.Thread):
                 rec: dict[str, Any] = {"t_s": round(t_cap, 3), "frame": n, "status": p.status,
                                        "latency_ms": round((time.time_ns() - stamp_ns) / 1e6, 1),
                                        "vehicle_world_m": [round(v, 3) for v in (pose.x, pose.y, pose.z)]}
+                given_up = next((t for t in p.reasons if " was given up: " in t), None)
+                if given_up is not None:
+                    rec["given_up"] = given_up
                 if p.status == "ok" and p.touchdown_px is not None:
                     rec["region"] = p.region_id
                     rec["held"] = any("held on the ground" in t for t in p.reasons)
