@@ -688,6 +688,25 @@ def test_held_point_moves_on_its_surface_to_keep_the_disk_and_no_further(kit):
     assert given_up and "clearance" in given_up[0] and "no point within 0.0 m has it" in given_up[0], p.reasons
 
 
+def test_held_point_out_of_view_is_still_proposed_for_hold_unseen_s(kit):
+    # The vehicle tilts or drifts so that the committed point leaves the image: for hold_unseen_s
+    # (2 s) the proposal still steers to it (its bearing from this frame's pose, off the image);
+    # after that it is given up.
+    r = Ranker(_holding(True))
+    for f in range(5):  # the ground slides 10 px = 1 m per frame: the camera moves 1 m east
+        p = r.update(kit.assessment(_field_specs(kit, f, 10), frame=f, size=(240, 240), position=(0.0, 1.0 * f)))
+    x4, y4 = p.touchdown_px
+    jump = 30  # m east: the point is 300 px left of where it was, off the 240 px image
+    p = r.update(kit.assessment(_field_specs(kit, 4 + jump, 10), frame=5, size=(240, 240), position=(0.0, 4.0 + jump)))
+    assert p.status == "ok" and p.touchdown_px[0] < 0, p
+    assert p.touchdown_px == pytest.approx((x4 - 10 * jump, y4), abs=1.0)
+    assert p.angle_x < 0 and any("held on the ground out of view" in t for t in p.reasons), p.reasons
+    # 3 s after it last stood (frame 4): given up, the frame chooses afresh in view
+    p = r.update(kit.assessment(_field_specs(kit, 4 + jump, 10), frame=20, size=(240, 240), position=(0.0, 4.0 + jump)))
+    assert any("was given up: it has been out of view for" in t for t in p.reasons), p.reasons
+    assert p.status != "ok" or 0 <= p.touchdown_px[0] < 240
+
+
 def test_ground_track_follows_the_autopilots_position_when_frames_carry_it(kit):
     # The same image every frame (visual odometry: no motion) while the autopilot says the vehicle
     # moved 0.5 m north per frame: the track follows the autopilot.

@@ -110,6 +110,20 @@ def _cls_name(cls: int) -> str:
     return CLASS_NAMES[cls] if 0 <= cls < len(CLASS_NAMES) else f"class {cls}"
 
 
+@dataclass
+class _Commit:
+    """The committed touchdown point (`Ranker._held_site`) and what was last known of it."""
+
+    epoch: int  # the ground track's epoch it lives in
+    ground: tuple[float, float]  # (north, east) m in that track
+    frame_id: int  # chosen in
+    seen_frame: int  # the last frame it stood in, and that frame's capture stamp (ns)
+    seen_ns: int
+    region_id: int  # its region, clearance (m) and score then (a proposal out of view repeats them)
+    clearance_m: float
+    score: float
+
+
 class Ranker:
     """Keeps the multi-frame window and turns each Assessment into a Proposal."""
 
@@ -120,7 +134,8 @@ class Ranker:
         self._previous: int | None = None
         self._previous_ground: tuple[float, float, int] | None = None
         # the committed touchdown point: (track epoch, (north, east) m on the ground, frame chosen in)
-        self._commit: tuple[int, tuple[float, float], int] | None = None
+        self._commit: _Commit | None = None
+        self._unseen: tuple[float, float] | None = None  # this frame's image px of a held point out of view
         self.released: str | None = None  # why this frame gave up the committed point, if it did
         self._memory: dict[int, tuple[np.ndarray, tuple[float, float], float]] = {}
         self._footprint_override: np.ndarray | None = None
@@ -376,7 +391,8 @@ class Ranker:
             if prev is not None and prev.passed and prev.score >= chosen.score - self.config.proposal.switch_margin:
                 chosen = prev
         self.released = None
-        held = self._held_site(evals, graph, rmap, scale, mcfg.min_clearance_m / gsd, keep_off)
+        self._unseen = None
+        held = self._held_site(evals, graph, rmap, scale, mcfg.min_clearance_m / gsd, keep_off, assessment.stamp_ns)
         if held is not None:
             region, td, have_px = held
             ev = evals[region.id]
@@ -402,7 +418,10 @@ class Ranker:
                                  f"passed the window before, and the image edge is no boundary for it")
         if self.released is not None:
             notes.append(self.released)
-        self._commit_site(chosen, scale, assessment.frame_id)
+        if self._unseen is not None:
+            chosen = None  # the proposal is the held point's, out of view (`_unseen_proposal`)
+        else:
+            self._commit_site(chosen, scale, assessment)
         self._previous = chosen.region_id if chosen is not None else None
         self._previous_ground = None
         if chosen is not None:
@@ -418,6 +437,8 @@ class Ranker:
         envelope = {"vehicle": assessment.vehicle, "frame_id": assessment.frame_id, "stamp_ns": assessment.stamp_ns,
                     "rules": assessment.rules}  # the rule set the proposal rests on
         valid_until = assessment.stamp_ns + int(self.config.proposal.validity_s * 1e9)
+        if self._unseen is not None:
+            return self._unseen_proposal(envelope, valid_until, graph, assessment.stamp_ns, notes, candidates)
         if chosen is None:
             return Proposal(**envelope, status="no_safe_site", mission=mcfg.name, valid_until_ns=valid_until,
                             reasons=self._no_site_reasons(evals, verdicts) + notes, candidates=candidates)
@@ -544,13 +565,15 @@ class Ranker:
         return nadir[0] + (gx + ex) / gsd, nadir[1] + (gy + ey) / gsd
 
     def _held_site(self, evals: dict[int, RegionEvaluation], graph, rmap: np.ndarray, scale: float,
-                   floor_px: float, keep_off: np.ndarray | None) -> tuple | None:
+                   floor_px: float, keep_off: np.ndarray | None, stamp_ns: int) -> tuple | None:
         """The committed touchdown point in this frame, while it still stands: (region, map px, clearance px).
 
         Committed (`_commit_site`): the point chosen once the window was full, fixed on the ground
         (`target.py`'s track). It stands while it is in view, on a surface that passes, with the
         required disk clear around it; where the disk is no longer clear it may move up to
-        `hold_shift_m` on that surface. Passing here is the gate's verdict less what the surface
+        `hold_shift_m` on that surface. Out of view it is kept for `hold_unseen_s` after it last
+        stood (`_unseen` then holds its image px and the frame proposes it: a vehicle tilting
+        towards a point near the image edge tilts the point out of the image). Passing here is the gate's verdict less what the surface
         cannot show from where the vehicle now is: `HOLD_TOLERATES` (a region new under this id,
         one the image edge cuts smaller than the disk), and the image edge is no boundary (the
         ground beyond it was validated from higher up). Hazards, moving things, remembered hazards
@@ -562,11 +585,11 @@ class Ranker:
         """
         c = self._commit
         view = self.track.latest
-        if c is None or not self.config.proposal.hold_site or view is None or c[0] != self.track.epoch:
+        if c is None or not self.config.proposal.hold_site or view is None or c.epoch != self.track.epoch:
             if c is not None:
                 self._release(c, "the ground track was reset" if view is not None else "no ground track")
             return None
-        px = view.pixel(*c[1])
+        px = view.pixel(*c.ground)
         h, w = rmap.shape
         if px is None:
             self._release(c, "it is behind the camera")
@@ -574,7 +597,11 @@ class Ranker:
         mx, my = to_map(px[0], px[1], scale)
         ix, iy = int(round(mx)), int(round(my))
         if not (0 <= ix < w and 0 <= iy < h):
-            self._release(c, "it left the view")
+            unseen_s = (stamp_ns - c.seen_ns) / 1e9
+            if unseen_s <= self.config.proposal.hold_unseen_s:
+                self._unseen = px
+            else:
+                self._release(c, f"it has been out of view for {unseen_s:.1f} s")
             return None
         if rmap[iy, ix] == 0:
             self._release(c, "no region under it")
@@ -613,21 +640,55 @@ class Ranker:
                          f"and no point within {self.config.proposal.hold_shift_m:.1f} m has it")
         return None
 
-    def _release(self, commit: tuple[int, tuple[float, float], int], why: str) -> None:
+    def _release(self, commit: _Commit, why: str) -> None:
         """Drop the committed point and say why in this frame's reasons (`released`)."""
         self._commit = None
-        self.released = f"the touchdown point chosen in frame {commit[2]} was given up: {why}"
+        self.released = f"the touchdown point chosen in frame {commit.frame_id} was given up: {why}"
 
-    def _commit_site(self, chosen: RegionEvaluation | None, scale: float, frame_id: int) -> None:
+    def _commit_site(self, chosen: RegionEvaluation | None, scale: float, assessment: Assessment) -> None:
         """Fix `chosen`'s touchdown point on the ground once the window is full (kept if it was held)."""
         view = self.track.latest
         if chosen is None or view is None or not self.config.proposal.hold_site:
             self._commit = None
             return
-        if chosen.held or len(self.window) < self.config.window.frames:
+        c = self._commit
+        if chosen.held and c is not None:
+            c.seen_frame, c.seen_ns = assessment.frame_id, assessment.stamp_ns
+            c.region_id, c.clearance_m, c.score = chosen.region_id, float(chosen.clearance_m), float(chosen.score)
+            return
+        if len(self.window) < self.config.window.frames:
             return
         ground = view.ground(*to_image(chosen.touchdown_px[0], chosen.touchdown_px[1], scale))
-        self._commit = None if ground is None else (self.track.epoch, ground, frame_id)
+        self._commit = None if ground is None else _Commit(
+            self.track.epoch, ground, assessment.frame_id, assessment.frame_id, assessment.stamp_ns,
+            chosen.region_id, float(chosen.clearance_m), float(chosen.score))
+
+    def _unseen_proposal(self, envelope: dict, valid_until: int, graph, stamp_ns: int, notes: list[str],
+                         candidates: list[Candidate]) -> Proposal:
+        """The held point while it is out of view (`_held_site`): its bearing from this frame's pose,
+        the region, clearance and score it had when it last stood."""
+        c, (x, y) = self._commit, self._unseen
+        assert c is not None
+        intr = graph.intrinsics
+        ax, ay = bearing(x, y, intr)
+        r_img_px = c.clearance_m / graph.gsd_m
+        size = (2.0 * math.atan2(r_img_px, intr.fx), 2.0 * math.atan2(r_img_px, intr.fy))
+        offset = distance = None
+        if graph.altitude_m:
+            hit = ground_offset(x, y, intr, graph.altitude_m, graph.attitude)
+            if hit is not None:
+                offset, distance = hit
+        age = (stamp_ns - c.seen_ns) / 1e9
+        reasons = [f"mission {self._mcfg.name}: the touchdown point chosen in frame {c.frame_id} (region "
+                   f"{c.region_id}) is held on the ground out of view: it stood last in frame {c.seen_frame}, "
+                   f"{age:.1f} s ago (given up after {self.config.proposal.hold_unseen_s:.1f} s)",
+                   f"clearance {c.clearance_m:.1f} m around the touchdown point when it last stood"] + notes
+        return Proposal(
+            **envelope, status="ok", mission=self._mcfg.name, region_id=c.region_id, touchdown_px=(x, y),
+            angle_x=ax, angle_y=ay, offset_m=offset, distance_m=distance, size_rad=size,
+            clearance_m=c.clearance_m, score=c.score, valid_until_ns=valid_until, reasons=reasons,
+            candidates=candidates,
+        )
 
     def _keep_off(self, rmap: np.ndarray, index_of: dict[int, int], graph, gsd: float,
                   blocked: np.ndarray | None) -> np.ndarray | None:
@@ -749,7 +810,7 @@ class Ranker:
             f"{len(passed)} of {len(evals)} regions passed the {g.frames_window}-frame gate",
             f"clearance {chosen.clearance_m:.1f} m around the touchdown point (need {m.min_clearance_m:.1f} m; "
             f"largest in the region {chosen.max_clearance_m:.1f} m)"
-            + (f"; the touchdown point chosen in frame {self._commit[2]} is held on the ground (it still passes and "
+            + (f"; the touchdown point chosen in frame {self._commit.frame_id} is held on the ground (it still passes and "
                f"holds the disk)" if chosen.held and self._commit is not None else ""),
             f"never hazardous over {g.frames_present} frame{'s' if g.frames_present != 1 else ''}: max "
             f"{'own ' if obs_any_sources else ''}P(hazard) {g.max_hazard:.2f} < "
