@@ -301,7 +301,7 @@ def seed_messages() -> dict[str, list[bytes]]:
     ragged = [dataclasses.replace(regions[0], attributes={"is_water": 0.2, "is_flat_surface": 0.4}),
               dataclasses.replace(regions[1], attributes={}, descriptors={}),
               dataclasses.replace(regions[2], attributes={"is_paved": 1.0})]
-    graph2 = dataclasses.replace(graph, frame_id=6, regions=ragged, relations=graph.relations[:1])
+    graph2 = dataclasses.replace(graph, frame_id=6, regions=ragged, relations=graph.relations[:1], position_m=(3.5, -1.25))
     near = m.Fact(pred="near_to", args=[1, 3], p=0.6)
     shared = [m.Proof(prob=0.6, rules=["r_hazard_near", "r_x"], facts=[near]),
               m.Proof(prob=0.3, rules=[], facts=[near, m.Fact(pred="person", args=[3], p=0.5)])]
@@ -312,10 +312,10 @@ def seed_messages() -> dict[str, list[bytes]]:
     posteriors = rng.random((NUM_CLASSES, h // 4, w // 4), dtype=np.float32)
     msgs: list[m.Message] = [
         m.CameraFrame(frame_id=5, stamp_ns=10**18, image=rng.integers(0, 255, (h, w, 3), dtype=np.uint8), intrinsics=intr,
-                      altitude_m=20.0, attitude=att, source="fuzz"),
+                      altitude_m=20.0, attitude=att, position_m=(3.5, -1.25), source="fuzz"),
         m.SegmenterLabels(frame_id=5, stamp_ns=10**18, labels=np.full((h, w), 3, np.uint8), confidence=np.full((h, w), 200, np.uint8),
                           posteriors=(posteriors / posteriors.sum(0)).astype(np.float16), intrinsics=intr, altitude_m=20.0,
-                          attitude=att, inference_ms=5.0, model="fuzz",
+                          attitude=att, position_m=(3.5, -1.25), inference_ms=5.0, model="fuzz",
                           relief=np.zeros((h // 4, w // 4), np.float16)),
         graph,
         m.Assessment(frame_id=5, stamp_ns=10**18, verdicts=verdicts, graph=graph, rules="landing.scl@0", reason_ms=1.0),
