@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from nsl_schemas.messages import Assessment, Intrinsics, PssgGraph, Region, RegionVerdict
+from nsl_schemas.messages import Assessment, Attitude, Intrinsics, PssgGraph, Region, RegionVerdict
 from nsl_schemas.taxonomy import CLASS_ID, NUM_CLASSES
 
 H, W = 240, 320
@@ -46,7 +46,8 @@ def background(hazard: float = 0.9) -> Spec:
 
 
 def assessment(specs: list[Spec], frame: int = 0, *, altitude: float | None = ALT, gsd: float = GSD,
-               size: tuple[int, int] = (H, W), position: tuple[float, float] | None = None) -> Assessment:
+               size: tuple[int, int] = (H, W), position: tuple[float, float] | None = None,
+               attitude: Attitude | None = None) -> Assessment:
     h, w = size
     rmap = np.zeros((h, w), np.uint16)
     for i, s in enumerate(specs):
@@ -83,7 +84,8 @@ def assessment(specs: list[Spec], frame: int = 0, *, altitude: float | None = AL
     fx = (altitude if altitude else ALT) / gsd
     intr = Intrinsics(fx=fx, fy=fx, cx=w / 2, cy=h / 2, width=w, height=h)
     graph = PssgGraph(frame_id=frame, stamp_ns=(frame + 1) * FPS_NS, regions=regions, relations=[],
-                      region_map=rmap, intrinsics=intr, gsd_m=gsd, altitude_m=altitude, position_m=position)
+                      region_map=rmap, intrinsics=intr, gsd_m=gsd, altitude_m=altitude, position_m=position,
+                      attitude=attitude)
     return Assessment(frame_id=frame, stamp_ns=(frame + 1) * FPS_NS, verdicts=verdicts, graph=graph)
 
 
@@ -96,4 +98,4 @@ def region_mask(a: Assessment, region_id: int) -> np.ndarray:
 def kit() -> SimpleNamespace:
     """The scene-building kit (pytest's importlib mode keeps test modules from importing conftest)."""
     return SimpleNamespace(Spec=Spec, background=background, assessment=assessment, region_mask=region_mask,
-                           H=H, W=W, GSD=GSD, ALT=ALT)
+                           H=H, W=W, GSD=GSD, ALT=ALT, LEVEL=Attitude(roll=0.0, pitch=0.0, yaw=0.0))

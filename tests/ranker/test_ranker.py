@@ -694,17 +694,49 @@ def test_held_point_out_of_view_is_still_proposed_for_hold_unseen_s(kit):
     # after that it is given up.
     r = Ranker(_holding(True))
     for f in range(5):  # the ground slides 10 px = 1 m per frame: the camera moves 1 m east
-        p = r.update(kit.assessment(_field_specs(kit, f, 10), frame=f, size=(240, 240), position=(0.0, 1.0 * f)))
+        p = r.update(kit.assessment(_field_specs(kit, f, 10), frame=f, size=(240, 240), position=(0.0, 1.0 * f),
+                                     attitude=kit.LEVEL))
     x4, y4 = p.touchdown_px
     jump = 30  # m east: the point is 300 px left of where it was, off the 240 px image
-    p = r.update(kit.assessment(_field_specs(kit, 4 + jump, 10), frame=5, size=(240, 240), position=(0.0, 4.0 + jump)))
+    p = r.update(kit.assessment(_field_specs(kit, 4 + jump, 10), frame=5, size=(240, 240), position=(0.0, 4.0 + jump),
+                                     attitude=kit.LEVEL))
     assert p.status == "ok" and p.touchdown_px[0] < 0, p
     assert p.touchdown_px == pytest.approx((x4 - 10 * jump, y4), abs=1.0)
     assert p.angle_x < 0 and any("held on the ground out of view" in t for t in p.reasons), p.reasons
-    # 3 s after it last stood (frame 4): given up, the frame chooses afresh in view
-    p = r.update(kit.assessment(_field_specs(kit, 4 + jump, 10), frame=20, size=(240, 240), position=(0.0, 4.0 + jump)))
-    assert any("was given up: it has been out of view for" in t for t in p.reasons), p.reasons
+    # frames come every 0.2 s: until 2 s after it last stood (frame 4) it is proposed, then given up
+    for f in range(6, 16):
+        p = r.update(kit.assessment(_field_specs(kit, 4 + jump, 10), frame=f, size=(240, 240),
+                                    position=(0.0, 4.0 + jump), attitude=kit.LEVEL))
+        if f <= 14:
+            assert any("held on the ground out of view" in t for t in p.reasons), (f, p.reasons)
+    assert any("was given up: it last stood 2.2 s ago and is out of view" in t for t in p.reasons), p.reasons
     assert p.status != "ok" or 0 <= p.touchdown_px[0] < 240
+
+
+def test_held_point_just_out_of_view_is_given_up_when_its_disk_in_the_image_is_not_clear(kit):
+    # The point is 0.2 m past the left edge; rocks at the edge lie 0.2-0.8 m from it: not proposed.
+    r = Ranker(_holding(True))
+    for f in range(5):
+        p = r.update(kit.assessment(_field_specs(kit, f, 10), frame=f, size=(240, 240), position=(0.0, 1.0 * f),
+                                    attitude=kit.LEVEL))
+    x4, y4 = p.touchdown_px
+    east = 4.0 + (x4 + 2.0) / 10  # the point lands at x = -2 px
+    shift = int(round(east * 10))
+    y = int(y4)
+    for rocks in (False, True):
+        specs = _field_specs(kit, shift, 1) + ([kit.Spec(id=60, cls="rocks", rect=(0, y - 3, 6, y + 3), hazard=0.9,
+                                                         safe=0.05, landable=0.05)] if rocks else [])
+        rr = Ranker(_holding(True))
+        for f in range(5):
+            rr.update(kit.assessment(_field_specs(kit, f, 10), frame=f, size=(240, 240), position=(0.0, 1.0 * f),
+                                     attitude=kit.LEVEL))
+        p = rr.update(kit.assessment(specs, frame=5, size=(240, 240), position=(0.0, east), attitude=kit.LEVEL))
+        unseen = any("held on the ground out of view" in t for t in p.reasons)
+        assert unseen is not rocks, p.reasons
+        if rocks:
+            assert any("out of view, with a hazard or an unproven surface within 2.0 m" in t for t in p.reasons)
+        else:
+            assert p.touchdown_px[0] == pytest.approx(-2.0, abs=1.0)
 
 
 def test_ground_track_follows_the_autopilots_position_when_frames_carry_it(kit):
@@ -713,12 +745,15 @@ def test_ground_track_follows_the_autopilots_position_when_frames_carry_it(kit):
     specs = _field_specs(kit, 0, 10)
     r = Ranker()
     for f in range(4):
-        r.update(kit.assessment(specs, frame=f, size=(240, 240), position=(0.5 * f, 2.0)))
+        r.update(kit.assessment(specs, frame=f, size=(240, 240), position=(0.5 * f, 2.0), attitude=kit.LEVEL))
     assert r.track.latest.position_m == pytest.approx((1.5, 0.0))
-    r = Ranker()
-    for f in range(4):
-        r.update(kit.assessment(specs, frame=f, size=(240, 240)))
-    assert r.track.latest.position_m == pytest.approx((0.0, 0.0))
+    # without an attitude the ground frame's axes are the image's, not north / east: odometry
+    for attitude, position in ((None, (0.5, 2.0)), (kit.LEVEL, None)):
+        r = Ranker()
+        for f in range(4):
+            r.update(kit.assessment(specs, frame=f, size=(240, 240), attitude=attitude,
+                                    position=None if position is None else (position[0] * f, position[1])))
+        assert r.track.latest.position_m == pytest.approx((0.0, 0.0))
 
 
 def test_a_new_mission_drops_the_committed_point(kit):

@@ -167,7 +167,8 @@ def _to_message(frame: SourceFrame, vehicle: str, frame_id: int, telemetry: Vehi
     if telemetry is not None:  # the autopilot knows better than a configured guess
         altitude = telemetry.altitude_m if telemetry.altitude_m is not None else altitude
         attitude = telemetry.attitude or attitude
-        if telemetry.local_ned_m is not None:
+        # North / east only mean something with the autopilot's own heading beside them.
+        if telemetry.local_ned_m is not None and telemetry.attitude is not None:
             position = (float(telemetry.local_ned_m[0]), float(telemetry.local_ned_m[1]))
     return CameraFrame(vehicle=vehicle, frame_id=frame_id, stamp_ns=time.time_ns(), image=frame.rgb,
                        intrinsics=frame.intrinsics, altitude_m=altitude, attitude=attitude, position_m=position,

@@ -53,8 +53,9 @@ from .validation import KINDS, Failure, GateResult, Window, observe
 __all__ = ["Ranker", "RegionEvaluation", "Evaluation", "HOLD_TOLERATES"]
 
 # What a held point's surface may fail and still stand (`Ranker._held_site`): from a descending
-# camera the same surface comes back under new region ids, and the image edge cuts it smaller.
-HOLD_TOLERATES = frozenset({"unvalidated", "too_small"})
+# camera the same surface comes back under new region ids, and the image edge cuts it smaller;
+# the rescue footprint's standoff is in the hold's own disk test (keep_off) already.
+HOLD_TOLERATES = frozenset({"unvalidated", "too_small", "footprint"})
 
 _KIND_TEXT = {
     "no_verdict": "without a verdict",
@@ -104,6 +105,9 @@ class Evaluation:
     gsd_m: float  # metres per region-map px
     remembered: np.ndarray | None = None  # (H, W) uint8 class ids of earlier frames' hazards, kept off too
     relief: np.ndarray | None = None  # (H, W) bool cells the relief cue calls not flat, kept off too
+    # The proposal steers to the held point out of view (`Ranker._unseen_proposal`): its region id
+    # when it last stood, and its image px now (off the image); `chosen` is then None.
+    held_unseen: tuple[int, tuple[float, float]] | None = None
 
 
 def _cls_name(cls: int) -> str:
@@ -122,6 +126,7 @@ class _Commit:
     region_id: int  # its region, clearance (m) and score then (a proposal out of view repeats them)
     clearance_m: float
     score: float
+    stood: tuple[float, float] | None = None  # (north, east) m where it last stood, if it moved there
 
 
 class Ranker:
@@ -394,32 +399,43 @@ class Ranker:
         self._unseen = None
         held = self._held_site(evals, graph, rmap, scale, mcfg.min_clearance_m / gsd, keep_off, assessment.stamp_ns)
         if held is not None:
-            region, td, have_px = held
+            region, td, have_px, moved_px = held
             ev = evals[region.id]
-            free = (ev.touchdown_px, ev.clearance_m, ev.features, ev.score, ev.failures)
+            free = (ev.touchdown_px, ev.clearance_m, ev.features, ev.score, ev.failures, ev.max_clearance_m)
             ev.failures = []  # what it failed is what HOLD_TOLERATES lets a held point fail
-            if ev.max_clearance_m is None:  # not gated this frame: its own disk test was the hold's
-                ev.max_clearance_m = have_px * gsd
             # Scored on the free choice's terms where it has them (the edge a boundary), so that a
             # hold margin compares like with like; `have_px` only decides that the point stands.
             score(ev, region, td, (clears[region.id].at(*td) if region.id in clears else have_px) * gsd)
+            # What it reports: the hold's own measure, which is exact up to the disk plus the shift
+            # (its crop), the image edge not counted.
+            ev.clearance_m = min(have_px * gsd, mcfg.min_clearance_m + self.config.proposal.hold_shift_m)
+            if ev.max_clearance_m is None:  # not gated this frame: its own disk test was the hold's
+                ev.max_clearance_m = ev.clearance_m
             rival = max((e.score for e in passed if e is not ev), default=None)
             margin = self.config.proposal.hold_margin
             if rival is not None and margin is not None and rival - ev.score > margin:
                 assert self._commit is not None
                 self._release(self._commit, f"another site scores {rival:.2f}, more than {margin:.2f} above "
                                             f"its {ev.score:.2f}")
-                ev.touchdown_px, ev.clearance_m, ev.features, ev.score, ev.failures = free  # choose afresh
+                (ev.touchdown_px, ev.clearance_m, ev.features, ev.score, ev.failures,
+                 ev.max_clearance_m) = free  # choose afresh
             else:
                 chosen, ev.held = ev, True
+                if moved_px > 0:
+                    notes.append(f"the held point moved {moved_px * gsd:.1f} m on its surface to keep the "
+                                 f"{mcfg.min_clearance_m:.1f} m disk clear (at most "
+                                 f"{self.config.proposal.hold_shift_m:.1f} m from where it was chosen)")
                 if free[4]:
                     notes.append(f"the held point's region {ev.region_id} alone would fail "
                                  f"({', '.join(sorted({f.kind for f in free[4]}))}): the surface under the point "
                                  f"passed the window before, and the image edge is no boundary for it")
         if self.released is not None:
             notes.append(self.released)
+        held_unseen = None
         if self._unseen is not None:
             chosen = None  # the proposal is the held point's, out of view (`_unseen_proposal`)
+            assert self._commit is not None
+            held_unseen = (self._commit.region_id, self._unseen)
         else:
             self._commit_site(chosen, scale, assessment)
         self._previous = chosen.region_id if chosen is not None else None
@@ -431,7 +447,7 @@ class Ranker:
             frame_id=assessment.frame_id, mission=mcfg.name, regions=evals,
             chosen=None if chosen is None else chosen.region_id, window_frames=len(self.window),
             nadir_px=nadir, target_px=target, footprint=footprint, scale=scale, gsd_m=gsd, remembered=remembered,
-            relief=relief,
+            relief=relief, held_unseen=held_unseen,
         )
         candidates = self._candidates(evals, chosen, weights)
         envelope = {"vehicle": assessment.vehicle, "frame_id": assessment.frame_id, "stamp_ns": assessment.stamp_ns,
@@ -566,7 +582,8 @@ class Ranker:
 
     def _held_site(self, evals: dict[int, RegionEvaluation], graph, rmap: np.ndarray, scale: float,
                    floor_px: float, keep_off: np.ndarray | None, stamp_ns: int) -> tuple | None:
-        """The committed touchdown point in this frame, while it still stands: (region, map px, clearance px).
+        """The committed touchdown point in this frame, while it still stands: (region, map px, clearance px,
+        px it moved to keep the disk).
 
         Committed (`_commit_site`): the point chosen once the window was full, fixed on the ground
         (`target.py`'s track). It stands while it is in view, on a surface that passes, with the
@@ -596,21 +613,39 @@ class Ranker:
             return None
         mx, my = to_map(px[0], px[1], scale)
         ix, iy = int(round(mx)), int(round(my))
-        if not (0 <= ix < w and 0 <= iy < h):
-            unseen_s = (stamp_ns - c.seen_ns) / 1e9
-            if unseen_s <= self.config.proposal.hold_unseen_s:
-                self._unseen = px
-            else:
-                self._release(c, f"it has been out of view for {unseen_s:.1f} s")
-            return None
-        if rmap[iy, ix] == 0:
-            self._release(c, "no region under it")
-            return None
         regions = graph.regions
         standing = np.zeros(len(regions) + 1, bool)
         for k, r in enumerate(regions):
             ev = evals.get(r.id)
             standing[k + 1] = ev is not None and all(f.kind in HOLD_TOLERATES for f in ev.failures)
+        if not (0 <= ix < w and 0 <= iy < h):
+            unseen_s = (stamp_ns - c.seen_ns) / 1e9
+            if unseen_s > self.config.proposal.hold_unseen_s:
+                self._release(c, f"it last stood {unseen_s:.1f} s ago and is out of view")
+                return None
+            # The part of its disk still in the image must be clear.
+            sx, sy = (px if c.stood is None else view.pixel(*c.stood) or px)
+            smx, smy = to_map(sx, sy, scale)
+            r0 = int(math.ceil(floor_px))
+            x0, y0 = max(0, int(smx) - r0), max(0, int(smy) - r0)
+            x1, y1 = min(w, int(smx) + r0 + 2), min(h, int(smy) + r0 + 2)
+            if x0 < x1 and y0 < y1:
+                blocked = ~standing[rmap[y0:y1, x0:x1]]
+                if keep_off is not None:
+                    blocked |= keep_off[y0:y1, x0:x1]
+                yy, xx = np.nonzero(blocked)
+                if yy.size and float(np.min((xx + x0 - smx) ** 2 + (yy + y0 - smy) ** 2)) < floor_px**2:
+                    self._release(c, f"out of view, with a hazard or an unproven surface within "
+                                     f"{self._mcfg.min_clearance_m:.1f} m of it at the image edge")
+                    return None
+            self._unseen = (float(sx), float(sy))
+            return None
+        if rmap[iy, ix] == 0:
+            self._release(c, "no region under it")
+            return None
+        if not self.config.clearance_across_regions:  # the disk stays within the region itself
+            standing[:] = False
+            standing[rmap[iy, ix]] = True
         region = regions[int(rmap[iy, ix]) - 1]
         label = f"region {region.id} ({_cls_name(region.cls)}) under it"
         if not standing[rmap[iy, ix]]:
@@ -627,15 +662,16 @@ class Ranker:
         clear = crop_clearance(mask, (x0, y0, x1, y1), (h, w), border_is_boundary=False, bias_px=self._bias)
         have = clear.at(mx, my)
         if have >= floor_px:
-            return region, (float(mx), float(my)), have
+            return region, (float(mx), float(my)), have, 0.0
         rows, cols = np.nonzero(clear.dist_px >= floor_px)
         if rows.size:
             d2 = (cols + x0 - mx) ** 2 + (rows + y0 - my) ** 2
             j = int(np.argmin(d2))
             nx, ny = float(cols[j] + x0), float(rows[j] + y0)
             there = int(rmap[int(ny), int(nx)])
-            if math.sqrt(float(d2[j])) * self._gsd <= self.config.proposal.hold_shift_m and there > 0:
-                return regions[there - 1], (nx, ny), float(clear.dist_px[rows[j], cols[j]])
+            moved = math.sqrt(float(d2[j]))
+            if moved * self._gsd <= self.config.proposal.hold_shift_m and there > 0:
+                return regions[there - 1], (nx, ny), float(clear.dist_px[rows[j], cols[j]]), moved
         self._release(c, f"{label}: clearance {have * self._gsd:.1f} m < {self._mcfg.min_clearance_m:.1f} m, "
                          f"and no point within {self.config.proposal.hold_shift_m:.1f} m has it")
         return None
@@ -655,6 +691,8 @@ class Ranker:
         if chosen.held and c is not None:
             c.seen_frame, c.seen_ns = assessment.frame_id, assessment.stamp_ns
             c.region_id, c.clearance_m, c.score = chosen.region_id, float(chosen.clearance_m), float(chosen.score)
+            # where it stood (it may have moved there); the shift limit still counts from c.ground
+            c.stood = view.ground(*to_image(chosen.touchdown_px[0], chosen.touchdown_px[1], scale))
             return
         if len(self.window) < self.config.window.frames:
             return
@@ -681,7 +719,8 @@ class Ranker:
         age = (stamp_ns - c.seen_ns) / 1e9
         reasons = [f"mission {self._mcfg.name}: the touchdown point chosen in frame {c.frame_id} (region "
                    f"{c.region_id}) is held on the ground out of view: it stood last in frame {c.seen_frame}, "
-                   f"{age:.1f} s ago (given up after {self.config.proposal.hold_unseen_s:.1f} s)",
+                   f"{age:.1f} s ago (given up after {self.config.proposal.hold_unseen_s:.1f} s); the part of "
+                   f"its disk in the image is clear",
                    f"clearance {c.clearance_m:.1f} m around the touchdown point when it last stood"] + notes
         return Proposal(
             **envelope, status="ok", mission=self._mcfg.name, region_id=c.region_id, touchdown_px=(x, y),

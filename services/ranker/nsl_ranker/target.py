@@ -162,7 +162,10 @@ class GroundTrack:
 
     def _shift(self, prev: View, cur: View) -> tuple[float, float] | None:
         """(north, east) m the nadir moved from `prev` to `cur`, or None when nothing says."""
-        if prev.vehicle_m is not None and cur.vehicle_m is not None:
+        # The autopilot's north / east, with the headings that put the image in them (without an
+        # attitude the ground frame's axes are the image's, not north and east).
+        if prev.vehicle_m is not None and cur.vehicle_m is not None and prev.attitude is not None \
+                and cur.attitude is not None:
             return cur.vehicle_m[0] - prev.vehicle_m[0], cur.vehicle_m[1] - prev.vehicle_m[1]
         coarse = None
         if prev.edges is not None and cur.edges is not None and prev.edges.shape == cur.edges.shape \

@@ -158,6 +158,9 @@ def why_not(ranker: Ranker, region_id: int) -> WhyAnswer:
             out.append(f"  the proof that keeps it hazardous: {kept[0].text}")
         elif f.kind == "hazardous" and any(c.status == "discharged" for c in a.hazard_proofs):
             out.append("  its proximity proofs were discharged; it was hazardous in an earlier window frame")
+    elif chosen is None and last.held_unseen is not None:
+        out.append(f"why not region {region_id}? the proposal steers to the touchdown point held on the ground "
+                   f"out of view (region {last.held_unseen[0]} when it last stood)")
     elif chosen is None:
         out.append(f"why not region {region_id}? nothing was chosen")
     else:
