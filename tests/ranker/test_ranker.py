@@ -690,9 +690,10 @@ def test_held_point_moves_on_its_surface_to_keep_the_disk_and_no_further(kit):
 
 def test_held_point_out_of_view_is_still_proposed_for_hold_unseen_s(kit):
     # The vehicle tilts or drifts so that the committed point leaves the image: for hold_unseen_s
-    # (2 s) the proposal still steers to it (its bearing from this frame's pose, off the image);
-    # after that it is given up.
-    r = Ranker(_holding(True))
+    # (2 s here) the proposal still steers to it (its bearing from this frame's pose, off the
+    # image); after that it is given up.
+    raw = _raw_default()
+    r = Ranker(RankerConfig.from_dict({**raw, "proposal": {**raw["proposal"], "hold_unseen_s": 2.0}}))
     for f in range(5):  # the ground slides 10 px = 1 m per frame: the camera moves 1 m east
         p = r.update(kit.assessment(_field_specs(kit, f, 10), frame=f, size=(240, 240), position=(0.0, 1.0 * f),
                                      attitude=kit.LEVEL))

@@ -89,7 +89,7 @@ class ProposalConfig:
     hold_site: bool = True
     hold_margin: float | None = None  # None: no score ever displaces the held point, only a failure at it
     hold_shift_m: float = 1.0
-    hold_unseen_s: float = 2.0
+    hold_unseen_s: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -185,7 +185,7 @@ class RankerConfig:
             hold_margin=(None if r.get("proposal.hold_margin", None) is None
                          else r.float_("proposal.hold_margin", lo=0.0)),
             hold_shift_m=r.float_("proposal.hold_shift_m", lo=0.0, default=1.0),
-            hold_unseen_s=r.float_("proposal.hold_unseen_s", lo=0.0, default=2.0),
+            hold_unseen_s=r.float_("proposal.hold_unseen_s", lo=0.0, default=5.0),
         )
         scope = r.get("hazard.scope")
         if scope not in ("region", "localised"):

@@ -58,7 +58,8 @@ proposal:
                         # surface under it passes and the disk fits there (a descending vehicle does not chase it)
   hold_margin: null     # a number: also give it up when another site scores more than this above it
   hold_shift_m: 1.0     # the held point may move this far on its surface to keep the disk clear
-  hold_unseen_s: 2.0    # out of view (a vehicle tilting towards it) it is still proposed this long
+  hold_unseen_s: 5.0    # out of view (a vehicle tilting towards it) it is still proposed this long: about
+                        # the time to cross half the view at 35 m and 5 m/s
 
 default_mission: safe
 
