@@ -30,9 +30,9 @@ def test_short_closed_loop_flight_lands_on_the_proposal(tmp_path) -> None:
     r = fly(cfg)
     assert r["gateway"]["error"] is None and r["pipeline"]["error"] is None
     assert r["gateway"]["autopilot"] == "ardupilot" and r["gateway"]["targets_sent"] > 50
-    # Whether this one touchdown is safe is not asserted: the closed loop's site still moves in about
-    # half the flights (issue 23; the suite's table in docs/RESULTS.md is that figure, and CI saw this
-    # flight land outside the safe zone once). This flight checks the loop itself: the autopilot lands
+    # Whether this one touchdown is safe is not asserted: one flight on a loaded machine is not a
+    # rate (issue 23; the suite's table in docs/RESULTS.md is that figure: 13 of 18 safe, and CI saw
+    # this flight land outside the safe zone once, before the held point stood on its surface). This flight checks the loop itself: the autopilot lands
     # where the gateway steers it, at the gateway's rate, on a site the ranker holds.
     # on the point the gateway was steering to at touchdown; one flight on a loaded machine, so the
     # bound is the 2 m disk's scale, the suite's median (docs/RESULTS.md) is the precision figure
