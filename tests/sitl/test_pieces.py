@@ -67,6 +67,20 @@ def test_ground_point_of_a_pixel_is_found_again(view) -> None:
     assert math.dist(centre, f.position[:2]) < 0.2 * f.altitude_m
 
 
+def test_ground_point_of_a_pixel_off_the_image_continues_the_ground_plane(view) -> None:
+    # A held point proposed out of view has an image px off the image: its ground point is where
+    # the pixel's ray meets the ground, continuing the image's flat ground (not the edge pixel's).
+    f = view.scenario.frames[-1]
+    h, w = f.labels.shape
+    rows = [v for v in range(h) if abs(float(f.height[v, 0])) < 1e-3]
+    assert rows, "no flat ground at the left edge"
+    v = float(rows[len(rows) // 2])
+    inside, just_out, far = ground_xy(f, (0.0, v)), ground_xy(f, (-1.0, v)), ground_xy(f, (-40.0, v))
+    step = math.dist(ground_xy(f, (0.0, v)), ground_xy(f, (1.0, v)))  # one pixel's ground spacing
+    assert math.dist(inside, just_out) == pytest.approx(step, rel=0.2)
+    assert math.dist(inside, far) == pytest.approx(40 * step, rel=0.2)
+
+
 def test_touchdown_safe_uses_the_final_frames_safe_zone(view) -> None:
     sc = view.scenario
     f = sc.frames[-1]

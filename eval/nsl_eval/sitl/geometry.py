@@ -62,12 +62,25 @@ def _ground_world(frame) -> np.ndarray:
 
 
 def ground_xy(frame, px: tuple[float, float]) -> tuple[float, float]:
-    """World (x, y) m of the surface seen at pixel `px` = (u, v) of a simulator `Frame` (nearest pixel centre)."""
+    """World (x, y) m of the surface seen at pixel `px` = (u, v) of a simulator `Frame` (nearest pixel centre).
+
+    Off the image (a held point proposed out of view) the pixel's ray meets the ground plane below
+    the camera (no relief known there); (nan, nan) when it points above the horizon.
+    """
     g = _ground_world(frame)
     h, w = g.shape[:2]
-    u = min(max(int(math.floor(px[0] + 0.5)), 0), w - 1)
-    v = min(max(int(math.floor(px[1] + 0.5)), 0), h - 1)
-    return float(g[v, u, 0]), float(g[v, u, 1])
+    u, v = int(math.floor(px[0] + 0.5)), int(math.floor(px[1] + 0.5))
+    if 0 <= u < w and 0 <= v < h:
+        return float(g[v, u, 0]), float(g[v, u, 1])
+    from nsl_sim.camera import rotation_world_from_camera
+
+    k = frame.intrinsics
+    r = rotation_world_from_camera(frame.roll, frame.pitch, frame.yaw)
+    d = r[:, 0] * ((px[0] - k.cx) / k.fx) + r[:, 1] * ((px[1] - k.cy) / k.fy) + r[:, 2]
+    if d[2] >= -1e-3:
+        return math.nan, math.nan
+    east, north = d[:2] / -d[2] * float(frame.altitude_m)
+    return float(frame.position[0] + east), float(frame.position[1] + north)
 
 
 def locate(frame, xy: tuple[float, float]) -> tuple[tuple[int, int], float]:
