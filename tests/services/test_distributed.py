@@ -94,9 +94,11 @@ def test_twenty_frames_match_the_in_process_pipeline(tmp_path):
     suite, index = SCENARIO
     run = Running(tmp_path, ["--source", f"sim://{suite}/{index}?frames={n}&size={SIZE[0]}x{SIZE[1]}", "--lockstep",
                              "--max-frames", str(n), "--lockstep-timeout", "0"])
-    # The gateway's telemetry (local position only): the camera stamps it on every frame, and it
-    # rides the labels and the graph to the ranker's ground track.
+    # The gateway's telemetry (attitude and local position): the camera stamps them on every frame
+    # (a position only beside the autopilot's heading), and they ride the labels and the graph to the
+    # ranker's ground track.
     where = (12.5, -3.25, -30.0)
+    heading = Attitude(roll=0.01, pitch=-0.02, yaw=2.6)
     graphs: list = []
     sub_g = run.session.declare_subscriber(KEYS.graph, lambda smp: graphs.append(decode(smp.payload.to_bytes())))
     stop = threading.Event()
@@ -104,7 +106,7 @@ def test_twenty_frames_match_the_in_process_pipeline(tmp_path):
     def telemetry() -> None:
         while not stop.wait(0.05):
             run.session.put(KEYS.telemetry, encode(VehicleTelemetry(vehicle="uav0", stamp_ns=time.time_ns(),
-                                                                    local_ned_m=where)))
+                                                                    attitude=heading, local_ned_m=where)))
 
     pub = threading.Thread(target=telemetry, daemon=True)
     pub.start()
@@ -117,14 +119,14 @@ def test_twenty_frames_match_the_in_process_pipeline(tmp_path):
         run.close()
     got = run.proposals[:n]
     assert [p.frame_id for p in got] == list(range(n))  # in order, none dropped
-    assert graphs and all(g.position_m == where[:2] for g in graphs), {g.position_m for g in graphs}
+    assert graphs and all(g.position_m == where[:2] and g.attitude == heading for g in graphs), \
+        {(g.position_m, g.attitude) for g in graphs}
 
     scenario = render_scenario(suite=suite, index=index, run=0, frames=n, size=SIZE)
     pipe = Pipeline(perception="model")
     # Same inputs as the camera sent: pixels, pose and the capture stamps (speeds and the window use them).
     expected = [pipe.process(f.rgb, intrinsics=f.intrinsics, altitude_m=f.altitude_m, frame_id=i,
-                             attitude=Attitude(roll=f.roll, pitch=f.pitch, yaw=f.yaw), stamp_ns=got[i].stamp_ns,
-                             position_m=where[:2]).proposal
+                             attitude=heading, stamp_ns=got[i].stamp_ns, position_m=where[:2]).proposal
                 for i, f in enumerate(scenario.frames)]
     for a, b in zip(got, expected, strict=True):
         assert (a.status, a.region_id) == (b.status, b.region_id), f"frame {a.frame_id}"
