@@ -740,6 +740,32 @@ def test_held_point_just_out_of_view_is_given_up_when_its_disk_in_the_image_is_n
             assert p.touchdown_px[0] == pytest.approx(-2.0, abs=1.0)
 
 
+def test_after_a_held_point_is_given_up_the_next_site_is_the_passing_point_nearest_it(kit):
+    # A 2 m rock lands on the held point (frame 7): no point within hold_shift_m keeps the disk, so it
+    # is given up. The fresh choice is the passing point nearest it (divert_m 5 m), not the
+    # best-scoring point anywhere in the view; with divert_m null it is the latter.
+    def land(divert):
+        raw = _raw_default()
+        r = Ranker(RankerConfig.from_dict({**raw, "proposal": {**raw["proposal"], "hold_site": True,
+                                                                "divert_m": divert}}))
+        frames = _sliding_field(kit, frames=7)
+        p = feed(r, frames[:5])
+        x4, y4 = p.touchdown_px
+        for a in frames[5:]:
+            r.update(a)
+        x, y = x4 - 30, y4  # the held point in frame 7
+        rock = kit.Spec(id=60, cls="rocks", rect=(int(x) - 10, int(y) - 10, int(x) + 10, int(y) + 10), hazard=0.9,
+                        safe=0.05, landable=0.05)
+        p = r.update(kit.assessment(_field_specs(kit, 7, 10) + [rock], frame=7, size=(240, 240)))
+        assert p.status == "ok" and any("chosen in frame 4 was given up" in t for t in p.reasons), p.reasons
+        return p, math.dist(p.touchdown_px, (x, y)) * kit.GSD
+
+    p, d = land(5.0)
+    assert d <= 5.0 and any("chosen afresh" in t and "within divert_m 5.0 m" in t for t in p.reasons), (d, p.reasons)
+    p_free, d_free = land(None)
+    assert not any("chosen afresh" in t for t in p_free.reasons) and d_free > d, (d_free, d)
+
+
 def test_ground_track_follows_the_autopilots_position_when_frames_carry_it(kit):
     # The same image every frame (visual odometry: no motion) while the autopilot says the vehicle
     # moved 0.5 m north per frame: the track follows the autopilot.

@@ -60,6 +60,8 @@ proposal:
   hold_shift_m: 1.0     # the held point may move this far on its surface to keep the disk clear
   hold_unseen_s: 5.0    # out of view (a vehicle tilting towards it) it is still proposed this long: about
                         # the time to cross half the view at 35 m and 5 m/s
+  divert_m: 5.0         # once a held point is given up, the next site is the passing point nearest it
+                        # within this (null: the best-scoring site anywhere): a landing diverts little
 
 default_mission: safe
 

@@ -142,6 +142,8 @@ class Ranker:
         self._commit: _Commit | None = None
         self._unseen: tuple[float, float] | None = None  # this frame's image px of a held point out of view
         self.released: str | None = None  # why this frame gave up the committed point, if it did
+        # (track epoch, ground m) of the held point last given up, until the next fresh choice (`_divert`)
+        self._given_up: tuple[int, tuple[float, float]] | None = None
         self._memory: dict[int, tuple[np.ndarray, tuple[float, float], float]] = {}
         self._footprint_override: np.ndarray | None = None
         self.track = GroundTrack()  # the ground frame the mission's target is fixed in (target.py)
@@ -211,6 +213,7 @@ class Ranker:
         self._previous = None
         self._previous_ground = None
         self._commit = None
+        self._given_up = None
 
     def reset(self) -> None:
         """Forget the window (e.g. after a large jump in position) and the ground track with it:
@@ -221,6 +224,7 @@ class Ranker:
         self._previous = None
         self._previous_ground = None
         self._commit = None
+        self._given_up = None
         self.last = None
 
     # -- per frame -------------------------------------------------------------------------------
@@ -417,6 +421,7 @@ class Ranker:
                 assert self._commit is not None
                 self._release(self._commit, f"another site scores {rival:.2f}, more than {margin:.2f} above "
                                             f"its {ev.score:.2f}")
+                self._given_up = None  # the better site is the point: no diversion towards the old one
                 (ev.touchdown_px, ev.clearance_m, ev.features, ev.score, ev.failures,
                  ev.max_clearance_m) = free  # choose afresh
             else:
@@ -431,6 +436,8 @@ class Ranker:
                                  f"passed the window before, and the image edge is no boundary for it")
         if self.released is not None:
             notes.append(self.released)
+        if chosen is not None and not chosen.held and self._given_up is not None:
+            chosen = self._divert(chosen, passed, clears, graph, scale, score, notes)
         held_unseen = None
         if self._unseen is not None:
             chosen = None  # the proposal is the held point's, out of view (`_unseen_proposal`)
@@ -676,9 +683,47 @@ class Ranker:
                          f"and no point within {self.config.proposal.hold_shift_m:.1f} m has it")
         return None
 
+    def _divert(self, chosen: RegionEvaluation, passed: list[RegionEvaluation], clears: dict[int, Clearance],
+                graph, scale: float, score, notes: list[str]) -> RegionEvaluation:
+        """After a held point was given up: the passing point nearest it, within `divert_m`, with the
+        disk plus `hold_shift_m` clear where there is one (else `chosen`). Why: the vehicle is
+        landing there; the best-scoring site anywhere in the view sends it metres away each time a
+        person walks by (docs/RESULTS.md, closed loop)."""
+        limit = self.config.proposal.divert_m
+        epoch, ground = self._given_up
+        self._given_up = None  # once: the site chosen now is committed and held in its turn
+        view = self.track.latest
+        if limit is None or view is None or epoch != self.track.epoch:
+            return chosen
+        px = view.pixel(*ground)
+        if px is None:
+            return chosen
+        here = to_map(px[0], px[1], scale)
+        m = self._mcfg
+        floor_px = m.min_clearance_m / self._gsd
+        cap_px = (m.min_clearance_m + self.config.proposal.hold_shift_m) / self._gsd
+        best = None
+        for ev in passed:
+            clear = clears.get(ev.region_id)
+            if clear is None:
+                continue
+            td = clear.best_point(here, cap_px, tolerance_px=0.5, floor_px=floor_px)
+            d = math.dist(td, here) * self._gsd
+            if d <= limit and (best is None or d < best[0]):
+                best = (d, ev, td, clear.at(*td))
+        if best is None:
+            return chosen
+        d, ev, td, have = best
+        region = next(r for r in graph.regions if r.id == ev.region_id)
+        score(ev, region, td, have * self._gsd)
+        notes.append(f"chosen afresh {d:.1f} m from the point given up (the passing point nearest it, "
+                     f"within divert_m {limit:.1f} m)")
+        return ev
+
     def _release(self, commit: _Commit, why: str) -> None:
         """Drop the committed point and say why in this frame's reasons (`released`)."""
         self._commit = None
+        self._given_up = (commit.epoch, commit.stood or commit.ground)
         self.released = f"the touchdown point chosen in frame {commit.frame_id} was given up: {why}"
 
     def _commit_site(self, chosen: RegionEvaluation | None, scale: float, assessment: Assessment) -> None:
