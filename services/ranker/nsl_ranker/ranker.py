@@ -110,6 +110,21 @@ class Evaluation:
     held_unseen: tuple[int, tuple[float, float]] | None = None
 
 
+def _steering(td_img: tuple[float, float], clearance_m: float, graph) -> tuple:
+    """What a proposal tells the autopilot about image point `td_img` (px): its bearing (rad), the
+    clear disk's angular size (rad), and the ground offset (m) and slant distance (m) when the
+    altitude is known (else None, None)."""
+    intr = graph.intrinsics
+    r_img_px = clearance_m / graph.gsd_m
+    size = (2.0 * math.atan2(r_img_px, intr.fx), 2.0 * math.atan2(r_img_px, intr.fy))
+    offset = distance = None
+    if graph.altitude_m:
+        hit = ground_offset(*td_img, intr, graph.altitude_m, graph.attitude)
+        if hit is not None:
+            offset, distance = hit
+    return bearing(*td_img, intr), size, offset, distance
+
+
 def _cls_name(cls: int) -> str:
     return CLASS_NAMES[cls] if 0 <= cls < len(CLASS_NAMES) else f"class {cls}"
 
@@ -437,7 +452,7 @@ class Ranker:
         if self.released is not None:
             notes.append(self.released)
         if chosen is not None and not chosen.held and self._given_up is not None:
-            chosen = self._divert(chosen, passed, clears, graph, scale, score, notes)
+            chosen = self._divert(chosen, passed, clears, graph, index_of, scale, score, notes)
         held_unseen = None
         if self._unseen is not None:
             chosen = None  # the proposal is the held point's, out of view (`_unseen_proposal`)
@@ -467,15 +482,7 @@ class Ranker:
                             reasons=self._no_site_reasons(evals, verdicts) + notes, candidates=candidates)
 
         td_img = to_image(chosen.touchdown_px[0], chosen.touchdown_px[1], scale)
-        intr = graph.intrinsics
-        ax, ay = bearing(*td_img, intr)
-        r_img_px = chosen.clearance_m / graph.gsd_m
-        size = (2.0 * math.atan2(r_img_px, intr.fx), 2.0 * math.atan2(r_img_px, intr.fy))
-        offset = distance = None
-        if graph.altitude_m:
-            hit = ground_offset(*td_img, intr, graph.altitude_m, graph.attitude)
-            if hit is not None:
-                offset, distance = hit
+        (ax, ay), size, offset, distance = _steering(td_img, chosen.clearance_m, graph)
         reasons = self._ok_reasons(chosen, passed, evals, verdicts, weights, index_of) + notes
         if remembered is not None:
             reasons.append(self._remembered_text(remembered, chosen.touchdown_px, gsd))
@@ -684,7 +691,7 @@ class Ranker:
         return None
 
     def _divert(self, chosen: RegionEvaluation, passed: list[RegionEvaluation], clears: dict[int, Clearance],
-                graph, scale: float, score, notes: list[str]) -> RegionEvaluation:
+                graph, index_of: dict[int, int], scale: float, score, notes: list[str]) -> RegionEvaluation:
         """After a held point was given up: the passing point nearest it, within `divert_m`, with the
         disk plus `hold_shift_m` clear where there is one (else `chosen`). Why: the vehicle is
         landing there; the best-scoring site anywhere in the view sends it metres away each time a
@@ -714,8 +721,7 @@ class Ranker:
         if best is None:
             return chosen
         d, ev, td, have = best
-        region = next(r for r in graph.regions if r.id == ev.region_id)
-        score(ev, region, td, have * self._gsd)
+        score(ev, graph.regions[index_of[ev.region_id]], td, have * self._gsd)
         notes.append(f"chosen afresh {d:.1f} m from the point given up (the passing point nearest it, "
                      f"within divert_m {limit:.1f} m)")
         return ev
@@ -752,15 +758,7 @@ class Ranker:
         the region, clearance and score it had when it last stood."""
         c, (x, y) = self._commit, self._unseen
         assert c is not None
-        intr = graph.intrinsics
-        ax, ay = bearing(x, y, intr)
-        r_img_px = c.clearance_m / graph.gsd_m
-        size = (2.0 * math.atan2(r_img_px, intr.fx), 2.0 * math.atan2(r_img_px, intr.fy))
-        offset = distance = None
-        if graph.altitude_m:
-            hit = ground_offset(x, y, intr, graph.altitude_m, graph.attitude)
-            if hit is not None:
-                offset, distance = hit
+        (ax, ay), size, offset, distance = _steering((x, y), c.clearance_m, graph)
         age = (stamp_ns - c.seen_ns) / 1e9
         reasons = [f"mission {self._mcfg.name}: the touchdown point chosen in frame {c.frame_id} (region "
                    f"{c.region_id}) is held on the ground out of view: it stood last in frame {c.seen_frame}, "
