@@ -96,7 +96,9 @@ class Vehicle:
     def put(self, key: str, payload: bytes) -> None:
         pub = self.pubs.get(key)
         if pub is None:
-            pub = self.pubs[key] = self.session.declare_publisher(key)
+            # BLOCK: under load Zenoh's default (drop after 1 ms queued) can lose a camera frame at
+            # the sender, and this test counts every message.
+            pub = self.pubs[key] = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
             assert _wait(lambda: pub.matching_status.matching), f"no subscriber for {key}"
         pub.put(payload)
 
