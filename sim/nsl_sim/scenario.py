@@ -396,6 +396,18 @@ class SceneView:
         self._rendered += 1
         return self._scene.frame_at(self._scene.path.internal_pose(pose), float(t), 10_000 + self._rendered)[0]
 
+    def safe_view(self, pose: Pose, t: float) -> tuple[Frame, np.ndarray]:
+        """A frame from `pose` at `t` s and its (H, W) bool safe zone (docs/DESIGN.md#safe-zone), as the
+        final frame's: for judging a touchdown the approach's final view does not show."""
+        self._rendered += 1
+        f, (maps, hit) = self._scene.frame_at(self._scene.path.internal_pose(pose), float(t), 10_000 + self._rendered)
+        return f, self._scene.ground_truth(f, maps, hit)[0]
+
+    @property
+    def final_time_s(self) -> float:
+        """The scenario clock (s) of its final frame, whose moving agents the safe zone is judged with."""
+        return self._scene.duration
+
 
 def open_scene(suite: str, index: int, run: int = 0, frames: int = 5, size: tuple[int, int] = (480, 640)) -> SceneView:
     """`render_scenario`'s world kept open for rendering from other poses (`SceneView`); same errors."""

@@ -94,7 +94,36 @@ def test_touchdown_safe_uses_the_final_frames_safe_zone(view) -> None:
     no = touchdown_safe(sc, ground_xy(f, (float(un[0] + 2), float(vn[0] + 2))))
     assert not no["safe"] and no["pixel"] is not None
     far = touchdown_safe(sc, (f.position[0] + 500.0, f.position[1]))
-    assert far == {"safe": False, "pixel": None, "miss_m": far["miss_m"]} and far["miss_m"] > 100
+    assert far == {"safe": False, "pixel": None, "miss_m": far["miss_m"], "judged_on": "none"} and far["miss_m"] > 100
+    assert yes["judged_on"] == no["judged_on"] == "final frame"
+
+
+def test_touchdown_outside_the_final_view_is_judged_on_a_nadir_view_above_it(view) -> None:
+    import cv2
+
+    sc = view.scenario
+    f = sc.frames[-1]
+    safe = np.asarray(sc.safe_mask, bool)
+    # The nadir view's safe zone is the final frame's definition: away from the zone's edges they agree.
+    deep = [cv2.distanceTransform(m.astype(np.uint8), cv2.DIST_L2, 3) > 6 for m in (safe, ~safe)]
+    for m, want in zip(deep, (True, False), strict=True):
+        vs, us = np.nonzero(m[8:-8, 8:-8])
+        assert len(us) > 0, want
+        for j in np.linspace(0, len(us) - 1, 4).astype(int):
+            xy = ground_xy(f, (float(us[j] + 8), float(vs[j] + 8)))
+            nadir, mask = view.safe_view(Pose(xy[0], xy[1], float(f.position[2]), 0.0, 0.0, float(f.yaw)), view.final_time_s)
+            (u, v), miss = locate(nadir, xy)
+            assert miss < 0.5 and bool(mask[v, u]) == want, (want, xy)
+    # A point the first (higher) frame shows and the final one does not.
+    first = sc.frames[0]
+    h, w = safe.shape
+    outside = [xy for px in ((2.0, 2.0), (w - 3.0, 2.0), (2.0, h - 3.0), (w - 3.0, h - 3.0))
+               if locate(f, xy := ground_xy(first, px))[1] > 1.0]
+    assert outside
+    judged = touchdown_safe(sc, outside[0], view)
+    assert judged["judged_on"] == "nadir view" and judged["pixel"] is None and judged["miss_m"] > 1.0
+    blind = touchdown_safe(sc, outside[0])
+    assert blind["judged_on"] == "none" and not blind["safe"]
 
 
 def test_param_file_has_the_documented_precision_landing_settings(tmp_path: Path) -> None:
@@ -152,6 +181,12 @@ def test_summary_and_table() -> None:
     assert s["failed"] == [{"scenario": 3, "error": "timed out waiting for arming"}]
     text = table(doc)
     assert "failed: timed out waiting for arming" in text and "safe 2/3 flown" in text and "[1]" in text
+    assert s["judged_on_nadir_view"] == [] and "nadir view" not in text
+    flights[2]["safe_judged_on"] = "nadir view"
+    doc = summarize(flights)
+    assert doc["summary"]["judged_on_nadir_view"] == [2]
+    text = table(doc)
+    assert "  yes* " in text.splitlines()[3] and "judged on a nadir view" in text
 
 
 def test_private_namespace_has_only_a_loopback_that_comes_up() -> None:

@@ -531,7 +531,7 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
 
     assert vehicle is not None and gateway is not None and camera is not None and touch_ned is not None
     tx, ty, _ = world.world_from_ned(*touch_ned)
-    verdict = touchdown_safe(sc, (tx, ty))
+    verdict = touchdown_safe(sc, (tx, ty), view)
     # the point the gateway was steering to at touchdown (its held point: a proposal's or an earlier one's)
     target_xy = None
     if steered is not None:
@@ -539,6 +539,7 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
     result.update({
         "touchdown_world_m": [round(tx, 3), round(ty, 3)],
         "safe": verdict["safe"],
+        "safe_judged_on": verdict["judged_on"],
         "touchdown_pixel_final_frame": verdict["pixel"],
         "last_proposal": last,
         "proposal_at_land": at_land,

@@ -91,19 +91,33 @@ def locate(frame, xy: tuple[float, float]) -> tuple[tuple[int, int], float]:
     return (int(u), int(v)), float(math.sqrt(d2[v, u]))
 
 
-def touchdown_safe(scenario, xy: tuple[float, float]) -> dict:
+def touchdown_safe(scenario, xy: tuple[float, float], view=None) -> dict:
     """Whether the world point `xy` (m) lies in the scenario's safe zone, by the open-loop SIL's check.
 
     The point is found in the scenario's final frame (the pixel whose surface lies there) and
     `nsl_eval.metrics.is_safe` reads that frame's ground-truth safe mask, as the SIL scores a
     touchdown pixel. A point farther than 2 pixels' ground spacing from every pixel's surface is
-    outside the view and not safe. Returns {"safe", "pixel" ((u, v) or None), "miss_m"}.
+    outside that view: with the scene open (`view`, a `nsl_sim.SceneView`) it is judged the same
+    way on a nadir view rendered above it from the final frame's height, at the final frame's
+    time (its moving agents); without one it is not safe. Returns {"safe", "pixel" ((u, v) in
+    the final frame, or None), "miss_m", "judged_on" ("final frame", "nadir view" or "none")}.
     """
     from ..metrics import is_safe
 
     f = scenario.frames[-1]
     (u, v), miss = locate(f, xy)
     spacing = float(np.asarray(f.gsd)[v, u])
-    inside = miss <= max(2.0 * spacing, 0.05)
-    safe = inside and is_safe(np.asarray(scenario.safe_mask, bool), (float(u), float(v)))
-    return {"safe": bool(safe), "pixel": [u, v] if inside else None, "miss_m": round(miss, 3)}
+    if miss <= max(2.0 * spacing, 0.05):
+        safe = is_safe(np.asarray(scenario.safe_mask, bool), (float(u), float(v)))
+        return {"safe": bool(safe), "pixel": [u, v], "miss_m": round(miss, 3), "judged_on": "final frame"}
+    out = {"safe": False, "pixel": None, "miss_m": round(miss, 3), "judged_on": "none"}
+    if view is None:
+        return out
+    from nsl_sim import Pose
+
+    nadir, mask = view.safe_view(Pose(float(xy[0]), float(xy[1]), float(f.position[2]), 0.0, 0.0, float(f.yaw)),
+                                 view.final_time_s)
+    (u2, v2), miss2 = locate(nadir, xy)
+    if miss2 <= max(2.0 * float(np.asarray(nadir.gsd)[v2, u2]), 0.05):
+        out.update(safe=bool(is_safe(mask, (float(u2), float(v2)))), judged_on="nadir view")
+    return out

@@ -152,6 +152,8 @@ def summarize(flights: list[dict[str, Any]]) -> dict[str, Any]:
     pl = [f["log"]["interval_ms"]["median"] for f in flown
           if isinstance(f.get("log"), dict) and f["log"].get("interval_ms", {}).get("median") is not None]
     violations = [f["scenario"] for f in flown if f.get("open_loop_safe") and not f["safe"]]
+    # touchdowns the approach's final frame does not show, judged on a nadir view above them (`touchdown_safe`)
+    nadir = [f["scenario"] for f in flown if f.get("safe_judged_on") == "nadir view"]
 
     def rnd(v: float | None) -> float | None:
         return None if v is None else round(v, 3)
@@ -165,6 +167,7 @@ def summarize(flights: list[dict[str, Any]]) -> dict[str, Any]:
             "safe": sum(1 for f in flown if f["safe"]),
             "open_loop_safe": sum(1 for f in flown if f.get("open_loop_safe")),
             "violations": violations,
+            "judged_on_nadir_view": nadir,
             "error_to_proposal_m": {"median": rnd(percentile(errs, 50)), "p95": rnd(percentile(errs, 95)),
                                     "n": len(errs)},
             "error_to_target_m": {"median": rnd(percentile(tgts, 50)), "p95": rnd(percentile(tgts, 95)),
@@ -186,7 +189,8 @@ def table(doc: dict[str, Any]) -> str:
         log = f.get("log") or {}
         iv = (log.get("interval_ms") or {}).get("median")
         err, tgt = f.get("error_to_proposal_m"), f.get("error_to_target_m")
-        lines.append(f"{f['scenario']:>8} {f['family']:<12} {('yes' if f['safe'] else 'NO'):>5} "
+        safe = ("yes" if f["safe"] else "NO") + ("*" if f.get("safe_judged_on") == "nadir view" else "")
+        lines.append(f"{f['scenario']:>8} {f['family']:<12} {safe:>5} "
                      f"{({True: 'yes', False: 'no', None: '-'}[f.get('open_loop_safe')]):>5} "
                      f"{('-' if err is None else f'{err:.2f}'):>7} {('-' if tgt is None else f'{tgt:.2f}'):>7} "
                      f"{f['time_to_land_s']:>7.1f} "
@@ -198,5 +202,7 @@ def table(doc: dict[str, Any]) -> str:
                  f"outside the safe zone where open loop was safe: {s['violations'] or 'none'}; error to the gateway's "
                  f"target median {g.get('median')} m, p95 {g.get('p95')} m; to the last proposal "
                  f"median {e['median']} m, p95 {e['p95']} m; time to land median {t['median']} s, p95 {t['p95']} s; "
-                 f"PL measurement spacing median {s['pl_interval_ms']['median']} ms")
+                 f"PL measurement spacing median {s['pl_interval_ms']['median']} ms"
+                 + ("; *: outside the final frame's view, judged on a nadir view above the touchdown"
+                    if s.get("judged_on_nadir_view") else ""))
     return "\n".join(lines)
