@@ -31,11 +31,10 @@ def test_short_closed_loop_flight_lands_on_the_proposal(tmp_path) -> None:
     assert r["gateway"]["error"] is None and r["pipeline"]["error"] is None
     assert r["gateway"]["autopilot"] == "ardupilot" and r["gateway"]["targets_sent"] > 50
     # Whether this one touchdown is safe is not asserted: one flight on a loaded machine is not a
-    # rate (issue 23; the suite's table in docs/RESULTS.md is that figure: 13 of 18 safe, and CI saw
-    # this flight land outside the safe zone once, before the held point stood on its surface). This flight checks the loop itself: the autopilot lands
-    # where the gateway steers it, at the gateway's rate, on a site the ranker holds.
-    # on the point the gateway was steering to at touchdown; one flight on a loaded machine, so the
-    # bound is the 2 m disk's scale, the suite's median (docs/RESULTS.md) is the precision figure
+    # rate (issue 23; the suite's table in docs/RESULTS.md is that figure). This flight checks the
+    # loop itself: the autopilot lands where the gateway steers it, at the gateway's rate, on a site
+    # the ranker holds. The error to the point steered to at touchdown is bounded by the 2 m disk's
+    # scale here; the suite's median (docs/RESULTS.md) is the precision figure.
     assert r["error_to_target_m"] is not None and r["error_to_target_m"] < 2.0, r["error_to_target_m"]
     # the ranker held its site through the descent in a good share of the frames after LAND
     land = r["times_s"]["land_s"] - r["times_s"]["approach_start_s"]
