@@ -11,14 +11,22 @@ pool (`nsl_runtime.shm`). One stage is `run_stage`'s case.
 
 A co-located consumer sees the producer's object: stages never mutate a message they received
 (the in-process pipeline shares them the same way).
+
+A stage process runs with Python's thread switch interval at `SWITCH_INTERVAL_S` (1 ms; CPython's
+default is 5 ms): an input off the bus needs the GIL twice, in Zenoh's callback and in the stage
+thread it wakes, and each waits up to the interval while another thread of the process runs Python
+(a co-located stage, the reasoner's rules worker), so with the default a hop into a busy host
+could wait about 10 ms (docs/DESIGN.md#deployment).
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import zenoh
 from nsl_schemas import Keys, Message, encode
@@ -29,9 +37,13 @@ from .shm import ShmPool
 from .stage import Stage, StageContext, serve
 from .zconfig import ZenohOptions, open_session, zenoh_config
 
-__all__ = ["run_host", "HostError"]
+__all__ = ["run_host", "HostError", "SWITCH_INTERVAL_S", "SWITCH_INTERVAL_ENV", "switch_interval_s", "switch_interval"]
 
 log = logging.getLogger("nsl.stage")
+
+SWITCH_INTERVAL_S = 0.001  # s; sys.setswitchinterval for a stage process
+SWITCH_INTERVAL_ENV = "NSL_SWITCH_INTERVAL_MS"  # milliseconds, overrides SWITCH_INTERVAL_S
+_MAX_SWITCH_INTERVAL_S = 1.0
 
 
 class HostError(ValueError):
@@ -49,19 +61,70 @@ def _check(stages: Sequence[Stage]) -> None:
         raise HostError(f"stage host: two stages publish one key in {outputs}")
 
 
+def switch_interval_s(environ: dict[str, str] | None = None) -> float:
+    """The switch interval a stage process runs with, in s: `SWITCH_INTERVAL_ENV` (ms) where it is
+    set, else `SWITCH_INTERVAL_S`. Raises ValueError naming the variable for a value that is not a
+    number of milliseconds in (0, 1000]."""
+    text = (os.environ if environ is None else environ).get(SWITCH_INTERVAL_ENV, "").strip()
+    if not text:
+        return SWITCH_INTERVAL_S
+    try:
+        value = float(text) / 1e3
+    except ValueError:
+        value = float("nan")
+    if not 0.0 < value <= _MAX_SWITCH_INTERVAL_S:  # also false for nan
+        raise ValueError(f"{SWITCH_INTERVAL_ENV}={text!r}: must be a number of milliseconds in (0, 1000]")
+    return value
+
+
+class _SwitchInterval:
+    """sys.setswitchinterval for as long as any stage host of the process runs (tests run several
+    in one process): the first to start saves the process's interval, the last to end restores it."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._users = 0
+        self._saved = sys.getswitchinterval()
+
+    @contextlib.contextmanager
+    def __call__(self, seconds: float) -> Iterator[None]:
+        with self._lock:
+            if self._users == 0:
+                self._saved = sys.getswitchinterval()
+            self._users += 1
+            sys.setswitchinterval(seconds)
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._users -= 1
+                if self._users == 0:
+                    sys.setswitchinterval(self._saved)
+
+
+switch_interval = _SwitchInterval()
+
+
 def run_host(
     stages: Sequence[Stage],
     vehicle: str,
     zopts: ZenohOptions,
     stop: threading.Event | None = None,
     ready: threading.Event | None = None,
+    switch_s: float | None = None,
 ) -> dict[str, HealthCounters]:
     """Runs `stages` on one session until `stop` is set or every stage's loop has ended (a source
     ends when its `tick` returns False); returns each stage's counters by name.
 
-    A stage loop that raises stops the others, and the exception is raised here once all ended.
+    `switch_s`: Python's thread switch interval while it runs, in s (None: `switch_interval_s()`);
+    the process's own is restored when the last host of the process ends. A stage loop that raises
+    stops the others, and the exception is raised here once all ended. Raises ValueError for a bad
+    Zenoh configuration or `SWITCH_INTERVAL_ENV` value.
     """
     _check(stages)
+    switch = switch_interval_s() if switch_s is None else switch_s
+    if not 0.0 < switch <= _MAX_SWITCH_INTERVAL_S:
+        raise ValueError(f"stage host: switch interval {switch!r} s must be in (0, {_MAX_SWITCH_INTERVAL_S:g}]")
     stop = stop or threading.Event()
     keys = Keys(vehicle)
     conf = zenoh_config(zopts)
@@ -72,6 +135,7 @@ def run_host(
 
     shm = ShmPool.for_config(conf)  # one pool for the process's large puts (nsl_runtime.shm)
     with contextlib.ExitStack() as stack:
+        stack.enter_context(switch_interval(switch))
         session = stack.enter_context(open_session(conf))
         ctxs = {s.name: StageContext(session=session, keys=keys, counters=counters[s.name], stop=stop, shm=shm)
                 for s in stages}
