@@ -26,6 +26,11 @@ from each stage's own record of the frame (its health answer, `Health.frame_time
 * each stage process's peak resident set (`VmHWM` in /proc/PID/status) and CPU time per measured
   frame (utime + stime in /proc/PID/stat), and their sums; the camera's CPU per frame on its own.
 
+Besides, `host_hop`: a camera frame put into a real one-stage host in another process, from its
+stamp to the start of the stage's core (the hop as a stage sees it), with the host idle and with a
+co-located stage computing in Python the whole time, at the stage processes' thread switch interval
+(`nsl_runtime.stagehost.SWITCH_INTERVAL_S`) and at CPython's default 5 ms.
+
 All on one machine, so the stages' wall clocks agree. Never asserts anything about timings. On a
 loaded machine only the CPU times and RSS mean something (`zenoh_table` says so).
 """
@@ -42,7 +47,7 @@ from typing import Any
 import numpy as np
 from nsl_schemas.dataflow import pipeline
 
-__all__ = ["run_zenoh_bench", "run_layouts", "zenoh_table", "HOSTED"]
+__all__ = ["run_zenoh_bench", "run_layouts", "zenoh_table", "host_hop", "HOSTED"]
 
 PIPE = pipeline().inprocess  # the stages between the camera and the gateway
 HOSTED = PIPE[1:]  # the `hosted` layout's one process: the in-process stages after the segmenter
@@ -104,7 +109,118 @@ def run_layouts(frames: int = 30, warmup: int = 5, timeout_s: float = 180.0, fra
                 v["e2e"]["x_inprocess"] = round(v["e2e"]["median_ms"] / inprocess_e2e_ms, 3)
     out.update({k: first[k] for k in ("hops", "e2e", "rss_mb", "frames", "profile")})
     out["hop_cpu"] = hop_cpu(payloads)
+    try:
+        out["host_hop"] = host_hop()
+    except Exception as exc:  # a side measurement must not lose the layouts
+        out["host_hop"] = {"skipped": f"{type(exc).__name__}: {exc}"}
     return out
+
+
+_BUSY_LOOP = 20000  # additions per tick of the busy stage: about a millisecond of bytecode
+
+
+def _host_hop_child(endpoint: str, busy: bool) -> None:
+    """A stage host (`run_host`) listening at `endpoint`: a sink stage on the camera key, and with
+    `busy` a source stage that runs Python bytecode without pause (a co-located stage at work)."""
+    from nsl_runtime import Stage, ZenohOptions
+    from nsl_runtime.stage import stop_on_signals
+    from nsl_runtime.stagehost import run_host
+    from nsl_schemas import CameraFrame, Keys
+
+    keys = Keys("uav0")
+    stages = [Stage("sink", keys.frame, None, (CameraFrame,), lambda m, c: None)]
+    if busy:
+        def tick(_ctx) -> bool:
+            x = 0
+            for i in range(_BUSY_LOOP):
+                x += i
+            return True
+
+        stages.append(Stage("busy", None, None, (), lambda m, c: None, tick=tick))
+    with stop_on_signals() as stop:
+        run_host(stages, "uav0", ZenohOptions(listen=[endpoint]), stop)
+
+
+def host_hop(frames: int = 40, rounds: int = 2, gap_s: float = 0.03, timeout_s: float = 30.0) -> dict[str, Any]:
+    """Wall ms from a 480 x 640 camera frame's stamp (taken before its encode and `ShmPool` put, as a
+    stage publishes) to the start of a one-stage host's core in another process (its health's
+    `frame_times`), over tcp/127.0.0.1, one frame every `gap_s` so each meets an idle stage thread.
+    Configurations, alternating for `rounds`: {idle, busy} host x {the stage processes' switch
+    interval, CPython's 5 ms} (set through `SWITCH_INTERVAL_ENV` in the host's environment).
+    Returns {"switch_ms": the shipped interval, "rows": {name: {median_ms, p95_ms, frames}}}."""
+    import signal
+    import socket
+    import subprocess
+    import sys
+
+    import zenoh
+    from nsl_runtime import ZenohOptions, zenoh_config
+    from nsl_runtime.shm import ShmPool
+    from nsl_runtime.stagehost import SWITCH_INTERVAL_ENV, SWITCH_INTERVAL_S
+    from nsl_schemas import CameraFrame, Intrinsics, Keys, SchemaError, decode, encode
+
+    keys = Keys("uav0")
+    image = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    intrinsics = Intrinsics(fx=500, fy=500, cx=320, cy=240, width=640, height=480)
+    shipped = f"{SWITCH_INTERVAL_S * 1e3:g}"
+    configs = {f"idle host, switch {shipped} ms": (False, shipped), "idle host, switch 5 ms": (False, "5"),
+               f"busy host, switch {shipped} ms": (True, shipped), "busy host, switch 5 ms": (True, "5")}
+    got: dict[str, list[float]] = {name: [] for name in configs}
+
+    def one(busy: bool, switch_ms: str) -> list[float]:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        code = f"from nsl_eval.bench_zenoh import _host_hop_child; _host_hop_child({ep!r}, {busy!r})"
+        child = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, SWITCH_INTERVAL_ENV: switch_ms},
+                                 stderr=subprocess.DEVNULL)
+        conf = zenoh_config(ZenohOptions(connect=[ep]))
+        stamps: dict[int, int] = {}
+        starts: dict[int, int] = {}
+        try:
+            deadline = time.monotonic() + timeout_s
+            while True:  # the child's listener is up once a session can connect to it
+                try:
+                    session = zenoh.open(conf)
+                    break
+                except Exception:
+                    if time.monotonic() > deadline or child.poll() is not None:
+                        raise RuntimeError(f"host_hop: the stage host at {ep} did not come up") from None
+                    time.sleep(0.1)
+            with session:
+                pool = ShmPool.for_config(conf)
+                pub = session.declare_publisher(keys.frame)
+                while not pub.matching_status.matching and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                time.sleep(0.3)
+                for i in range(frames):
+                    t = time.time_ns()
+                    pool.put(pub, encode(CameraFrame(frame_id=i, stamp_ns=t, produced_ns=t, image=image,
+                                                     intrinsics=intrinsics)))
+                    stamps[i] = t
+                    time.sleep(gap_s)
+                time.sleep(0.2)
+                for reply in session.get(keys.health("sink"), timeout=5.0):
+                    try:
+                        h = decode(reply.ok.payload.to_bytes()) if reply.ok is not None else None
+                    except SchemaError:
+                        h = None
+                    if h is not None and getattr(h, "stage", None) == "sink":
+                        starts = {f: start for f, start, _end in h.frame_times}
+        finally:
+            child.send_signal(signal.SIGTERM)
+            try:
+                child.wait(15)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
+        return [(starts[i] - stamps[i]) / 1e6 for i in sorted(stamps)[3:] if i in starts]  # 3: warm-up
+
+    for _ in range(rounds):
+        for name, (busy, switch_ms) in configs.items():
+            got[name] += one(busy, switch_ms)
+    return {"switch_ms": SWITCH_INTERVAL_S * 1e3, "frame_bytes": image.nbytes,
+            "rows": {name: {**_stats(xs), "frames": len(xs)} for name, xs in got.items() if xs}}
 
 
 def _frame_payload(frames_path: Path) -> bytes:
@@ -425,4 +541,13 @@ def zenoh_table(zn: dict[str, Any], inprocess: dict[str, Any] | None = None) -> 
             out += (f"| {h} | {r['bytes'] / 1e3:.0f} | {r['encode_ms']:.2f} | {r['transport_ms']:.2f} | {r['decode_ms']:.2f} "
                     f"| {r['total_ms']:.2f} |\n")
         out += "\nInside a host a hop costs none of this: the message object is handed over.\n"
+    hh = zn.get("host_hop")
+    if hh and "skipped" in hh:
+        out += f"\nHop into a stage host: {hh['skipped']}\n"
+    elif hh:
+        out += (f"\n**Hop into a stage host** (a {hh['frame_bytes'] / 1e3:.0f} kB camera frame: its stamp, encode and shared-memory put "
+                "to the start of the host's core in another process, ms; busy: another stage of the host runs Python the whole "
+                "time; switch: the host's thread switch interval)\n\n| host | median ms | p95 ms | frames |\n|---|---|---|---|\n")
+        for name, r in hh["rows"].items():
+            out += f"| {name} | {r['median_ms']:.2f} | {r['p95_ms']:.2f} | {r['frames']} |\n"
     return out
