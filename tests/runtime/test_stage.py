@@ -98,7 +98,7 @@ def test_slow_stage_drops_oldest_instead_of_queueing(endpoint):
     stop, thread, _ = _start(Stage("slow", KEYS.frame, None, (CameraFrame,), slow), endpoint)
     with _client(endpoint) as s:
         time.sleep(0.3)
-        pub = s.declare_publisher(KEYS.frame)
+        pub = s.declare_publisher(KEYS.frame, congestion_control=zenoh.CongestionControl.BLOCK)  # counted: none dropped at the sender
         for i in range(30):
             pub.put(encode(_frame(i)))
         assert _wait(lambda: _health(s, "slow").received == 30)

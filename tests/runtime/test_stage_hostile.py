@@ -8,6 +8,7 @@ import threading
 
 import msgpack
 import pytest
+import zenoh
 from nsl_runtime import HealthCounters, Stage, ZenohOptions, run_stage
 from nsl_schemas import CameraFrame, Keys, Mission, Proposal, encode
 
@@ -58,7 +59,7 @@ def test_stage_survives_hostile_messages_and_counts_them_by_kind(endpoint, caplo
     stop, thread, _ = _start(stage, endpoint)
     got: list[int] = []
     with _client(endpoint) as s, s.declare_subscriber(KEYS.mission, lambda smp: got.append(1)):
-        pub = s.declare_publisher(KEYS.frame)
+        pub = s.declare_publisher(KEYS.frame, congestion_control=zenoh.CongestionControl.BLOCK)  # counted: none dropped at the sender
         hostile = [_overflow_frame()] * 50 + [_nan_proposal()] * 50 + [encode(_frame(13))] * 20 + [encode(_frame(14))]
         for raw in hostile:
             pub.put(raw)
