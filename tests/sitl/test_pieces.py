@@ -126,6 +126,21 @@ def test_touchdown_outside_the_final_view_is_judged_on_a_nadir_view_above_it(vie
     assert blind["judged_on"] == "none" and not blind["safe"]
 
 
+def test_touchdown_safe_at_its_own_time_sees_where_people_are_then() -> None:
+    from nsl_eval.sitl.geometry import touchdown_safe_at
+    from nsl_sim.scenario import agent_positions
+
+    view = open_scene("sil", 10, 0, frames=3, size=SIZE)  # a park: people walking
+    scene, t = view._scene, 20.0
+    pt, p0 = agent_positions(scene, t), agent_positions(scene, 0.0)
+    walkers = np.argsort(-np.hypot(*(pt - p0).T))[:12]
+    # Where a walker is at t: safe at 0 s for some (nobody there yet), never safe at t (it is there).
+    spots = [scene.path.to_true_xy(*pt[w]) for w in walkers]
+    at_t = [touchdown_safe_at(view, xy, t) for xy in spots]
+    assert all(v == {"safe": False, "t_s": t} for v in at_t), at_t
+    assert any(touchdown_safe_at(view, xy, 0.0)["safe"] for xy in spots)
+
+
 def test_param_file_has_the_documented_precision_landing_settings(tmp_path: Path) -> None:
     p = sitl_params(lag_s=0.04, extra={"LAND_SPEED": 40})
     for k in ("PLND_ENABLED", "PLND_TYPE", "PLND_EST_TYPE", "RNGFND1_TYPE", "RNGFND1_ORIENT"):
@@ -187,6 +202,11 @@ def test_summary_and_table() -> None:
     assert doc["summary"]["judged_on_nadir_view"] == [2]
     text = table(doc)
     assert "  yes* " in text.splitlines()[3] and "judged on a nadir view" in text
+    assert doc["summary"]["safe_at_touchdown"] == 0 and doc["summary"]["violations_at_touchdown"] == []
+    flights[0]["safe_at_touchdown"], flights[1]["safe_at_touchdown"] = False, True  # someone walked in / out
+    s = summarize(flights)["summary"]
+    assert s["safe_at_touchdown"] == 1 and s["violations_at_touchdown"] == [0] and s["violations"] == [1]
+    assert "(then): safe 1, outside where open loop was safe: [0]" in table(summarize(flights))
 
 
 def test_private_namespace_has_only_a_loopback_that_comes_up() -> None:

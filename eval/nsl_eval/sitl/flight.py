@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import WorldFrame, ground_xy, touchdown_safe
+from .geometry import WorldFrame, ground_xy, touchdown_safe, touchdown_safe_at
 from .params import sitl_params, write_param_file
 from .process import SERIAL0_PORT, SERIAL1_PORT, SitlError, SitlProcess, find_binary, isolated_command
 
@@ -507,6 +507,7 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
         s = _wait(vehicle, lambda s: s.landed_state == MAV_LANDED_STATE_ON_GROUND or not s.armed,
                   cfg.timeout_s, "touchdown", sitl=sitl)
         t_touch = time.monotonic()
+        scene_touch_s = t_scene0 + camera.elapsed()  # the scenario clock at touchdown (its agents walked on)
         touch_ned = s.ned
         last = camera.last_ok()
         steered = gateway.core.held_target_ned()
@@ -532,6 +533,7 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
     assert vehicle is not None and gateway is not None and camera is not None and touch_ned is not None
     tx, ty, _ = world.world_from_ned(*touch_ned)
     verdict = touchdown_safe(sc, (tx, ty), view)
+    then = touchdown_safe_at(view, (tx, ty), scene_touch_s)
     # the point the gateway was steering to at touchdown (its held point: a proposal's or an earlier one's)
     target_xy = None
     if steered is not None:
@@ -540,6 +542,7 @@ def run_flight(cfg: FlightConfig) -> dict[str, Any]:
         "touchdown_world_m": [round(tx, 3), round(ty, 3)],
         "safe": verdict["safe"],
         "safe_judged_on": verdict["judged_on"],
+        "safe_at_touchdown": then["safe"],
         "touchdown_pixel_final_frame": verdict["pixel"],
         "last_proposal": last,
         "proposal_at_land": at_land,

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["WorldFrame", "HOME_LAT_DEG", "HOME_LON_DEG", "HOME_ALT_M", "ground_xy", "locate", "touchdown_safe"]
+__all__ = ["WorldFrame", "HOME_LAT_DEG", "HOME_LON_DEG", "HOME_ALT_M", "ground_xy", "locate", "touchdown_safe", "touchdown_safe_at"]
 
 # Where SITL's home is on the earth. Any point would do (the scene is local and flat-earth); this
 # one is ArduPilot's usual SITL location, so its logs open in the usual tools.
@@ -113,11 +113,28 @@ def touchdown_safe(scenario, xy: tuple[float, float], view=None) -> dict:
     out = {"safe": False, "pixel": None, "miss_m": round(miss, 3), "judged_on": "none"}
     if view is None:
         return out
+    safe = _nadir_safe(view, xy, view.final_time_s)
+    if safe is not None:
+        out.update(safe=safe, judged_on="nadir view")
+    return out
+
+
+def touchdown_safe_at(view, xy: tuple[float, float], t: float) -> dict:
+    """Whether the world point `xy` (m) is in the safe zone at `t` s of the scenario's clock (the
+    touchdown's: people and vehicles where they are then), on a nadir view rendered above it from
+    the final frame's height. Returns {"safe" (None where that render does not show the point),
+    "t_s"}."""
+    return {"safe": _nadir_safe(view, xy, t), "t_s": round(float(t), 2)}
+
+
+def _nadir_safe(view, xy: tuple[float, float], t: float) -> bool | None:
     from nsl_sim import Pose
 
-    nadir, mask = view.safe_view(Pose(float(xy[0]), float(xy[1]), float(f.position[2]), 0.0, 0.0, float(f.yaw)),
-                                 view.final_time_s)
-    (u2, v2), miss2 = locate(nadir, xy)
-    if miss2 <= max(2.0 * float(np.asarray(nadir.gsd)[v2, u2]), 0.05):
-        out.update(safe=bool(is_safe(mask, (float(u2), float(v2)))), judged_on="nadir view")
-    return out
+    from ..metrics import is_safe
+
+    f = view.scenario.frames[-1]
+    nadir, mask = view.safe_view(Pose(float(xy[0]), float(xy[1]), float(f.position[2]), 0.0, 0.0, float(f.yaw)), t)
+    (u, v), miss = locate(nadir, xy)
+    if miss > max(2.0 * float(np.asarray(nadir.gsd)[v, u]), 0.05):
+        return None
+    return bool(is_safe(mask, (float(u), float(v))))

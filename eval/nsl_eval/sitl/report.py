@@ -154,6 +154,9 @@ def summarize(flights: list[dict[str, Any]]) -> dict[str, Any]:
     violations = [f["scenario"] for f in flown if f.get("open_loop_safe") and not f["safe"]]
     # touchdowns the approach's final frame does not show, judged on a nadir view above them (`touchdown_safe`)
     nadir = [f["scenario"] for f in flown if f.get("safe_judged_on") == "nadir view"]
+    # the same question at the touchdown's own time (moving agents where they are then)
+    then = [f for f in flown if f.get("safe_at_touchdown") is not None]
+    violations_then = [f["scenario"] for f in then if f.get("open_loop_safe") and not f["safe_at_touchdown"]]
 
     def rnd(v: float | None) -> float | None:
         return None if v is None else round(v, 3)
@@ -168,6 +171,8 @@ def summarize(flights: list[dict[str, Any]]) -> dict[str, Any]:
             "open_loop_safe": sum(1 for f in flown if f.get("open_loop_safe")),
             "violations": violations,
             "judged_on_nadir_view": nadir,
+            "safe_at_touchdown": sum(1 for f in then if f["safe_at_touchdown"]),
+            "violations_at_touchdown": violations_then,
             "error_to_proposal_m": {"median": rnd(percentile(errs, 50)), "p95": rnd(percentile(errs, 95)),
                                     "n": len(errs)},
             "error_to_target_m": {"median": rnd(percentile(tgts, 50)), "p95": rnd(percentile(tgts, 95)),
@@ -181,7 +186,7 @@ def summarize(flights: list[dict[str, Any]]) -> dict[str, Any]:
 def table(doc: dict[str, Any]) -> str:
     """The suite as text: one line per flight, then the summary line."""
     lines = [f"{'scenario':>8} {'family':<12} {'safe':>5} {'open':>5} {'err m':>7} {'tgt m':>7} {'land s':>7} "
-             f"{'targets':>7} {'PL meas':>7} {'PL ms':>6}"]
+             f"{'targets':>7} {'PL meas':>7} {'PL ms':>6} {'then':>5}"]
     for f in doc["flights"]:
         if "error" in f:
             lines.append(f"{f['scenario']:>8} failed: {f['error']}")
@@ -195,14 +200,17 @@ def table(doc: dict[str, Any]) -> str:
                      f"{('-' if err is None else f'{err:.2f}'):>7} {('-' if tgt is None else f'{tgt:.2f}'):>7} "
                      f"{f['time_to_land_s']:>7.1f} "
                      f"{f['gateway']['targets_sent']:>7} {log.get('measurements', '-'):>7} "
-                     f"{('-' if iv is None else f'{iv:.0f}'):>6}")
+                     f"{('-' if iv is None else f'{iv:.0f}'):>6} "
+                     f"{({True: 'yes', False: 'NO', None: '-'}[f.get('safe_at_touchdown')]):>5}")
     s = doc["summary"]
     e, t, g = s["error_to_proposal_m"], s["time_to_land_s"], s.get("error_to_target_m") or {}
     lines.append(f"safe {s['safe']}/{s['flown']} flown ({s['flights']} asked; open-loop safe {s['open_loop_safe']}); "
                  f"outside the safe zone where open loop was safe: {s['violations'] or 'none'}; error to the gateway's "
                  f"target median {g.get('median')} m, p95 {g.get('p95')} m; to the last proposal "
                  f"median {e['median']} m, p95 {e['p95']} m; time to land median {t['median']} s, p95 {t['p95']} s; "
-                 f"PL measurement spacing median {s['pl_interval_ms']['median']} ms"
+                 f"PL measurement spacing median {s['pl_interval_ms']['median']} ms; at the touchdown's own time "
+                 f"(then): safe {s.get('safe_at_touchdown', '-')}, outside where open loop was safe: "
+                 f"{s.get('violations_at_touchdown') or 'none'}"
                  + ("; *: outside the final frame's view, judged on a nadir view above the touchdown"
                     if s.get("judged_on_nadir_view") else ""))
     return "\n".join(lines)
