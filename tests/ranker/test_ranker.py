@@ -688,34 +688,6 @@ def test_held_point_moves_on_its_surface_to_keep_the_disk_and_no_further(kit):
     assert given_up and "clearance" in given_up[0] and "no point within 0.0 m has it" in given_up[0], p.reasons
 
 
-def test_held_point_at_the_disks_bare_edge_moves_to_more_room(kit):
-    # A rock 2.3 m from the committed point: the 2 m disk holds, with 0.3 m to spare (< hold_spare_m
-    # 0.5). The point moves away from the rock, at most hold_shift_m, and stays there next frame.
-    def rock_frame(r, f, gap_px):
-        x, y = x4 - 10 * (f - 4), y4  # the committed point in frame f
-        rx = int(round(x + gap_px))
-        specs = _field_specs(kit, f, 10) + [kit.Spec(id=60, cls="rocks", rect=(rx, int(y) - 2, rx + 4, int(y) + 2),
-                                                     hazard=0.9, safe=0.05, landable=0.05)]
-        return r.update(kit.assessment(specs, frame=f, size=(240, 240))), (x, y), rx
-
-    r, (x4, y4) = _committed(kit)
-    p, (x, y), rx = rock_frame(r, 5, 23)
-    assert p.status == "ok" and any("is held on the ground" in t for t in p.reasons), p.reasons
-    moved = math.dist(p.touchdown_px, (x, y)) * kit.GSD
-    assert 0.25 <= moved <= 1.0 + 1e-6, moved
-    assert p.touchdown_px[0] < x  # away from the rock
-    assert (rx - p.touchdown_px[0]) * kit.GSD >= 2.0 + 0.5  # now with room to spare
-    q, (x, y), rx = rock_frame(r, 6, 23)  # same rock, next frame: it stays where it moved to
-    assert any("is held on the ground" in t for t in q.reasons), q.reasons
-    assert abs((q.touchdown_px[0] + 10) - p.touchdown_px[0]) <= 1.0 and abs(q.touchdown_px[1] - p.touchdown_px[1]) <= 1.0
-    # With room to spare the point does not move; with hold_spare_m 0 the bare edge is kept.
-    for gap_px, spare in ((30, 0.5), (23, 0.0)):
-        r, (x4, y4) = _committed(kit, hold_spare_m=spare)
-        p, (x, y), _ = rock_frame(r, 5, gap_px)
-        assert any("is held on the ground" in t for t in p.reasons), p.reasons
-        assert math.dist(p.touchdown_px, (x, y)) <= 1.0, (gap_px, spare, p.touchdown_px, (x, y))
-
-
 def test_held_point_out_of_view_is_still_proposed_for_hold_unseen_s(kit):
     # The vehicle tilts or drifts so that the committed point leaves the image: for hold_unseen_s
     # (2 s here) the proposal still steers to it (its bearing from this frame's pose, off the

@@ -89,7 +89,6 @@ class ProposalConfig:
     hold_site: bool = True
     hold_margin: float | None = None  # None: no score ever displaces the held point, only a failure at it
     hold_shift_m: float = 1.0
-    hold_spare_m: float = 0.5
     hold_unseen_s: float = 5.0
     divert_m: float | None = 5.0
 
@@ -187,7 +186,6 @@ class RankerConfig:
             hold_margin=(None if r.get("proposal.hold_margin", None) is None
                          else r.float_("proposal.hold_margin", lo=0.0)),
             hold_shift_m=r.float_("proposal.hold_shift_m", lo=0.0, default=1.0),
-            hold_spare_m=r.float_("proposal.hold_spare_m", lo=0.0, default=0.5),
             hold_unseen_s=r.float_("proposal.hold_unseen_s", lo=0.0, default=5.0),
             divert_m=(None if r.get("proposal.divert_m", 5.0) is None else r.float_("proposal.divert_m", lo=0.0,
                                                                                     default=5.0)),

@@ -58,9 +58,6 @@ proposal:
                         # surface under it passes and the disk fits there (a descending vehicle does not chase it)
   hold_margin: null     # a number: also give it up when another site scores more than this above it
   hold_shift_m: 1.0     # the held point may move this far on its surface to keep the disk clear
-  hold_spare_m: 0.5     # with less room than this beyond the disk, it moves (within hold_shift_m) to where
-                        # there is most, up to hold_shift_m beyond: a point kept at the disk's bare edge
-                        # lands within it of the hazard once perception or control err by a few decimetres
   hold_unseen_s: 5.0    # out of view (a vehicle tilting towards it) it is still proposed this long: about
                         # the time to cross half the view at 35 m and 5 m/s
   divert_m: 5.0         # once a held point is given up, the next site is the passing point nearest it

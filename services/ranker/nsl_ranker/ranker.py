@@ -601,10 +601,8 @@ class Ranker:
 
         Committed (`_commit_site`): the point chosen once the window was full, fixed on the ground
         (`target.py`'s track). It stands while it is in view, on a surface that passes, with the
-        required disk clear around it; where it has less than `hold_spare_m` of room beyond the
-        disk it moves, up to `hold_shift_m` from where it was chosen, to where there is most (a
-        point kept at the disk's bare edge lands inside it once perception or control err a
-        little). Out of view it is kept for `hold_unseen_s` after it last
+        required disk clear around it; where the disk is no longer clear it may move up to
+        `hold_shift_m` on that surface. Out of view it is kept for `hold_unseen_s` after it last
         stood (`_unseen` then holds its image px and the frame proposes it: a vehicle tilting
         towards a point near the image edge tilts the point out of the image). Passing here is the gate's verdict less what the surface
         cannot show from where the vehicle now is: `HOLD_TOLERATES` (a region new under this id,
@@ -656,57 +654,40 @@ class Ranker:
                     return None
             self._unseen = (float(sx), float(sy))
             return None
-        # It starts from where it last stood (it may have moved there); the shift counts from where
-        # it was chosen, so it never wanders further than `hold_shift_m`.
-        sx, sy = mx, my
-        if c.stood is not None and (spx := view.pixel(*c.stood)) is not None:
-            tx, ty = to_map(spx[0], spx[1], scale)
-            if 0 <= int(round(tx)) < w and 0 <= int(round(ty)) < h:
-                sx, sy = tx, ty
-        jx, jy = int(round(sx)), int(round(sy))
-        if rmap[jy, jx] == 0:
+        if rmap[iy, ix] == 0:
             self._release(c, "no region under it")
             return None
         if not self.config.clearance_across_regions:  # the disk stays within the region itself
             standing[:] = False
-            standing[rmap[jy, jx]] = True
-        region = regions[int(rmap[jy, jx]) - 1]
+            standing[rmap[iy, ix]] = True
+        region = regions[int(rmap[iy, ix]) - 1]
         label = f"region {region.id} ({_cls_name(region.cls)}) under it"
-        if not standing[rmap[jy, jx]]:
+        if not standing[rmap[iy, ix]]:
             ev = evals.get(region.id)
             kinds = sorted({f.kind for f in ev.failures} - HOLD_TOLERATES) if ev is not None else []
             self._release(c, f"{label} failed: {', '.join(kinds) or 'not evaluated'}")
             return None
-        p = self.config.proposal
-        shift_px, spare_px = p.hold_shift_m / self._gsd, p.hold_spare_m / self._gsd
-        cap_px = floor_px + shift_px  # room beyond this is not sought
-        # Only a box around the point: distances up to `cap_px` are exact at every point within the shift.
-        reach = int(math.ceil(cap_px + shift_px)) + 2
+        # Only a box around the point: distances up to the disk plus the shift are exact in it.
+        reach = int(math.ceil(floor_px + self.config.proposal.hold_shift_m / self._gsd)) + 2
         x0, y0, x1, y1 = max(0, ix - reach), max(0, iy - reach), min(w, ix + reach + 1), min(h, iy + reach + 1)
         mask = standing[rmap[y0:y1, x0:x1]]
         if keep_off is not None:
             mask &= ~keep_off[y0:y1, x0:x1]
         clear = crop_clearance(mask, (x0, y0, x1, y1), (h, w), border_is_boundary=False, bias_px=self._bias)
-        have = clear.at(sx, sy)
-        if have >= min(floor_px + spare_px, cap_px):
-            return region, (float(sx), float(sy)), have, math.hypot(sx - mx, sy - my)
-        # Too little room (or none): the point within the shift with the most, the nearest of near-ties.
-        yy, xx = np.ogrid[y0:y1, x0:x1]
-        room = np.minimum(clear.dist_px, np.float32(cap_px))
-        room[(xx - mx) ** 2 + (yy - my) ** 2 > shift_px**2] = 0.0
-        best = float(room.max()) if room.size else 0.0
-        tol_px = max(p.touchdown_tolerance_m / self._gsd, 0.5)
-        if best >= floor_px and not (have >= floor_px and best - have < tol_px):
-            rows, cols = np.nonzero(room >= max(best - tol_px, floor_px))
-            j = int(np.argmin((cols + x0 - sx) ** 2 + (rows + y0 - sy) ** 2))
+        have = clear.at(mx, my)
+        if have >= floor_px:
+            return region, (float(mx), float(my)), have, 0.0
+        rows, cols = np.nonzero(clear.dist_px >= floor_px)
+        if rows.size:
+            d2 = (cols + x0 - mx) ** 2 + (rows + y0 - my) ** 2
+            j = int(np.argmin(d2))
             nx, ny = float(cols[j] + x0), float(rows[j] + y0)
             there = int(rmap[int(ny), int(nx)])
-            if there > 0:
-                return regions[there - 1], (nx, ny), float(clear.dist_px[rows[j], cols[j]]), math.hypot(nx - mx, ny - my)
-        if have >= floor_px:  # no better place within the shift: it stays, the disk still clear
-            return region, (float(sx), float(sy)), have, math.hypot(sx - mx, sy - my)
+            moved = math.sqrt(float(d2[j]))
+            if moved * self._gsd <= self.config.proposal.hold_shift_m and there > 0:
+                return regions[there - 1], (nx, ny), float(clear.dist_px[rows[j], cols[j]]), moved
         self._release(c, f"{label}: clearance {have * self._gsd:.1f} m < {self._mcfg.min_clearance_m:.1f} m, "
-                         f"and no point within {p.hold_shift_m:.1f} m has it")
+                         f"and no point within {self.config.proposal.hold_shift_m:.1f} m has it")
         return None
 
     def _divert(self, chosen: RegionEvaluation, passed: list[RegionEvaluation], clears: dict[int, Clearance],
