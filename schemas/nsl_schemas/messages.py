@@ -625,6 +625,10 @@ class Health(Message):
     uptime_s: float = 0.0
     last_error: str = ""
     error_kinds: dict[str, int] = field(default_factory=dict)  # errors by kind ("decode", "process:ValueError", ...)
+    # the process's shared-memory pool (nsl_runtime.shm; one for all stages of a host): large puts
+    # sent from it ("shared"), as plain bytes ("plain"), plain because every buffer was held ("full");
+    # empty where the stage has no pool
+    shm_puts: dict[str, int] = field(default_factory=dict)
     # (frame_id, its core's start, its output's produced_ns), ns, of its latest frames, oldest first:
     # the start minus the upstream output's produced_ns is the hop's overhead (nsl_eval.bench_zenoh)
     frame_times: Annotated[list[tuple[int, int, int]], Bound(max_len=256)] = field(default_factory=list)

@@ -18,7 +18,7 @@ import numpy as np
 import zenoh
 from nsl_runtime import ZenohOptions, zenoh_config
 from nsl_runtime.shm import ShmPool
-from nsl_schemas import CameraFrame, Intrinsics, Keys, decode, encode
+from nsl_schemas import CameraFrame, Health, Intrinsics, Keys, decode, encode
 
 KEYS = Keys("uav0")
 RELAY = Path(__file__).with_name("shm_relay.py")
@@ -68,11 +68,19 @@ def _relay(endpoint: str, relay_cfg: list[str], my_cfg: list[str], router: bool 
                     i += 1
                 time.sleep(0.2)
             assert len(got) >= 3, f"relay answered {len(got)} of {i} frames"
+            # the stage's health says how its puts went out (Health.shm_puts)
+            replies = [r.ok for r in s.get(KEYS.health("relay"), timeout=5) if r.ok is not None]
+            assert replies, "no health reply from the relay"
+            health = decode(replies[0].payload.to_bytes())
         finally:
             proc.terminate()
             out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out
-    return got, json.loads(out.strip().splitlines()[-1])
+    counts = json.loads(out.strip().splitlines()[-1])
+    assert isinstance(health, Health) and set(health.shm_puts) == {"shared", "plain", "full"}
+    assert all(health.shm_puts[k] <= counts[k] for k in health.shm_puts), (health.shm_puts, counts)
+    assert sum(health.shm_puts.values()) >= len(got)
+    return got, {**counts, "health": health.shm_puts}
 
 
 def _check_frames(got: list[tuple[bool, bytes]]) -> None:
@@ -87,6 +95,7 @@ def test_a_large_message_crosses_processes_in_shared_memory(endpoint):
     _check_frames(got)
     assert all(shared for shared, _ in got)
     assert counts["enabled"] and counts["shared"] >= len(got) and counts["full"] == 0
+    assert counts["health"]["shared"] >= len(got) and counts["health"]["plain"] == 0
 
 
 def test_a_large_message_crosses_a_router_in_shared_memory(endpoint):
@@ -100,6 +109,7 @@ def test_shared_memory_off_on_the_publisher_sends_plain_puts(endpoint):
     _check_frames(got)
     assert not any(shared for shared, _ in got)
     assert not counts["enabled"] and counts["shared"] == 0 and counts["plain"] >= len(got)
+    assert counts["health"]["shared"] == 0 and counts["health"]["plain"] >= len(got)
 
 
 def test_a_subscriber_without_shared_memory_gets_the_same_bytes(endpoint):

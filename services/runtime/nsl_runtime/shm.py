@@ -103,6 +103,11 @@ class ShmPool:
         self._count("shared")
         return True
 
+    def counts(self) -> dict[str, int]:
+        """{"shared", "plain", "full"}: the puts so far (`Health.shm_puts`)."""
+        with self._counts_lock:
+            return {"shared": self.shared, "plain": self.plain, "full": self.full}
+
     def _count(self, what: str) -> None:
         with self._counts_lock:  # stages of a host publish from their own threads
             setattr(self, what, getattr(self, what) + 1)

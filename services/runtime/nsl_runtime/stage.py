@@ -111,6 +111,8 @@ class StageContext:
         """The counters' snapshot with the latest frames' process times."""
         snap = self.counters.snapshot()
         snap.frame_times = list(self.recent)
+        if self.shm is not None:
+            snap.shm_puts = self.shm.counts()
         return snap
 
 
