@@ -102,14 +102,9 @@ def touchdown_safe(scenario, xy: tuple[float, float], view=None) -> dict:
     time (its moving agents); without one it is not safe. Returns {"safe", "pixel" ((u, v) in
     the final frame, or None), "miss_m", "judged_on" ("final frame", "nadir view" or "none")}.
     """
-    from ..metrics import is_safe
-
-    f = scenario.frames[-1]
-    (u, v), miss = locate(f, xy)
-    spacing = float(np.asarray(f.gsd)[v, u])
-    if miss <= max(2.0 * spacing, 0.05):
-        safe = is_safe(np.asarray(scenario.safe_mask, bool), (float(u), float(v)))
-        return {"safe": bool(safe), "pixel": [u, v], "miss_m": round(miss, 3), "judged_on": "final frame"}
+    (u, v), miss, safe = _judge(scenario.frames[-1], scenario.safe_mask, xy)
+    if safe is not None:
+        return {"safe": safe, "pixel": [u, v], "miss_m": round(miss, 3), "judged_on": "final frame"}
     out = {"safe": False, "pixel": None, "miss_m": round(miss, 3), "judged_on": "none"}
     if view is None:
         return out
@@ -130,11 +125,18 @@ def touchdown_safe_at(view, xy: tuple[float, float], t: float) -> dict:
 def _nadir_safe(view, xy: tuple[float, float], t: float) -> bool | None:
     from nsl_sim import Pose
 
-    from ..metrics import is_safe
-
     f = view.scenario.frames[-1]
     nadir, mask = view.safe_view(Pose(float(xy[0]), float(xy[1]), float(f.position[2]), 0.0, 0.0, float(f.yaw)), t)
-    (u, v), miss = locate(nadir, xy)
-    if miss > max(2.0 * float(np.asarray(nadir.gsd)[v, u]), 0.05):
-        return None
-    return bool(is_safe(mask, (float(u), float(v))))
+    return _judge(nadir, mask, xy)[2]
+
+
+def _judge(frame, safe_mask, xy: tuple[float, float]) -> tuple[tuple[int, int], float, bool | None]:
+    """(pixel of `frame` nearest `xy`, its miss m, whether `safe_mask` holds the touchdown there:
+    `nsl_eval.metrics.is_safe`), the verdict None when no pixel's surface lies within 2 pixels'
+    ground spacing of `xy` (the frame does not show it)."""
+    from ..metrics import is_safe
+
+    (u, v), miss = locate(frame, xy)
+    if miss > max(2.0 * float(np.asarray(frame.gsd)[v, u]), 0.05):
+        return (u, v), miss, None
+    return (u, v), miss, bool(is_safe(np.asarray(safe_mask, bool), (float(u), float(v))))
